@@ -1,0 +1,60 @@
+"""Numerical switches as context managers (in the manner of ``gpytorch.settings``).
+
+Each setting is a class with a class-level value, a ``value()`` accessor, and a context manager
+that sets it for the duration of a ``with`` block (thread-global, as in GPyTorch)::
+
+    with torchgpvi.settings.cholesky_jitter(initial=1e-8, max_tries=6):
+        gp.predict(x)
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+class _Setting:
+    _value: Any
+
+    def __init__(self, value: Any) -> None:
+        self._new = value
+
+    @classmethod
+    def value(cls) -> Any:
+        return cls._value
+
+    def __enter__(self) -> _Setting:
+        self._old = type(self)._value
+        type(self)._value = self._new
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        type(self)._value = self._old
+
+
+class cholesky_jitter(_Setting):
+    """Jitter escalation for Cholesky factorisations.
+
+    A failed factorisation of ``A`` is retried with ``A + j I`` for ``j = initial * scale**i``
+    (``j`` is relative to the mean of ``diag(A)``), up to ``max_tries`` times; each retry emits a
+    :class:`~torchgpvi.errors.NumericalWarning`. Defaults: ``initial=1e-10``, ``scale=10``,
+    ``max_tries=8`` (so at most ``1e-3`` of the diagonal's scale).
+    """
+
+    _value = (1e-10, 10.0, 8)
+
+    def __init__(self, initial: float = 1e-10, scale: float = 10.0, max_tries: int = 8) -> None:
+        if initial <= 0 or scale <= 1 or max_tries < 1:
+            raise ValueError("cholesky_jitter: need initial > 0, scale > 1, max_tries >= 1")
+        super().__init__((float(initial), float(scale), int(max_tries)))
+
+
+class validate_inputs(_Setting):
+    """Check public inputs for NaN/inf and shapes (default ``True``).
+
+    Each check costs one host sync; turn it off only in trusted, profiled inner loops.
+    """
+
+    _value = True
+
+    def __init__(self, state: bool = True) -> None:
+        super().__init__(bool(state))
