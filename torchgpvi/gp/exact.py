@@ -122,6 +122,13 @@ class GaussianProcess(nn.Module):
         device: torch.device | str | None = None,
     ) -> None:
         super().__init__()
+        self._config = {
+            "periodic": tuple(periodic),
+            "period": period,
+            "n_images": n_images,
+            "noise_floor": noise_floor,
+            "lengthscale_bounds": lengthscale_bounds,
+        }
         if dtype is None:
             dtype = (
                 train_x.dtype
@@ -250,6 +257,16 @@ class GaussianProcess(nn.Module):
             inputs=self._batched_x(x), targets=Y.transpose(0, 1).contiguous(), strict=False
         )
         self._data_version += 1
+
+    def spawn(self, train_x: torch.Tensor, train_y: torch.Tensor) -> GaussianProcess:
+        """A new GP with this one's configuration and hyperparameters on other data.
+
+        Args:
+            train_x: ``n x d``; train_y: ``n`` or ``n x k`` (same layout as this GP's).
+        """
+        other = GaussianProcess(train_x, train_y, dtype=self.dtype, device=self.device, **self._config)
+        other.load_state_dict(self.state_dict())
+        return other
 
     # ------------------------------------------------------- hyperparameters
     @property
@@ -530,6 +547,14 @@ class GaussianProcess(nn.Module):
         t = t.reshape(*batch, self.num_outputs)
         return t[..., 0] if self.single_output else t
 
+    def _cross_reduced(self, xq: torch.Tensor, c: _Cache) -> torch.Tensor:
+        """``k(xq, X)`` summed over the periodic images: ``q x d`` -> ``k x q x n``."""
+        ks = moments.se_cross_kernel(xq, c.X_img, c.ell, c.sf2)  # k x q x nK
+        n = self.num_data
+        if n == 0:
+            return ks
+        return ks.view(self.num_outputs, xq.shape[0], n, -1).sum(-1)
+
     def predict(
         self, x: torch.Tensor, *, include_noise: bool = False
     ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -544,14 +569,11 @@ class GaussianProcess(nn.Module):
         """
         xq, batch = self._queries(x, "x")
         c = self._state()
-        ks = moments.se_cross_kernel(xq, c.X_img, c.ell, c.sf2)  # k x q x nK
-        q = xq.shape[0]
-        n = self.num_data
-        K = c.X_img.shape[1] // max(n, 1) if n else 1
-        mean = torch.matmul(ks, c.alpha_img.unsqueeze(-1)).squeeze(-1).transpose(0, 1)
+        q, n = xq.shape[0], self.num_data
+        ks = self._cross_reduced(xq, c)  # k x q x n
+        mean = torch.matmul(ks, c.alpha.unsqueeze(-1)).squeeze(-1).transpose(0, 1)
         if n:
-            ks_red = ks.view(self.num_outputs, q, n, K).sum(-1)  # k x q x n
-            v = torch.linalg.solve_triangular(c.L, ks_red.transpose(-1, -2), upper=False)
+            v = torch.linalg.solve_triangular(c.L, ks.transpose(-1, -2), upper=False)
             var = c.kxx.view(-1, 1) - v.square().sum(-2)  # k x q
         else:
             var = c.kxx.view(-1, 1).expand(-1, q)

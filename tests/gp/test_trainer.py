@@ -1,0 +1,145 @@
+"""HyperparameterTrainer: synchronous rounds, thread stress, failure reporting, restart."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+import torch
+
+from torchgpvi.errors import TorchGPVIWarning, TrainerError
+from torchgpvi.gp import GaussianProcess, HyperparameterTrainer, OnlineGP
+
+
+def sine_gp(gen, n=200):
+    gp = OnlineGP(1, nu=0.05, noise_floor=1e-6)
+    for _ in range(n):
+        x = torch.rand(1, generator=gen, dtype=torch.float64) * 6 - 3
+        gp.observe(x, torch.sin(3 * x[0]) + 0.01 * torch.randn((), generator=gen, dtype=torch.float64))
+    return gp
+
+
+def test_synchronous_step_improves_the_likelihood_and_is_reproducible():
+    results = []
+    for _ in range(2):
+        gp = sine_gp(torch.Generator().manual_seed(3))
+        before = float(gp.gp.mll())
+        tr = HyperparameterTrainer(gp, steps=60, lr=0.05)
+        rnd = tr.step()
+        assert rnd is not None and rnd.n == len(gp)
+        assert float(gp.gp.mll()) > before
+        results.append(gp.hyperparameters())
+    assert torch.equal(results[0].lengthscale, results[1].lengthscale)
+    assert torch.equal(results[0].noise, results[1].noise)
+
+
+def test_too_few_points_skip_the_round():
+    gp = OnlineGP(1, nu=0.1)
+    gp.observe([0.0], 1.0)
+    assert HyperparameterTrainer(gp, min_points=3).step() is None
+
+
+def test_thread_stress_predictions_see_old_or_new_hyperparameters(gen):
+    gp = sine_gp(gen)
+    published: list[dict] = [{k: v.clone() for k, v in gp.gp.state_dict().items()}]
+    lock = threading.Lock()
+
+    def recording_fit(model: GaussianProcess, steps: int, lr: float) -> list[float]:
+        losses = model.fit(steps=steps, lr=lr)
+        with lock:
+            published.append({k: v.clone() for k, v in model.state_dict().items()})
+        # perturb the data version so the thread keeps training
+        return losses
+
+    tr = HyperparameterTrainer(gp, steps=5, lr=0.05, fit_fn=recording_fit)
+    xq = torch.tensor([[0.3]], dtype=torch.float64)
+    preds = []
+    with tr:
+        for i in range(5000):
+            m, v = gp.predict(xq)
+            preds.append((float(m[0]), float(v[0])))
+            if i % 500 == 0:
+                gp._version += 1  # make the trainer run another round
+    stop_started = time.perf_counter()
+    tr.stop()
+    assert time.perf_counter() - stop_started < 1.0
+    assert len(published) > 2, "the trainer never published"
+    # every prediction equals the prediction under one of the published hyperparameter sets
+    ref = GaussianProcess(gp.inputs, gp.targets, noise_floor=1e-6)
+    candidates = []
+    for state in published:
+        ref.load_state_dict(state)
+        with torch.no_grad():
+            m, v = ref.predict(xq)
+        candidates.append((float(m[0]), float(v[0])))
+    cand = torch.tensor(candidates)
+    p = torch.tensor(preds)
+    assert torch.isfinite(p).all()
+    dist = (p.unsqueeze(1) - cand.unsqueeze(0)).abs().amax(-1).amin(-1)
+    assert float(dist.max()) < 1e-10
+
+
+def test_injected_failure_reaches_the_owner_and_training_restarts(gen):
+    gp = sine_gp(gen, n=100)
+    good = gp.hyperparameters()
+    calls = {"n": 0}
+
+    def faulty_fit(model, steps, lr):
+        calls["n"] += 1
+        if calls["n"] == 1:
+            raise RuntimeError("injected fault")
+        return model.fit(steps=steps, lr=lr)
+
+    tr = HyperparameterTrainer(gp, steps=20, fit_fn=faulty_fit)
+    tr.start()
+    deadline = time.time() + 10
+    while not tr.failed and time.time() < deadline:
+        time.sleep(0.01)
+    assert tr.failed and not tr.running
+    # the owner's model keeps working with the last good hyperparameters, and is told
+    with pytest.warns(TorchGPVIWarning, match="injected fault"):
+        m, _ = gp.predict(torch.zeros(1, 1, dtype=torch.float64))
+    assert torch.isfinite(m).all()
+    assert torch.equal(gp.hyperparameters().lengthscale, good.lengthscale)
+    with pytest.raises(TrainerError, match="injected fault") as info:
+        tr.poll()
+    assert isinstance(info.value.__cause__, RuntimeError)
+    tr.poll()  # raised once
+    tr.restart()
+    deadline = time.time() + 20
+    while not tr.history and time.time() < deadline:
+        time.sleep(0.01)
+    tr.stop()
+    assert tr.history, "restarted trainer never completed a round"
+    gp.predict(torch.zeros(1, 1, dtype=torch.float64))
+    assert not torch.equal(gp.hyperparameters().lengthscale, good.lengthscale)
+
+
+def test_synchronous_failure_raises_and_keeps_hyperparameters(gen):
+    gp = sine_gp(gen, n=50)
+    good = gp.hyperparameters()
+
+    def nan_fit(model, steps, lr):
+        with torch.no_grad():
+            model.kernel.raw_outputscale.fill_(float("nan"))
+        return [float("nan")]
+
+    with pytest.raises(TrainerError, match="non-finite"):
+        HyperparameterTrainer(gp, fit_fn=nan_fit).step()
+    assert torch.equal(gp.hyperparameters().outputscale, good.outputscale)
+
+
+def test_context_manager_reraises_a_failure_on_exit(gen):
+    gp = sine_gp(gen, n=30)
+
+    def boom(model, steps, lr):
+        raise ValueError("boom")
+
+    with pytest.raises(TrainerError, match="boom"):
+        with HyperparameterTrainer(gp, fit_fn=boom) as tr:
+            deadline = time.time() + 10
+            while not tr.failed and time.time() < deadline:
+                time.sleep(0.01)
+    with pytest.warns(TorchGPVIWarning):
+        gp.predict(torch.zeros(1, 1, dtype=torch.float64))
