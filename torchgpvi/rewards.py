@@ -152,6 +152,11 @@ class Reward(nn.Module, ABC):
         """``E[r(s)]`` for ``s ~ N(mu, var)``; see the module docstring for the shapes."""
 
     @property
+    def bounds(self) -> tuple[float, float]:
+        """``(inf r, sup r)`` over all states (may be infinite); used to bound values."""
+        return (-math.inf, math.inf)
+
+    @property
     def _validating(self) -> bool:
         """Whether value checks run now (``validate_args`` and the global setting)."""
         return self.validate_args and bool(settings.validate_inputs.value())
@@ -374,6 +379,11 @@ class QuadraticReward(_WeightedReward):
         InputValidationError: naming ``weights``, ``target``, ``periodic`` or ``dtype``.
     """
 
+    @property
+    def bounds(self) -> tuple[float, float]:
+        """``(-inf, 0)``: the reward is never positive (0 at the target)."""
+        return (-math.inf, 0.0)
+
     def forward(self, s: torch.Tensor) -> torch.Tensor:
         """The reward of states.
 
@@ -440,6 +450,11 @@ class SaturatingReward(_WeightedReward):
     Raises:
         InputValidationError: naming ``weights``, ``target``, ``periodic`` or ``dtype``.
     """
+
+    @property
+    def bounds(self) -> tuple[float, float]:
+        """``(0, 1)``."""
+        return (0.0, 1.0)
 
     def forward(self, s: torch.Tensor) -> torch.Tensor:
         """The reward of states.

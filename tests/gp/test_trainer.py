@@ -45,14 +45,16 @@ def test_thread_stress_predictions_see_old_or_new_hyperparameters(gen):
     published: list[dict] = [{k: v.clone() for k, v in gp.gp.state_dict().items()}]
     lock = threading.Lock()
 
-    def recording_fit(model: GaussianProcess, steps: int, lr: float) -> list[float]:
-        losses = model.fit(steps=steps, lr=lr)
-        with lock:
-            published.append({k: v.clone() for k, v in model.state_dict().items()})
-        # perturb the data version so the thread keeps training
-        return losses
+    offer = gp.offer_hyperparameters
 
-    tr = HyperparameterTrainer(gp, steps=5, lr=0.05, fit_fn=recording_fit)
+    def recording_offer(state):
+        with lock:
+            published.append({k: v.clone() for k, v in state.items()})
+        offer(state)
+
+    gp.offer_hyperparameters = recording_offer
+
+    tr = HyperparameterTrainer(gp, steps=5, lr=0.05)
     xq = torch.tensor([[0.3]], dtype=torch.float64)
     preds = []
     with tr:

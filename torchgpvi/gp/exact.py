@@ -76,8 +76,7 @@ class _Cache:
     key: tuple
     L: torch.Tensor  # k x n x n, factor of K + sigma_n^2 I (+ jitter)
     alpha: torch.Tensor  # k x n
-    X_img: torch.Tensor  # k x (n K) x d, images of the support points (point-major)
-    alpha_img: torch.Tensor  # k x (n K)
+    X: torch.Tensor  # k x n x d, the support inputs (a batched view)
     ell: torch.Tensor  # k x d
     sf2: torch.Tensor  # k
     noise: torch.Tensor  # k
@@ -98,7 +97,7 @@ class GaussianProcess(nn.Module):
             summing ``2 n_images + 1`` images (:class:`~torchgpvi.gp.kernels.PeriodicImagesKernel`)
             and their lengthscales are bounded by ``period / 4``.
         period: period of the periodic coordinates (``2 pi``).
-        n_images: images on each side.
+        n_images: images on each side of the wrapped difference (``M``).
         noise_floor: lower bound of the noise variance (GPyTorch's default 1e-4 is too high for
             precise dynamics and too low for nothing; choose it for your sensor).
         lengthscale_bounds: ``(low, high)`` for all lengthscales (default ``(1e-4, 1e4)``).
@@ -115,7 +114,7 @@ class GaussianProcess(nn.Module):
         *,
         periodic: Sequence[int] = (),
         period: float = 2 * math.pi,
-        n_images: int = 2,
+        n_images: int = 1,
         noise_floor: float = 1e-6,
         lengthscale_bounds: tuple[float, float] | None = None,
         dtype: torch.dtype | None = None,
@@ -165,9 +164,9 @@ class GaussianProcess(nn.Module):
             raise InputValidationError("lengthscale_bounds: need high > low")
         upper = torch.full((self.input_dim,), float(hi), dtype=torch.float64)
         for p in periodic:
-            # Images beyond +-n_images weigh < exp(-(n_images P)^2 / (2 ell^2)) for wrapped
-            # inputs: at ell <= P / 4 and two images that is 1e-14, so the kernel is periodic
-            # and positive definite to round-off.
+            # Omitted images weigh < 2 exp(-((2M + 1) P / 2)^2 / (2 ell^2)) (wrapped
+            # differences): at ell <= P / 4 and M = 1 that is 3e-8, so the kernel is periodic
+            # and positive definite to that accuracy (jitter escalation covers the rest).
             upper[p] = min(float(hi), self.period / 4)
         if bool((upper <= lo).any()):
             raise InputValidationError("lengthscale_bounds: low must be below period / 4")
@@ -416,19 +415,9 @@ class GaussianProcess(nn.Module):
     def _needs_graph(self) -> bool:
         return torch.is_grad_enabled() and any(p.requires_grad for p in self.parameters())
 
-    def _shifts(self) -> torch.Tensor:
-        kern = self.kernel.base_kernel
-        if isinstance(kern, PeriodicImagesKernel):
-            return kern.shifts(self.input_dim, self.model.train_targets)
-        return torch.zeros(1, self.input_dim, dtype=self.dtype, device=self.device)
-
-    def _images(self, X: torch.Tensor, w: torch.Tensor, shifts: torch.Tensor):
-        """Point-major images: ``k x n x d`` -> ``k x (n K) x d``; weights ``k x n`` -> ``k x nK``."""
-        k, n, d = X.shape
-        K = shifts.shape[0]
-        X_img = (X.unsqueeze(2) - shifts.view(1, 1, K, d)).reshape(k, n * K, d)
-        w_img = w.unsqueeze(-1).expand(k, n, K).reshape(k, n * K)
-        return X_img, w_img
+    def _per(self) -> dict[str, object]:
+        """Keyword arguments of the moment functions describing the periodic coordinates."""
+        return {"periodic": self.periodic, "period": self.period, "n_images": self.n_images}
 
     def _train_cov(self, x1: torch.Tensor, x2: torch.Tensor) -> torch.Tensor:
         """GPyTorch's kernel matrix ``k x n1 x n2`` (no noise)."""
@@ -448,12 +437,8 @@ class GaussianProcess(nn.Module):
         else:
             L = torch.zeros(k, 0, 0, dtype=self.dtype, device=self.device)
             alpha, jitter = Y, 0.0
-        shifts = self._shifts()
-        X_img, alpha_img = self._images(self._batched_x(x), alpha, shifts)
-        kxx = sf2 * torch.exp(-0.5 * (shifts.unsqueeze(0) / ell.unsqueeze(1)).square().sum(-1)).sum(
-            -1
-        )
-        return _Cache(self._param_key(), L, alpha, X_img, alpha_img, ell, sf2, noise, kxx, jitter)
+        kxx = moments.periodic_kxx(ell, sf2, **self._per())
+        return _Cache(self._param_key(), L, alpha, self._batched_x(x), ell, sf2, noise, kxx, jitter)
 
     def _state(self) -> _Cache:
         """The factors for the current data and hyperparameters (with graph if grads needed)."""
@@ -522,10 +507,8 @@ class GaussianProcess(nn.Module):
     def _refit_alpha(self, c: _Cache, L: torch.Tensor, jitter: float) -> _Cache:
         Y = self.model.train_targets
         alpha = cho_solve(L, Y.unsqueeze(-1)).squeeze(-1) if Y.shape[-1] else Y
-        shifts = self._shifts()
-        X_img, alpha_img = self._images(self._batched_x(self.train_x), alpha, shifts)
-        return _Cache(self._param_key(), L, alpha, X_img, alpha_img, c.ell, c.sf2, c.noise,
-                      c.kxx, jitter)
+        return _Cache(self._param_key(), L, alpha, self._batched_x(self.train_x), c.ell, c.sf2,
+                      c.noise, c.kxx, jitter)
 
     # ---------------------------------------------------------- predictions
     def _queries(self, x: object, name: str) -> tuple[torch.Tensor, torch.Size]:
@@ -548,12 +531,8 @@ class GaussianProcess(nn.Module):
         return t[..., 0] if self.single_output else t
 
     def _cross_reduced(self, xq: torch.Tensor, c: _Cache) -> torch.Tensor:
-        """``k(xq, X)`` summed over the periodic images: ``q x d`` -> ``k x q x n``."""
-        ks = moments.se_cross_kernel(xq, c.X_img, c.ell, c.sf2)  # k x q x nK
-        n = self.num_data
-        if n == 0:
-            return ks
-        return ks.view(self.num_outputs, xq.shape[0], n, -1).sum(-1)
+        """``k(xq, X)``: ``q x d`` -> ``k x q x n``."""
+        return moments.se_cross_kernel(xq, c.X, c.ell, c.sf2, **self._per())
 
     def predict(
         self, x: torch.Tensor, *, include_noise: bool = False
@@ -616,7 +595,7 @@ class GaussianProcess(nn.Module):
         """
         m, vt, batch = self._uncertain(mu, var)
         c = self._state()
-        out = moments.expected_mean(m, vt, c.X_img, c.alpha_img, c.ell, c.sf2)
+        out = moments.expected_mean(m, vt, c.X, c.alpha, c.ell, c.sf2, **self._per())
         return self._out(out, batch)
 
     def expected_moments(
@@ -641,9 +620,8 @@ class GaussianProcess(nn.Module):
             zeros = torch.zeros(m.shape[0], self.num_outputs, dtype=self.dtype, device=self.device)
             return self._out(zeros, batch), self._out(zeros + c.kxx.view(1, -1), batch)
         kinv = torch.cholesky_inverse(c.L)
-        K = c.X_img.shape[1] // n
         mean, v = moments.expected_moments(
-            m, vt, c.X_img, c.alpha_img, c.ell, c.sf2, kinv, c.kxx, n_images=K
+            m, vt, c.X, c.alpha, c.ell, c.sf2, kinv, c.kxx, **self._per()
         )
         return self._out(mean, batch), self._out(v, batch)
 

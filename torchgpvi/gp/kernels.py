@@ -1,49 +1,27 @@
-"""Kernels GPyTorch lacks: an SE kernel made periodic in some coordinates by summing images.
+"""Kernels GPyTorch lacks: an SE kernel made periodic in some coordinates (a wrapped Gaussian).
 
-``k(x, x') = sum_{m=-M..M} k_SE(x + m P e, x')`` where ``e`` selects the periodic coordinates
-and ``P`` is the period (``2 pi`` for angles). For inputs wrapped into one period and
-lengthscales up to about ``P / 2`` the omitted images weigh less than
-``exp(-((2M + 1) P / 2)^2 / (2 ell^2))`` (``< 1e-11`` for ``M = 2``, ``ell = pi``), so the kernel is
-periodic and positive definite to that accuracy; constrain the periodic lengthscales accordingly.
-Because it is a *sum of SE kernels*, every moment-matching formula stays exact: an uncertain
-input sees ``2M + 1`` shifted copies of the support set (see :mod:`torchgpvi.gp.moments`).
+In a periodic coordinate ``p`` with period ``P`` the SE factor is replaced by its periodic
+summation over the *wrapped* difference ``delta = wrap(x_p - x'_p)`` in ``[-P/2, P/2)``:
+
+    k_p(delta) = sum_{m=-M..M} exp(-(delta + m P)^2 / (2 ell_p^2)).
+
+The infinite sum is periodic and positive definite (a periodisation of a positive definite
+function); truncated at ``M`` images the omitted terms weigh less than
+``2 exp(-((2M + 1) P / 2)^2 / (2 ell_p^2))``, i.e. ``3e-8`` at ``M = 1``, ``ell_p = P / 4``,
+so the kernel is periodic and positive definite to round-off; the periodic lengthscales are capped
+at ``P / 4``. Because it is a *sum of SE kernels*, every moment-matching formula stays exact
+(:mod:`torchgpvi.gp.moments`).
 """
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Sequence
 
 import torch
 from gpytorch.kernels import Kernel
 
-__all__ = ["PeriodicImagesKernel", "image_shifts"]
-
-
-def image_shifts(
-    dim: int,
-    periodic: Sequence[int],
-    period: float = 2 * math.pi,
-    n_images: int = 2,
-    *,
-    dtype: torch.dtype = torch.float64,
-    device: torch.device | str | None = None,
-) -> torch.Tensor:
-    """All image offsets: ``K x dim`` with ``K = (2 n_images + 1) ** len(periodic)``.
-
-    The zero shift comes first.
-    """
-    ms = sorted(range(-n_images, n_images + 1), key=abs)
-    rows = []
-    for combo in itertools.product(ms, repeat=len(periodic)):
-        row = [0.0] * dim
-        for p, m in zip(periodic, combo):
-            row[p] = m * period
-        rows.append(row)
-    if not rows:
-        rows = [[0.0] * dim]
-    return torch.tensor(rows, dtype=dtype, device=device)
+__all__ = ["PeriodicImagesKernel"]
 
 
 class PeriodicImagesKernel(Kernel):
@@ -63,7 +41,7 @@ class PeriodicImagesKernel(Kernel):
         base_kernel: Kernel,
         periodic: Sequence[int],
         period: float = 2 * math.pi,
-        n_images: int = 2,
+        n_images: int = 1,
         **kwargs: object,
     ) -> None:
         super().__init__(**kwargs)
@@ -76,19 +54,29 @@ class PeriodicImagesKernel(Kernel):
     def lengthscale(self) -> torch.Tensor:  # type: ignore[override]
         return self.base_kernel.lengthscale
 
-    def shifts(self, dim: int, like: torch.Tensor) -> torch.Tensor:
-        """``K x dim`` image offsets on ``like``'s dtype and device."""
-        return image_shifts(
-            dim, self.periodic, self.period, self.n_images, dtype=like.dtype, device=like.device
-        )
-
     def forward(
         self, x1: torch.Tensor, x2: torch.Tensor, diag: bool = False, **params: object
     ) -> torch.Tensor:
         """``... x n1 x d``, ``... x n2 x d`` -> ``... x n1 x n2`` (or ``... x n1`` if diag)."""
-        shifts = self.shifts(x1.shape[-1], x1)
-        out = None
-        for s in shifts:
-            k = self.base_kernel.forward(x1 + s, x2, diag=diag, **params)
-            out = k if out is None else out + k
+        ell = self.base_kernel.lengthscale  # ... x 1 x d
+        if diag:
+            diff = x1 - x2
+        else:
+            diff = x1.unsqueeze(-2) - x2.unsqueeze(-3)  # ... x n1 x n2 x d
+            ell = ell.unsqueeze(-2)
+        z = diff / ell
+        d = x1.shape[-1]
+        keep = [j for j in range(d) if j not in self.periodic]
+        log_k = -0.5 * z[..., keep].square().sum(-1)
+        out = torch.exp(log_k)
+        P = self.period
+        for p in self.periodic:
+            delta = diff[..., p]
+            delta = delta - P * torch.floor(delta / P + 0.5)
+            lp = ell[..., p]
+            acc = torch.exp(-0.5 * (delta / lp).square())
+            for m in range(1, self.n_images + 1):
+                acc = acc + torch.exp(-0.5 * ((delta + m * P) / lp).square())
+                acc = acc + torch.exp(-0.5 * ((delta - m * P) / lp).square())
+            out = out * acc
         return out

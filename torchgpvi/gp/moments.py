@@ -19,16 +19,26 @@ i.e. the SE kernel with ``Lambda' = Lambda + Sigma`` and
 batched matrix product (``q x 3d`` times ``3d x n``) after centring, so no ``q x n x d``
 temporary is built: the cost is that of one kernel matrix.
 
+Periodic coordinates (angles) use the *wrapped Gaussian* form of the SE kernel,
+``sum_{m=-M..M} exp(-(wrap(x_p - x_ip) + m P)^2 / (2 ell_p^2))``: the wrapped difference is taken
+per pair and ``2M + 1`` images are summed. For an uncertain input the same holds with
+``ell_p^2 + var_p`` in place of ``ell_p^2``; the omitted images weigh less than
+``2 exp(-((2M + 1) P / 2)^2 / (2 (ell_p^2 + var_p)))`` relative to the kept ones (``M = 1``,
+``ell_p = P / 4``, no input variance: ``3e-8``).
+
 Everything is plain autograd: gradients w.r.t. ``mu``, ``var`` and the hyperparameters come for
 free and are checked against finite differences in the tests.
 """
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 __all__ = [
     "expected_kernel",
+    "periodic_kxx",
     "expected_mean",
     "expected_moments",
     "se_cross_kernel",
@@ -57,12 +67,19 @@ def _quad_form(
     return torch.matmul(a, bmat.transpose(-1, -2)).clamp_min(0.0)
 
 
+def _wrap(x: torch.Tensor, period: float) -> torch.Tensor:
+    return x - period * torch.floor(x / period + 0.5)
+
+
 def expected_kernel(
     mu: torch.Tensor,
     var: torch.Tensor | None,
     X: torch.Tensor,
     ell: torch.Tensor,
     sf2: torch.Tensor,
+    periodic: tuple[int, ...] = (),
+    period: float = 2 * math.pi,
+    n_images: int = 1,
 ) -> torch.Tensor:
     """``E_{x ~ N(mu, diag var)}[k(x, X)]`` for the SE-ARD kernel (eq. 8).
 
@@ -73,29 +90,89 @@ def expected_kernel(
         X: ``b x n x d`` support inputs.
         ell: ``b x d`` lengthscales.
         sf2: ``b`` signal variances.
+        periodic: indices of periodic coordinates (wrapped-Gaussian form, see module docs).
+        period: their period.
+        n_images: ``M``, images on each side.
 
     Returns:
         ``b x q x n`` expected kernel values.
     """
+    b, n, d = X.shape
+    q = mu.shape[0]
     ell2 = ell.square().unsqueeze(1)  # b x 1 x d
-    center = X.mean(dim=1, keepdim=True) if X.shape[1] > 0 else torch.zeros_like(ell2)
     if var is None:
-        inv_scale = (1.0 / ell2).expand(-1, mu.shape[0], -1)
-        quad = _quad_form(mu, X, inv_scale, center)
-        return sf2.view(-1, 1, 1) * torch.exp(-0.5 * quad)
-    total = ell2 + var.unsqueeze(0)  # b x q x d  (Lambda + Sigma)
-    inv_scale = 1.0 / total
-    quad = _quad_form(mu, X, inv_scale, center)
-    # |Lambda^-1 Sigma + I|^-1/2 = prod_j (ell_j^2 / (ell_j^2 + var_j))^1/2, as a log-sum.
-    log_det_half = 0.5 * torch.log(ell2 * inv_scale).sum(-1, keepdim=True)  # b x q x 1
-    return sf2.view(-1, 1, 1) * torch.exp(log_det_half - 0.5 * quad)
+        inv_scale = (1.0 / ell2).expand(b, q, d)
+        log_c = None
+    else:
+        inv_scale = 1.0 / (ell2 + var.unsqueeze(0))  # b x q x d  (Lambda + Sigma)^-1
+        # |Lambda^-1 Sigma + I|^-1/2 = prod_j (ell_j^2 / (ell_j^2 + var_j))^1/2, as a log-sum.
+        log_c = 0.5 * torch.log(ell2 * inv_scale).sum(-1, keepdim=True)  # b x q x 1
+    if periodic:
+        keep = [j for j in range(d) if j not in periodic]
+        per = list(periodic)
+    else:
+        keep, per = list(range(d)), []
+    if keep:
+        idx = keep if per else slice(None)
+        Xk = X[..., idx]
+        center = (
+            Xk.mean(dim=1, keepdim=True)
+            if n > 0
+            else torch.zeros(b, 1, Xk.shape[-1], dtype=X.dtype, device=X.device)
+        )
+        log_k = -0.5 * _quad_form(mu[:, idx], Xk, inv_scale[..., idx], center)
+    else:
+        log_k = torch.zeros(b, q, n, dtype=mu.dtype, device=mu.device)
+    if log_c is not None:
+        log_k = log_k + log_c
+    images = []
+    for p in per:
+        # wrapped difference in [-P/2, P/2); the m = 0 image joins the log-sum, the others are
+        # exp(-h mP (mP -+ 2 delta)) relative to it (each <= 1, so nothing overflows)
+        delta = torch.remainder(mu[:, p].view(1, q, 1) - X[:, :, p].view(b, 1, n) + 0.5 * period, period)
+        delta = delta - 0.5 * period  # b x q x n
+        h = 0.5 * inv_scale[..., p].unsqueeze(-1)  # b x q x 1
+        log_k = log_k - h * delta.square()
+        if n_images:
+            two_d = 2.0 * delta
+            acc = None
+            for m in range(1, n_images + 1):
+                hm = h * (m * period)
+                t = torch.exp(-hm * (m * period - two_d)) + torch.exp(-hm * (m * period + two_d))
+                acc = t if acc is None else acc + t
+            images.append(acc)
+    out = sf2.view(-1, 1, 1) * torch.exp(log_k)
+    for acc in images:
+        out = out + out * acc
+    return out
+
+
+def periodic_kxx(
+    ell: torch.Tensor,
+    sf2: torch.Tensor,
+    periodic: tuple[int, ...],
+    period: float = 2 * math.pi,
+    n_images: int = 1,
+) -> torch.Tensor:
+    """Prior variance ``k(x, x)``: ``sf2`` times the images' weight at zero difference (``b``)."""
+    out = sf2.clone()
+    for p in periodic:
+        m = torch.arange(-n_images, n_images + 1, dtype=ell.dtype, device=ell.device) * period
+        out = out * torch.exp(-0.5 * (m.view(1, -1) / ell[:, p : p + 1]).square()).sum(-1)
+    return out
 
 
 def se_cross_kernel(
-    x: torch.Tensor, X: torch.Tensor, ell: torch.Tensor, sf2: torch.Tensor
+    x: torch.Tensor,
+    X: torch.Tensor,
+    ell: torch.Tensor,
+    sf2: torch.Tensor,
+    periodic: tuple[int, ...] = (),
+    period: float = 2 * math.pi,
+    n_images: int = 1,
 ) -> torch.Tensor:
     """Plain SE cross-covariance ``k(x, X)``: ``q x d`` and ``b x n x d`` -> ``b x q x n``."""
-    return expected_kernel(x, None, X, ell, sf2)
+    return expected_kernel(x, None, X, ell, sf2, periodic, period, n_images)
 
 
 def expected_mean(
@@ -105,17 +182,21 @@ def expected_mean(
     beta: torch.Tensor,
     ell: torch.Tensor,
     sf2: torch.Tensor,
+    periodic: tuple[int, ...] = (),
+    period: float = 2 * math.pi,
+    n_images: int = 1,
 ) -> torch.Tensor:
     """``E_{x ~ N(mu, diag var)}[sum_i beta_i k(x, x_i)]``: the moment-matched GP mean.
 
     Args:
         mu: ``q x d``; var: ``q x d`` or ``None``.
         X: ``b x n x d``; beta: ``b x n``; ell: ``b x d``; sf2: ``b``.
+        periodic, period, n_images: see :func:`expected_kernel`.
 
     Returns:
         ``q x b``.
     """
-    kq = expected_kernel(mu, var, X, ell, sf2)  # b x q x n
+    kq = expected_kernel(mu, var, X, ell, sf2, periodic, period, n_images)  # b x q x n
     return torch.matmul(kq, beta.unsqueeze(-1)).squeeze(-1).transpose(0, 1)
 
 
@@ -128,6 +209,8 @@ def expected_moments(
     sf2: torch.Tensor,
     kinv: torch.Tensor,
     kxx: torch.Tensor,
+    periodic: tuple[int, ...] = (),
+    period: float = 2 * math.pi,
     n_images: int = 1,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Exact mean and variance of a GP prediction at a Gaussian input (SE kernel, per output).
@@ -140,40 +223,54 @@ def expected_moments(
     exp(-1/4 (x_i - x_j)^T Lambda^-1 (x_i - x_j))
     exp(-1/2 (xbar_ij - mu)^T (Lambda / 2 + Sigma)^-1 (xbar_ij - mu))``, ``xbar_ij = (x_i + x_j)/2``.
 
-    Periodic kernels written as a sum over ``n_images`` shifted copies of the support set are
-    handled exactly: ``X`` and ``beta`` then hold ``n * n_images`` points ordered
-    point-major (``X[:, i * n_images + k]`` is image ``k`` of point ``i``), and ``kinv`` is the
-    ``n x n`` inverse of the periodic kernel matrix.
+    Periodic coordinates: each support point is replaced, per query, by its images around the
+    query mean (the nearest image and ``n_images + 1`` more on each side), so the periodic kernel
+    is a plain sum of SE kernels there and the formulas above stay exact (to the truncation).
 
     Args:
         mu: ``q x d`` query means; var: ``q x d`` diagonal query variances.
-        X: ``b x N x d`` support (``N = n * n_images``); beta: ``b x N``.
+        X: ``b x n x d`` support; beta: ``b x n``.
         ell: ``b x d``; sf2: ``b``.
         kinv: ``b x n x n`` inverse of ``K + sigma_n^2 I``.
-        kxx: ``b`` prior variance ``k(x, x)`` (``sf2`` without images).
-        n_images: number of images per support point.
+        kxx: ``b`` prior variance ``k(x, x)``.
+        periodic, period, n_images: see :func:`expected_kernel`.
 
     Returns:
         ``(mean, var)``, each ``q x b``. The variance is clamped at 0 against round-off.
+        Memory is ``O(b q n^2 K^2 d)`` with ``K`` images: meant for a few queries.
     """
-    b, N, d = X.shape
-    n = N // n_images
-    mean = expected_mean(mu, var, X, beta, ell, sf2)  # q x b
-    ell2 = ell.square()  # b x d
-    # exp(-1/4 (x_i - x_j)^T Lambda^-1 (x_i - x_j)): b x N x N
-    xs = X / ell.unsqueeze(1)
-    sq = (xs.unsqueeze(2) - xs.unsqueeze(1)).square().sum(-1)
-    pair = torch.exp(-0.25 * sq)
-    xbar = 0.5 * (X.unsqueeze(2) + X.unsqueeze(1))  # b x N x N x d
-    s = 0.5 * ell2.unsqueeze(1) + var.unsqueeze(0)  # b x q x d  (Lambda/2 + Sigma)
-    diff = xbar.unsqueeze(1) - mu.view(1, -1, 1, 1, d)  # b x q x N x N x d
-    quad = (diff.square() / s.view(b, -1, 1, 1, d)).sum(-1)  # b x q x N x N
-    log_det_half = 0.5 * torch.log(0.5 * ell2.unsqueeze(1) / s).sum(-1)  # b x q
-    Q = (sf2.square().view(b, 1, 1, 1) * pair.unsqueeze(1)) * torch.exp(
-        log_det_half.view(b, -1, 1, 1) - 0.5 * quad
-    )  # b x q x N x N
-    e_m2 = torch.einsum("bi,bqij,bj->qb", beta, Q, beta)
-    Qr = Q.view(b, -1, n, n_images, n, n_images).sum(dim=(3, 5))  # b x q x n x n
+    b, n, d = X.shape
+    q = mu.shape[0]
+    Xq = X.unsqueeze(1).expand(b, q, n, d)  # b x q x n x d
+    K = 1
+    if periodic:
+        per = list(periodic)
+        mu_p = mu[:, per].view(1, q, 1, -1)
+        near = Xq.clone()
+        near[..., per] = mu_p + _wrap(Xq[..., per] - mu_p, period)  # nearest images to mu
+        ms = torch.arange(-(n_images + 1), n_images + 2, dtype=mu.dtype, device=mu.device)
+        grids = torch.meshgrid(*([ms] * len(per)), indexing="ij")
+        shifts = torch.zeros(ms.numel() ** len(per), d, dtype=mu.dtype, device=mu.device)
+        for col, g in zip(per, grids):
+            shifts[:, col] = g.reshape(-1) * period
+        K = shifts.shape[0]
+        Xq = (near.unsqueeze(3) - shifts.view(1, 1, 1, K, d)).reshape(b, q, n * K, d)
+    bq = beta.unsqueeze(-1).expand(b, n, K).reshape(b, 1, n * K)  # b x 1 x N
+    ell2 = ell.square().unsqueeze(1)  # b x 1 x d
+    tot = ell2 + var.unsqueeze(0)  # b x q x d
+    diff = Xq - mu.view(1, q, 1, d)
+    log_c1 = 0.5 * torch.log(ell2 / tot).sum(-1, keepdim=True)  # b x q x 1
+    kq = sf2.view(b, 1, 1) * torch.exp(log_c1 - 0.5 * (diff.square() / tot.unsqueeze(2)).sum(-1))
+    mean = (kq * bq).sum(-1).transpose(0, 1)  # q x b
+    xs = Xq / ell.view(b, 1, 1, d)
+    sq = (xs.unsqueeze(3) - xs.unsqueeze(2)).square().sum(-1)  # b x q x N x N
+    half = 0.5 * ell2 + var.unsqueeze(0)  # b x q x d  (Lambda/2 + Sigma)
+    dbar = 0.5 * (diff.unsqueeze(3) + diff.unsqueeze(2))  # xbar - mu: b x q x N x N x d
+    quad = (dbar.square() / half.view(b, q, 1, 1, d)).sum(-1)
+    log_c2 = 0.5 * torch.log(0.5 * ell2 / half).sum(-1)  # b x q
+    Q = sf2.square().view(b, 1, 1, 1) * torch.exp(-0.25 * sq + log_c2.view(b, q, 1, 1) - 0.5 * quad)
+    e_m2 = torch.einsum("bqi,bqij,bqj->qb", bq.expand(b, q, -1), Q, bq.expand(b, q, -1))
+    Qr = Q.view(b, q, n, K, n, K).sum(dim=(3, 5))  # b x q x n x n
     e_v = kxx.view(1, b) - torch.einsum("bij,bqji->qb", kinv, Qr)
     variance = (e_m2 - mean.square() + e_v).clamp_min(0.0)
     return mean, variance

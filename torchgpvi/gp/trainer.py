@@ -100,14 +100,40 @@ class HyperparameterTrainer:
         if X.shape[0] < self.min_points:
             return None
         t0 = time.perf_counter()
-        gp = GaussianProcess(X, Y, dtype=tgt.dtype, device=tgt.device, **tgt.gp._config)
-        gp.load_state_dict(state)
+        cfg = dict(tgt.gp._config)
+        # Fit in standardised units: targets divided by their root mean square per output (no
+        # shift, the zero prior mean stays), signal and noise variances by its square. Adam's
+        # step size is then meaningful whatever the targets' scale (value targets reach -1e2 and
+        # the softplus-parametrised outputscale would need thousands of steps to follow).
+        Y2 = Y.unsqueeze(-1) if Y.ndim == 1 else Y
+        rms = Y2.square().mean(0).sqrt().clamp_min(1e-12)  # k
+        floor = float(cfg["noise_floor"])
+        cfg["noise_floor"] = floor / float(rms.square().min())
+        gp = GaussianProcess(X, (Y2 / rms)[:, 0] if Y.ndim == 1 else Y2 / rms,
+                             dtype=tgt.dtype, device=tgt.device, **cfg)
+        if self.history:
+            start = GaussianProcess(X[:0], Y[:0], dtype=tgt.dtype, device=tgt.device, **tgt.gp._config)
+            start.load_state_dict(state)
+            h = start.hyperparameters()
+            gp.set_hyperparameters(
+                lengthscale=h.lengthscale,
+                outputscale=h.outputscale / rms.square(),
+                noise=(h.noise / rms.square()).clamp_min(cfg["noise_floor"] * 1.01),
+            )
+        # (first round: the data-driven initialisation GaussianProcess did on construction)
         losses = self.fit_fn(gp, self.steps, self.lr)
-        new_state = gp.state_dict()
         if not all(bool(torch.isfinite(p).all()) for p in gp.parameters()) or (
             losses and not math.isfinite(losses[-1])
         ):
             raise NumericalError("hyperparameter fit produced non-finite values; not published")
+        h = gp.hyperparameters()
+        out = GaussianProcess(X[:0], Y[:0], dtype=tgt.dtype, device=tgt.device, **tgt.gp._config)
+        out.set_hyperparameters(
+            lengthscale=h.lengthscale,
+            outputscale=h.outputscale * rms.square(),
+            noise=(h.noise * rms.square()).clamp_min(floor * 1.01),
+        )
+        new_state = out.state_dict()
         self._pending_state = new_state
         self._last_version = version
         rnd = TrainingRound(int(X.shape[0]), version, losses[-1] if losses else math.nan,
