@@ -178,3 +178,11 @@ def test_state_dict_round_trip(gen):
     xq = torch.rand(5, 2, generator=gen, dtype=torch.float64)
     assert len(other) == len(gp)
     assert torch.allclose(other.predict(xq)[0], gp.predict(xq)[0], atol=1e-12)
+
+
+def test_wrapping_uses_the_gps_period():
+    gp = OnlineGP(1, nu=0.2, periodic=[0], period=1.0)
+    gp.observe([0.45], 0.0)
+    assert not gp.observe([-0.45], 0.0)  # 0.1 apart across the cut of a period-1 coordinate
+    gp.observe([2.3], 0.0)  # stored wrapped into [-0.5, 0.5)
+    assert torch.all(gp.inputs.abs() <= 0.5)

@@ -145,3 +145,29 @@ def test_context_manager_reraises_a_failure_on_exit(gen):
                 time.sleep(0.01)
     with pytest.warns(TorchGPVIWarning):
         gp.predict(torch.zeros(1, 1, dtype=torch.float64))
+
+
+def test_stop_interrupts_a_long_round(gen):
+    gp = sine_gp(gen, n=100)
+    tr = HyperparameterTrainer(gp, steps=10**7)
+    tr.start()
+    time.sleep(0.3)
+    t0 = time.perf_counter()
+    tr.stop(timeout=5.0)
+    assert time.perf_counter() - t0 < 2.0 and not tr.running
+    assert not tr.history  # the interrupted round published nothing
+
+
+def test_per_output_noise_floors_survive_standardisation(gen):
+    """Outputs of very different scale: each keeps its own noise, none is lifted to a floor
+    inflated by the other's scale."""
+    x = torch.rand(150, 1, generator=gen, dtype=torch.float64) * 6 - 3
+    gp = OnlineGP(1, output_dim=2, nu=0.0, noise_floor=1e-6)
+    for xi in x:
+        y = torch.stack([0.01 * torch.sin(xi[0]), 10 * torch.sin(xi[0])])
+        gp.observe(xi, y + 1e-2 * torch.randn(2, generator=gen, dtype=torch.float64))
+    tr = HyperparameterTrainer(gp, steps=200, lr=0.05)
+    tr.step()
+    tr.step()
+    noise = gp.hyperparameters().noise
+    assert noise[1] < 1e-2, noise  # true noise variance 1e-4; the inflated floor was 1.0

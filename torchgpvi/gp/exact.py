@@ -15,7 +15,7 @@ log likelihood used by :meth:`GaussianProcess.fit`. What it lacks, and what this
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import gpytorch
@@ -198,6 +198,7 @@ class GaussianProcess(nn.Module):
     def _apply(self, fn, recurse=True):  # type: ignore[override]
         # ExactGP keeps its training data as plain attributes; move them with the module.
         super()._apply(fn, recurse)
+        self.__dict__.pop("_param_tuple", None)
         model = self.model
         model.train_inputs = tuple(fn(t) for t in model.train_inputs)
         model.train_targets = fn(model.train_targets)
@@ -353,12 +354,18 @@ class GaussianProcess(nn.Module):
             self.likelihood.noise.reshape(k),
         )
 
+    def _params(self) -> tuple[torch.nn.Parameter, ...]:
+        ps = self.__dict__.get("_param_tuple")
+        if ps is None:
+            ps = tuple(self.parameters())
+            self.__dict__["_param_tuple"] = ps
+        return ps
+
     def _param_key(self) -> tuple:
         # In-place updates (optimizer steps, ``load_state_dict``) bump ``_version``; writes
         # through ``.data`` do not: after those call :meth:`refresh`.
-        return (self._data_version,) + tuple(p._version for p in self.parameters()) + tuple(
-            id(p) for p in self.parameters()
-        )
+        ps = self._params()
+        return (self._data_version, *(p._version for p in ps), *(id(p) for p in ps))
 
     # ----------------------------------------------------------------- fit
     def mll(self) -> torch.Tensor:
@@ -370,7 +377,9 @@ class GaussianProcess(nn.Module):
             out = self.model(*self.model.train_inputs)
             return mll(out, self.model.train_targets).sum()
 
-    def fit(self, steps: int = 100, lr: float = 0.05) -> list[float]:
+    def fit(
+        self, steps: int = 100, lr: float = 0.05, *, should_stop: Callable[[], bool] | None = None
+    ) -> list[float]:
         """Maximise the exact marginal likelihood with Adam.
 
         Uses :class:`gpytorch.mlls.ExactMarginalLogLikelihood` (per output, priors counted once
@@ -379,6 +388,7 @@ class GaussianProcess(nn.Module):
         Args:
             steps: Adam steps.
             lr: learning rate.
+            should_stop: checked before every step; returning True ends the fit early.
 
         Returns:
             The loss (negative MLL per data point, summed over outputs) before each step.
@@ -398,6 +408,8 @@ class GaussianProcess(nn.Module):
         try:
             with torch.enable_grad():
                 for _ in range(steps):
+                    if should_stop is not None and should_stop():
+                        break
                     opt.zero_grad(set_to_none=True)
                     loss = -self.mll()
                     loss.backward()
@@ -413,7 +425,7 @@ class GaussianProcess(nn.Module):
 
     # --------------------------------------------------------------- cache
     def _needs_graph(self) -> bool:
-        return torch.is_grad_enabled() and any(p.requires_grad for p in self.parameters())
+        return torch.is_grad_enabled() and any(p.requires_grad for p in self._params())
 
     def _per(self) -> dict[str, object]:
         """Keyword arguments of the moment functions describing the periodic coordinates."""

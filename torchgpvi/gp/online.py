@@ -212,7 +212,7 @@ class OnlineGP(nn.Module):
     def distances(self, x: torch.Tensor) -> torch.Tensor:
         """Distances of ``x`` (``... x d``) to every support point: ``... x n``."""
         diff = x.unsqueeze(-2) - self.gp.train_x  # ... x n x d
-        diff = wrap_periodic(diff, self.periodic)
+        diff = wrap_periodic(diff, self.periodic, self.gp.period)
         if self.distance == "lengthscale":
             scale = self.gp.hyperparameters().lengthscale.min(dim=0).values
         else:
@@ -242,7 +242,7 @@ class OnlineGP(nn.Module):
         xt, yt = self._validate(x, y)
         self._sync()
         if self.periodic:
-            xt = wrap_periodic(xt, self.periodic)
+            xt = wrap_periodic(xt, self.periodic, self.gp.period)
         if self.is_new(xt):
             self._add(xt, yt)
             return True
@@ -267,7 +267,7 @@ class OnlineGP(nn.Module):
         if self.capacity is not None and xt.shape[0] > self.capacity:
             raise InputValidationError(f"x: {xt.shape[0]} points exceed capacity={self.capacity}")
         self._sync()
-        self._append(wrap_periodic(xt, self.periodic), yt)
+        self._append(wrap_periodic(xt, self.periodic, self.gp.period), yt)
 
     def _fmt(self, Y: torch.Tensor) -> torch.Tensor:
         """``m x k`` -> the GP's target layout."""

@@ -89,7 +89,7 @@ class HyperparameterTrainer:
         self._last_version: int | None = None
 
     # ----------------------------------------------------------------- core
-    def _round(self) -> TrainingRound | None:
+    def _round(self, interruptible: bool = False) -> TrainingRound | None:
         """Snapshot, fit a private copy, return its state (not yet offered)."""
         tgt = self.target
         with tgt._lock:
@@ -108,7 +108,7 @@ class HyperparameterTrainer:
         Y2 = Y.unsqueeze(-1) if Y.ndim == 1 else Y
         rms = Y2.square().mean(0).sqrt().clamp_min(1e-12)  # k
         floor = float(cfg["noise_floor"])
-        cfg["noise_floor"] = floor / float(rms.square().min())
+        cfg["noise_floor"] = floor / float(rms.square().max())  # per-output floors: clamp below
         gp = GaussianProcess(X, (Y2 / rms)[:, 0] if Y.ndim == 1 else Y2 / rms,
                              dtype=tgt.dtype, device=tgt.device, **cfg)
         if self.history:
@@ -121,7 +121,12 @@ class HyperparameterTrainer:
                 noise=(h.noise / rms.square()).clamp_min(cfg["noise_floor"] * 1.01),
             )
         # (first round: the data-driven initialisation GaussianProcess did on construction)
-        losses = self.fit_fn(gp, self.steps, self.lr)
+        if self.fit_fn is _default_fit and interruptible:  # stop() interrupts a round
+            losses = gp.fit(steps=self.steps, lr=self.lr, should_stop=self._stop.is_set)
+            if self._stop.is_set():
+                return None
+        else:
+            losses = self.fit_fn(gp, self.steps, self.lr)
         if not all(bool(torch.isfinite(p).all()) for p in gp.parameters()) or (
             losses and not math.isfinite(losses[-1])
         ):
@@ -168,7 +173,7 @@ class HyperparameterTrainer:
                 if self.target.data_version == self._last_version:
                     self._stop.wait(max(self.interval, 0.01))
                     continue
-                rnd = self._round()
+                rnd = self._round(interruptible=True)
                 if rnd is None:
                     self._stop.wait(max(self.interval, 0.01))
                     continue
