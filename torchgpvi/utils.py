@@ -16,7 +16,9 @@ def wrap_angle(x: torch.Tensor, period: float = 2 * math.pi) -> torch.Tensor:
     return torch.remainder(x + half, period) - half
 
 
-def wrap_periodic(x: torch.Tensor, periodic: Sequence[int], period: float = 2 * math.pi) -> torch.Tensor:
+def wrap_periodic(
+    x: torch.Tensor, periodic: Sequence[int], period: float = 2 * math.pi
+) -> torch.Tensor:
     """Return a copy of ``x`` (``... x d``) with the coordinates ``periodic`` wrapped.
 
     Out-of-place, so it is safe inside autograd graphs.

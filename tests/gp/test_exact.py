@@ -3,15 +3,14 @@
 from __future__ import annotations
 
 import math
-import warnings
 
 import pytest
 import torch
 
+from tests.gp.test_moments import naive_posterior, random_gp
 from torchgpvi import settings
 from torchgpvi.errors import NumericalWarning
 from torchgpvi.gp import GaussianProcess
-from tests.gp.test_moments import naive_posterior, random_gp
 
 
 def test_predict_matches_gpytorch_posterior(gen):
@@ -30,7 +29,9 @@ def test_single_output_shapes(gen):
     gp = random_gp(gen, 2, 1, n=10)
     m, v = gp.predict(torch.zeros(4, 3, 2, dtype=torch.float64))
     assert m.shape == v.shape == (4, 3)
-    e = gp.expected_mean(torch.zeros(5, 2, dtype=torch.float64), torch.ones(5, 2, dtype=torch.float64))
+    e = gp.expected_mean(
+        torch.zeros(5, 2, dtype=torch.float64), torch.ones(5, 2, dtype=torch.float64)
+    )
     assert e.shape == (5,)
 
 
@@ -113,11 +114,15 @@ def test_jitter_escalation_warns_instead_of_crashing():
 
 
 def test_empty_gp_predicts_the_prior():
-    gp = GaussianProcess(torch.zeros(0, 2, dtype=torch.float64), torch.zeros(0, 2, dtype=torch.float64))
+    gp = GaussianProcess(
+        torch.zeros(0, 2, dtype=torch.float64), torch.zeros(0, 2, dtype=torch.float64)
+    )
     gp.set_hyperparameters(outputscale=torch.tensor([2.0, 3.0]))
     m, v = gp.predict(torch.ones(4, 2, dtype=torch.float64))
     assert torch.all(m == 0) and torch.allclose(v, torch.tensor([2.0, 3.0]).expand(4, 2).double())
-    em = gp.expected_mean(torch.ones(4, 2, dtype=torch.float64), torch.ones(4, 2, dtype=torch.float64))
+    em = gp.expected_mean(
+        torch.ones(4, 2, dtype=torch.float64), torch.ones(4, 2, dtype=torch.float64)
+    )
     assert torch.all(em == 0)
     with pytest.raises(ValueError, match="train_x"):
         gp.fit(steps=1)

@@ -36,7 +36,9 @@ def naive_posterior(gp: GaussianProcess, x: torch.Tensor) -> tuple[torch.Tensor,
 def random_gp(gen: torch.Generator, d: int, k: int, n: int, periodic=(), dtype=torch.float64):
     X = torch.rand(n, d, generator=gen, dtype=dtype) * 4 - 2
     if periodic:
-        X[:, list(periodic)] = torch.rand(n, len(periodic), generator=gen, dtype=dtype) * 2 * math.pi - math.pi
+        X[:, list(periodic)] = (
+            torch.rand(n, len(periodic), generator=gen, dtype=dtype) * 2 * math.pi - math.pi
+        )
     Y = torch.randn(n, k, generator=gen, dtype=dtype)
     gp = GaussianProcess(X, Y if k > 1 else Y[:, 0], periodic=periodic)
     ell = 0.3 + 1.5 * torch.rand(k, d, generator=gen, dtype=dtype)

@@ -7,9 +7,9 @@ import math
 import pytest
 import torch
 
+from tests.gp.test_moments import naive_posterior
 from torchgpvi.errors import NumericalError
 from torchgpvi.gp import OnlineGP
-from tests.gp.test_moments import naive_posterior
 
 
 def stream(gen, n, f, low=-3.0, high=3.0, noise=0.01):
@@ -162,7 +162,11 @@ def test_bad_observations_change_nothing(gen):
             gp.observe(x, y)
     assert torch.equal(gp.inputs, before[0]) and torch.equal(gp.targets, before[1])
     assert gp.data_version == before[2]
-    for kwargs, name in [({"nu": -1.0}, "nu"), ({"capacity": 0}, "capacity"), ({"projection": "x"}, "projection")]:
+    for kwargs, name in [
+        ({"nu": -1.0}, "nu"),
+        ({"capacity": 0}, "capacity"),
+        ({"projection": "x"}, "projection"),
+    ]:
         with pytest.raises(ValueError, match=name):
             OnlineGP(2, **kwargs)
 

@@ -16,7 +16,9 @@ def sine_gp(gen, n=200):
     gp = OnlineGP(1, nu=0.05, noise_floor=1e-6)
     for _ in range(n):
         x = torch.rand(1, generator=gen, dtype=torch.float64) * 6 - 3
-        gp.observe(x, torch.sin(3 * x[0]) + 0.01 * torch.randn((), generator=gen, dtype=torch.float64))
+        gp.observe(
+            x, torch.sin(3 * x[0]) + 0.01 * torch.randn((), generator=gen, dtype=torch.float64)
+        )
     return gp
 
 

@@ -151,7 +151,9 @@ class GaussianProcess(nn.Module):
         periodic = tuple(int(p) for p in periodic)
         for p in periodic:
             if not 0 <= p < self.input_dim:
-                raise InputValidationError(f"periodic: index {p} out of range for d={self.input_dim}")
+                raise InputValidationError(
+                    f"periodic: index {p} out of range for d={self.input_dim}"
+                )
         self.periodic = periodic
         self.period = V.check_positive(period, "period")
         self.n_images = V.check_int(n_images, "n_images", minimum=0) if periodic else 0
@@ -246,8 +248,14 @@ class GaussianProcess(nn.Module):
         Args:
             train_x: ``n x d``; train_y: ``n`` or ``n x k``.
         """
-        x = V.as_tensor(train_x, "train_x", dtype=self.dtype, device=self.device, ndim=2,
-                        last_dim=self.input_dim)
+        x = V.as_tensor(
+            train_x,
+            "train_x",
+            dtype=self.dtype,
+            device=self.device,
+            ndim=2,
+            last_dim=self.input_dim,
+        )
         Y = self._check_y(train_y, x.shape[0], "train_y")
         self._set_data(x, Y)
         self._cache = None
@@ -264,7 +272,9 @@ class GaussianProcess(nn.Module):
         Args:
             train_x: ``n x d``; train_y: ``n`` or ``n x k`` (same layout as this GP's).
         """
-        other = GaussianProcess(train_x, train_y, dtype=self.dtype, device=self.device, **self._config)
+        other = GaussianProcess(
+            train_x, train_y, dtype=self.dtype, device=self.device, **self._config
+        )
         other.load_state_dict(self.state_dict())
         return other
 
@@ -373,9 +383,19 @@ class GaussianProcess(nn.Module):
         if self.num_data == 0:
             raise InputValidationError("train_x: the GP has no data; the likelihood is undefined")
         mll = ExactMarginalLogLikelihood(self.likelihood, self.model)
-        with gpytorch.settings.max_cholesky_size(10**6), gpytorch.settings.cholesky_max_tries(8):
-            out = self.model(*self.model.train_inputs)
-            return mll(out, self.model.train_targets).sum()
+        was_training = self.model.training
+        self.model.train()  # the prior marginal of the data, not the posterior at them
+        self.likelihood.train()
+        try:
+            with (
+                gpytorch.settings.max_cholesky_size(10**6),
+                gpytorch.settings.cholesky_max_tries(8),
+            ):
+                out = self.model(*self.model.train_inputs)
+                return mll(out, self.model.train_targets).sum()
+        finally:
+            self.model.train(was_training)
+            self.likelihood.train(was_training)
 
     def fit(
         self, steps: int = 100, lr: float = 0.05, *, should_stop: Callable[[], bool] | None = None
@@ -480,8 +500,9 @@ class GaussianProcess(nn.Module):
         Args:
             x_new: ``m x d``; y_new: ``m`` or ``m x k``.
         """
-        xn = V.as_tensor(x_new, "x_new", dtype=self.dtype, device=self.device, ndim=2,
-                         last_dim=self.input_dim)
+        xn = V.as_tensor(
+            x_new, "x_new", dtype=self.dtype, device=self.device, ndim=2, last_dim=self.input_dim
+        )
         Yn = self._check_y(y_new, xn.shape[0], "y_new")
         valid = self._cache is not None and self._cache.key == self._param_key()
         x = torch.cat([self.train_x, xn], dim=0)
@@ -519,13 +540,24 @@ class GaussianProcess(nn.Module):
     def _refit_alpha(self, c: _Cache, L: torch.Tensor, jitter: float) -> _Cache:
         Y = self.model.train_targets
         alpha = cho_solve(L, Y.unsqueeze(-1)).squeeze(-1) if Y.shape[-1] else Y
-        return _Cache(self._param_key(), L, alpha, self._batched_x(self.train_x), c.ell, c.sf2,
-                      c.noise, c.kxx, jitter)
+        return _Cache(
+            self._param_key(),
+            L,
+            alpha,
+            self._batched_x(self.train_x),
+            c.ell,
+            c.sf2,
+            c.noise,
+            c.kxx,
+            jitter,
+        )
 
     # ---------------------------------------------------------- predictions
     def _queries(self, x: object, name: str) -> tuple[torch.Tensor, torch.Size]:
-        t = x if isinstance(x, torch.Tensor) and x.dtype == self.dtype else V.as_tensor(
-            x, name, dtype=self.dtype, device=self.device, finite=False
+        t = (
+            x
+            if isinstance(x, torch.Tensor) and x.dtype == self.dtype
+            else V.as_tensor(x, name, dtype=self.dtype, device=self.device, finite=False)
         )
         if t.ndim == 0 or t.shape[-1] != self.input_dim:
             raise InputValidationError(
@@ -575,14 +607,17 @@ class GaussianProcess(nn.Module):
 
     def _uncertain(self, mu: object, var: object) -> tuple[torch.Tensor, torch.Tensor, torch.Size]:
         m, batch = self._queries(mu, "mu")
-        vt = var if isinstance(var, torch.Tensor) and var.dtype == self.dtype else V.as_tensor(
-            var, "var", dtype=self.dtype, device=self.device, finite=False
+        vt = (
+            var
+            if isinstance(var, torch.Tensor) and var.dtype == self.dtype
+            else V.as_tensor(var, "var", dtype=self.dtype, device=self.device, finite=False)
         )
         try:
             vt = torch.broadcast_to(vt, (*batch, self.input_dim)).reshape(-1, self.input_dim)
         except RuntimeError as exc:
             raise InputValidationError(
-                f"var: shape {tuple(vt.shape)} does not broadcast to mu's {(*batch, self.input_dim)}"
+                f"var: shape {tuple(vt.shape)} does not broadcast to mu's "
+                f"{(*batch, self.input_dim)}"
             ) from exc
         if settings.validate_inputs.value():
             V.check_finite(vt, "var")

@@ -12,7 +12,8 @@ Shapes follow one convention:
 For the SE kernel ``k(x, x_i) = sf2 exp(-1/2 (x - x_i)^T Lambda^-1 (x - x_i))`` with
 ``Lambda = diag(ell^2)`` and ``x ~ N(mu, Sigma)``, ``Sigma = diag(var)``:
 
-    E[k(x, x_i)] = sf2 |Lambda^-1 Sigma + I|^-1/2 exp(-1/2 (mu - x_i)^T (Lambda + Sigma)^-1 (mu - x_i))
+    E[k(x, x_i)] = sf2 |Lambda^-1 Sigma + I|^-1/2
+                   exp(-1/2 (mu - x_i)^T (Lambda + Sigma)^-1 (mu - x_i))
 
 i.e. the SE kernel with ``Lambda' = Lambda + Sigma`` and
 ``sf2' = |Lambda^-1 Sigma + I|^-1/2 sf2`` (eq. 8). The quadratic forms are evaluated as one
@@ -129,7 +130,9 @@ def expected_kernel(
     for p in per:
         # wrapped difference in [-P/2, P/2); the m = 0 image joins the log-sum, the others are
         # exp(-h mP (mP -+ 2 delta)) relative to it (each <= 1, so nothing overflows)
-        delta = torch.remainder(mu[:, p].view(1, q, 1) - X[:, :, p].view(b, 1, n) + 0.5 * period, period)
+        delta = torch.remainder(
+            mu[:, p].view(1, q, 1) - X[:, :, p].view(b, 1, n) + 0.5 * period, period
+        )
         delta = delta - 0.5 * period  # b x q x n
         h = 0.5 * inv_scale[..., p].unsqueeze(-1)  # b x q x 1
         log_k = log_k - h * delta.square()
@@ -221,7 +224,8 @@ def expected_moments(
 
     using ``E[k(x, x_i) k(x, x_j)] = sf2^2 |2 Lambda^-1 Sigma + I|^-1/2
     exp(-1/4 (x_i - x_j)^T Lambda^-1 (x_i - x_j))
-    exp(-1/2 (xbar_ij - mu)^T (Lambda / 2 + Sigma)^-1 (xbar_ij - mu))``, ``xbar_ij = (x_i + x_j)/2``.
+    exp(-1/2 (xbar_ij - mu)^T (Lambda / 2 + Sigma)^-1 (xbar_ij - mu))``,
+    ``xbar_ij = (x_i + x_j) / 2``.
 
     Periodic coordinates: each support point is replaced, per query, by its images around the
     query mean (the nearest image and ``n_images + 1`` more on each side), so the periodic kernel

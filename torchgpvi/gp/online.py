@@ -95,7 +95,9 @@ class OnlineGP(nn.Module):
         self.nu = V.check_nonnegative(nu, "nu")
         self.capacity = None if capacity is None else V.check_int(capacity, "capacity", minimum=1)
         if distance not in ("euclidean", "lengthscale"):
-            raise InputValidationError(f"distance: expected 'euclidean' or 'lengthscale', got {distance!r}")
+            raise InputValidationError(
+                f"distance: expected 'euclidean' or 'lengthscale', got {distance!r}"
+            )
         if projection not in ("posterior", "literal", "none"):
             raise InputValidationError(
                 f"projection: expected 'posterior', 'literal' or 'none', got {projection!r}"
@@ -105,12 +107,18 @@ class OnlineGP(nn.Module):
         self.periodic = tuple(int(p) for p in periodic)
         sc = torch.ones(self.input_dim, dtype=dtype, device=device)
         if scales is not None:
-            sc = V.as_tensor(scales, "scales", dtype=dtype, device=device, ndim=1, last_dim=self.input_dim)
+            sc = V.as_tensor(
+                scales, "scales", dtype=dtype, device=device, ndim=1, last_dim=self.input_dim
+            )
             if bool((sc <= 0).any()):
                 raise InputValidationError("scales: must be > 0")
         self.register_buffer("scales", sc)
         k = self.output_dim
-        y0 = torch.zeros(0, dtype=dtype, device=device) if k == 1 else torch.zeros(0, k, dtype=dtype, device=device)
+        y0 = (
+            torch.zeros(0, dtype=dtype, device=device)
+            if k == 1
+            else torch.zeros(0, k, dtype=dtype, device=device)
+        )
         self.gp = GaussianProcess(
             torch.zeros(0, self.input_dim, dtype=dtype, device=device),
             y0,
@@ -125,6 +133,7 @@ class OnlineGP(nn.Module):
         self.n_added = 0
         self.n_projected = 0
         self.n_evicted = 0
+        self.n_trained = 0  # hyperparameter sets applied from a trainer
         self._version = 0  # bumps on every change of the support data
         self._lock = threading.Lock()  # guards the support data against snapshot readers
         self._pending: dict[str, torch.Tensor] | None = None
@@ -188,6 +197,7 @@ class OnlineGP(nn.Module):
             if state is not None:
                 with self._lock:
                     self.gp.load_state_dict(state)
+                    self.n_trained += 1
         if self._trainer_failure is not None:
             exc, self._trainer_failure = self._trainer_failure, None
             warnings.warn(
@@ -201,12 +211,16 @@ class OnlineGP(nn.Module):
     def _validate(self, x: object, y: object) -> tuple[torch.Tensor, torch.Tensor]:
         xt = V.as_tensor(x, "x", dtype=self.dtype, device=self.device)
         if xt.shape != (self.input_dim,):
-            raise InputValidationError(f"x: expected shape ({self.input_dim},), got {tuple(xt.shape)}")
+            raise InputValidationError(
+                f"x: expected shape ({self.input_dim},), got {tuple(xt.shape)}"
+            )
         yt = V.as_tensor(y, "y", dtype=self.dtype, device=self.device)
         if self.output_dim == 1 and yt.ndim == 0:
             yt = yt.reshape(1)
         if yt.shape != (self.output_dim,):
-            raise InputValidationError(f"y: expected shape ({self.output_dim},), got {tuple(yt.shape)}")
+            raise InputValidationError(
+                f"y: expected shape ({self.output_dim},), got {tuple(yt.shape)}"
+            )
         return xt, yt
 
     def distances(self, x: torch.Tensor) -> torch.Tensor:
@@ -256,7 +270,9 @@ class OnlineGP(nn.Module):
         Args:
             x: ``m x d``; y: ``m x k`` (``m`` for one output).
         """
-        xt = V.as_tensor(x, "x", dtype=self.dtype, device=self.device, ndim=2, last_dim=self.input_dim)
+        xt = V.as_tensor(
+            x, "x", dtype=self.dtype, device=self.device, ndim=2, last_dim=self.input_dim
+        )
         yt = V.as_tensor(y, "y", dtype=self.dtype, device=self.device)
         if self.output_dim == 1 and yt.ndim == 1:
             yt = yt.unsqueeze(-1)
@@ -347,7 +363,9 @@ class OnlineGP(nn.Module):
             "format": 1,
             "inputs": self.gp.train_x.clone(),
             "targets": self.gp.model.train_targets.transpose(0, 1).clone(),
-            "counters": torch.tensor([self.n_added, self.n_projected, self.n_evicted]),
+            "counters": torch.tensor(
+                [self.n_added, self.n_projected, self.n_evicted, self.n_trained]
+            ),
         }
 
     def set_extra_state(self, state: dict[str, object]) -> None:
@@ -360,12 +378,15 @@ class OnlineGP(nn.Module):
             raise InputValidationError("state: support targets of the wrong shape")
         with self._lock:
             self.gp.set_train_data(X.to(self.dtype), self._fmt(Y.to(self.dtype)))
-            self.n_added, self.n_projected, self.n_evicted = (int(v) for v in state["counters"])
+            self.n_added, self.n_projected, self.n_evicted, self.n_trained = (
+                int(v) for v in state["counters"]
+            )
             self._version += 1
 
     def extra_repr(self) -> str:
         return (
             f"input_dim={self.input_dim}, output_dim={self.output_dim}, nu={self.nu}, "
-            f"capacity={self.capacity}, distance={self.distance!r}, projection={self.projection!r}, "
+            f"capacity={self.capacity}, distance={self.distance!r}, "
+            f"projection={self.projection!r}, "
             f"n={len(self)}"
         )

@@ -97,6 +97,7 @@ class HyperparameterTrainer:
             Y = tgt.gp.train_y.clone()
             version = tgt.data_version
             state = {k: v.clone() for k, v in tgt.gp.state_dict().items()}
+            warm = tgt.n_trained > 0
         if X.shape[0] < self.min_points:
             return None
         t0 = time.perf_counter()
@@ -109,10 +110,17 @@ class HyperparameterTrainer:
         rms = Y2.square().mean(0).sqrt().clamp_min(1e-12)  # k
         floor = float(cfg["noise_floor"])
         cfg["noise_floor"] = floor / float(rms.square().max())  # per-output floors: clamp below
-        gp = GaussianProcess(X, (Y2 / rms)[:, 0] if Y.ndim == 1 else Y2 / rms,
-                             dtype=tgt.dtype, device=tgt.device, **cfg)
-        if self.history:
-            start = GaussianProcess(X[:0], Y[:0], dtype=tgt.dtype, device=tgt.device, **tgt.gp._config)
+        gp = GaussianProcess(
+            X,
+            (Y2 / rms)[:, 0] if Y.ndim == 1 else Y2 / rms,
+            dtype=tgt.dtype,
+            device=tgt.device,
+            **cfg,
+        )
+        if warm:  # continue from the published hyperparameters
+            start = GaussianProcess(
+                X[:0], Y[:0], dtype=tgt.dtype, device=tgt.device, **tgt.gp._config
+            )
             start.load_state_dict(state)
             h = start.hyperparameters()
             gp.set_hyperparameters(
@@ -141,8 +149,9 @@ class HyperparameterTrainer:
         new_state = out.state_dict()
         self._pending_state = new_state
         self._last_version = version
-        rnd = TrainingRound(int(X.shape[0]), version, losses[-1] if losses else math.nan,
-                            time.perf_counter() - t0)
+        rnd = TrainingRound(
+            int(X.shape[0]), version, losses[-1] if losses else math.nan, time.perf_counter() - t0
+        )
         self.history.append(rnd)
         return rnd
 

@@ -1,0 +1,172 @@
+"""The Bellman backup through uncertain GP predictions (eq. 2, 7, 8) and action selection.
+
+For support states ``S`` (``m x d``) and candidate actions ``A`` (``p x da``) one backup is a few
+batched tensor operations, no Python loop over points:
+
+1. the dynamics GP predicts the state change at all ``m p`` pairs ``(s, a)``: the next state is
+   ``s' ~ N(mu, diag var)`` with ``mu = s + E[delta]`` (angles wrapped) and ``var`` the
+   predictive variance of the observed change (noise included),
+2. ``Q(s, a) = I_R(mu, var) + gamma E[V(s')]``: the expected reward in closed form plus the
+   moment-matched value-GP mean (eq. 7-8),
+3. ``V(s) = max_a Q(s, a)`` (eq. 2).
+
+Because every term is a differentiable tensor, ``Q`` can also be maximised by gradient ascent in
+the action (:func:`refine_actions`), projected onto the action bounds.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+
+from torchgpvi.gp.online import OnlineGP
+from torchgpvi.rewards import Reward
+from torchgpvi.utils import wrap_periodic
+
+__all__ = ["NextStateModel", "QFunction", "BackupResult", "refine_actions"]
+
+
+@dataclass(frozen=True)
+class BackupResult:
+    """One sweep's outcome.
+
+    Attributes:
+        values: ``m`` backed-up values ``max_a Q``.
+        actions: ``m x da`` greedy actions.
+        q: ``m x p`` all Q-values.
+        expected_reward: ``m x p`` the ``I_R`` terms.
+    """
+
+    values: torch.Tensor
+    actions: torch.Tensor
+    q: torch.Tensor
+    expected_reward: torch.Tensor
+
+
+class NextStateModel:
+    """Gaussian next-state predictions from a dynamics GP on inputs ``(s, a)``.
+
+    The GP predicts the state *change* ``delta = s' - s`` (angles: the wrapped change), one output
+    per state coordinate.
+
+    Args:
+        dynamics: ``OnlineGP`` with ``input_dim = d + da`` and ``output_dim = d``.
+        periodic: angle coordinates of the state.
+        include_noise: add the learned noise variance (the next *observed* state's spread).
+    """
+
+    def __init__(self, dynamics: OnlineGP, periodic: Sequence[int], include_noise: bool = True):
+        self.dynamics = dynamics
+        self.periodic = tuple(periodic)
+        self.include_noise = include_noise
+
+    def __call__(
+        self, states: torch.Tensor, actions: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``... x d`` states and ``... x da`` actions (broadcast) -> ``(mu, var)``, ``... x d``."""
+        batch = torch.broadcast_shapes(states.shape[:-1], actions.shape[:-1])
+        s = states.expand(*batch, states.shape[-1])
+        a = actions.expand(*batch, actions.shape[-1])
+        delta, var = self.dynamics.predict(
+            torch.cat([s, a], dim=-1), include_noise=self.include_noise
+        )
+        mu = wrap_periodic(s + delta, self.periodic)
+        return mu, var
+
+
+class QFunction:
+    """``Q(s, a) = I_R(s') + gamma E[V(s')]`` with ``s' ~ N(mu^d, Sigma^d)`` (eq. 7).
+
+    Args:
+        next_state: the dynamics model.
+        value: the value GP (``OnlineGP`` with one output on states).
+        reward: a :class:`~torchgpvi.rewards.Reward` with a closed-form ``expected``.
+        gamma: discount in ``[0, 1)``.
+    """
+
+    def __init__(self, next_state: NextStateModel, value: OnlineGP, reward: Reward, gamma: float):
+        self.next_state = next_state
+        self.value = value
+        self.reward = reward
+        self.gamma = gamma
+
+    def __call__(
+        self, states: torch.Tensor, actions: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``... x d`` and ``... x da`` (broadcast) -> ``(Q, I_R)``, each ``...``."""
+        mu, var = self.next_state(states, actions)
+        ir = self.reward.expected(mu, var)
+        if len(self.value) == 0:
+            return ir, ir
+        ev = self.value.expected_mean(mu, var)
+        return ir + self.gamma * ev, ir
+
+    def backup(self, states: torch.Tensor, actions: torch.Tensor) -> BackupResult:
+        """Greedy backup of every state over a grid of actions.
+
+        Args:
+            states: ``m x d``.
+            actions: ``p x da`` candidate actions.
+
+        Returns:
+            :class:`BackupResult`.
+        """
+        q, ir = self(states.unsqueeze(1), actions.unsqueeze(0))  # m x p
+        values, idx = q.max(dim=1)
+        return BackupResult(values, actions[idx], q, ir)
+
+
+def refine_actions(
+    qf: QFunction,
+    states: torch.Tensor,
+    actions: torch.Tensor,
+    low: torch.Tensor,
+    high: torch.Tensor,
+    *,
+    steps: int = 20,
+    lr: float = 0.05,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Gradient ascent on ``Q(s, a)`` in ``a``, projected onto ``[low, high]``.
+
+    Adam on the action, with the learning rate relative to the action range; the best point
+    visited is returned, so the result is never worse than the start.
+
+    Args:
+        qf: the Q-function.
+        states: ``m x d``.
+        actions: ``m x da`` starting actions (e.g. the grid argmax).
+        low, high: ``da`` bounds.
+        steps: ascent steps.
+        lr: Adam step size as a fraction of ``high - low``.
+
+    Returns:
+        ``(actions, q)``: ``m x da`` refined actions and their ``m`` Q-values.
+    """
+    span = (high - low).clamp_min(1e-12)
+    u = ((actions - low) / span).detach().clone().requires_grad_(True)  # unit box
+    opt = torch.optim.Adam([u], lr=lr)
+    best_q = torch.full(actions.shape[:-1], -torch.inf, dtype=actions.dtype, device=actions.device)
+    best_a = actions.detach().clone()
+
+    def keep_best(a: torch.Tensor, q: torch.Tensor) -> None:
+        nonlocal best_q, best_a
+        better = q > best_q
+        best_q = torch.where(better, q, best_q)
+        best_a = torch.where(better.unsqueeze(-1), a, best_a)
+
+    with torch.enable_grad():
+        for _ in range(steps):
+            opt.zero_grad(set_to_none=True)
+            a = low + u * span
+            q, _ = qf(states, a)
+            keep_best(a.detach(), q.detach())
+            (-q.sum()).backward()
+            opt.step()
+            with torch.no_grad():
+                u.clamp_(0.0, 1.0)
+    with torch.no_grad():
+        a = low + u * span
+        keep_best(a, qf(states, a)[0])
+    return best_a, best_q
