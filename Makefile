@@ -31,7 +31,9 @@ test-slow: $(STAMP)
 	$(BIN)/python -m pytest -q -m slow
 
 bench: $(STAMP)
-	$(BIN)/python benchmarks/run.py
+	$(BIN)/python benchmarks/bench_moments.py
+	$(BIN)/python benchmarks/bench_online.py
+	$(BIN)/python benchmarks/learning_curve.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check torchgpvi scripts benchmarks tests

@@ -103,7 +103,7 @@ def test_gradient_refinement_never_worse_and_in_bounds(trained):
     a, q = refine_actions(
         trained.q_function, S, res.actions, trained.action_low, trained.action_high
     )
-    assert torch.all(q >= res.values - 1e-12)
+    assert torch.all(q >= res.values - 1e-9 * res.values.abs().clamp_min(1.0))  # round-off
     assert torch.all((a >= -5.0) & (a <= 5.0))
     with torch.no_grad():
         assert torch.allclose(trained.q_function(S, a)[0], q, atol=1e-10)

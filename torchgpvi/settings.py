@@ -58,3 +58,19 @@ class validate_inputs(_Setting):
 
     def __init__(self, state: bool = True) -> None:
         super().__init__(bool(state))
+
+
+class query_chunk_size(_Setting):
+    """Queries per block in batched predictions (default 512).
+
+    Predictions for ``q`` queries against ``n`` support points are computed in blocks of this
+    many rows, which keeps the ``block x n`` temporaries small enough to be reused by the
+    allocator; results do not depend on it.
+    """
+
+    _value = 512
+
+    def __init__(self, size: int = 512) -> None:
+        if int(size) < 1:
+            raise ValueError("query_chunk_size: must be >= 1")
+        super().__init__(int(size))

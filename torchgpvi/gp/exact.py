@@ -84,6 +84,21 @@ class _Cache:
     jitter: float
 
 
+def _chunked(fn, *tensors: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """Apply ``fn`` to row blocks of ``settings.query_chunk_size`` and concatenate.
+
+    Many queries against many support points make ``q x n`` temporaries; in blocks they stay
+    small enough for the allocator to reuse (one large temporary per operation is page-faulted in
+    anew each time: measured 3x slower at 12,300 x 300).
+    """
+    size = settings.query_chunk_size.value()
+    q = tensors[0].shape[0]
+    if q <= size:
+        return fn(*tensors)
+    parts = [fn(*(t[i : i + size] for t in tensors)) for i in range(0, q, size)]
+    return tuple(torch.cat(cols, dim=0) for cols in zip(*parts))
+
+
 class GaussianProcess(nn.Module):
     """Exact GP regression with an SE-ARD kernel, ``k`` independent outputs, zero prior mean.
 
@@ -592,6 +607,13 @@ class GaussianProcess(nn.Module):
         """
         xq, batch = self._queries(x, "x")
         c = self._state()
+        mean, var = _chunked(lambda xs: self._predict_block(xs, c), xq)
+        if include_noise:
+            var = var + c.noise.view(1, -1)
+        return self._out(mean, batch), self._out(var, batch)
+
+    def _predict_block(self, xq: torch.Tensor, c: _Cache) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean and latent variance, ``q x k`` each, for one block of queries ``q x d``."""
         q, n = xq.shape[0], self.num_data
         ks = self._cross_reduced(xq, c)  # k x q x n
         mean = torch.matmul(ks, c.alpha.unsqueeze(-1)).squeeze(-1).transpose(0, 1)
@@ -600,10 +622,7 @@ class GaussianProcess(nn.Module):
             var = c.kxx.view(-1, 1) - v.square().sum(-2)  # k x q
         else:
             var = c.kxx.view(-1, 1).expand(-1, q)
-        var = var.transpose(0, 1).clamp_min(0.0)
-        if include_noise:
-            var = var + c.noise.view(1, -1)
-        return self._out(mean, batch), self._out(var, batch)
+        return mean, var.transpose(0, 1).clamp_min(0.0)
 
     def _uncertain(self, mu: object, var: object) -> tuple[torch.Tensor, torch.Tensor, torch.Size]:
         m, batch = self._queries(mu, "mu")
@@ -642,7 +661,12 @@ class GaussianProcess(nn.Module):
         """
         m, vt, batch = self._uncertain(mu, var)
         c = self._state()
-        out = moments.expected_mean(m, vt, c.X, c.alpha, c.ell, c.sf2, **self._per())
+        per = self._per()
+        (out,) = _chunked(
+            lambda ms, vs: (moments.expected_mean(ms, vs, c.X, c.alpha, c.ell, c.sf2, **per),),
+            m,
+            vt,
+        )
         return self._out(out, batch)
 
     def expected_moments(

@@ -130,10 +130,8 @@ def expected_kernel(
     for p in per:
         # wrapped difference in [-P/2, P/2); the m = 0 image joins the log-sum, the others are
         # exp(-h mP (mP -+ 2 delta)) relative to it (each <= 1, so nothing overflows)
-        delta = torch.remainder(
-            mu[:, p].view(1, q, 1) - X[:, :, p].view(b, 1, n) + 0.5 * period, period
-        )
-        delta = delta - 0.5 * period  # b x q x n
+        delta = mu[:, p].view(1, q, 1) - X[:, :, p].view(b, 1, n)
+        delta = delta - period * torch.round(delta * (1.0 / period))  # b x q x n, wrapped
         h = 0.5 * inv_scale[..., p].unsqueeze(-1)  # b x q x 1
         log_k = log_k - h * delta.square()
         if n_images:
