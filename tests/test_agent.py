@@ -247,3 +247,44 @@ def test_works_on_gymnasiums_own_pendulum():
     assert torch.isfinite(agent.value.targets).all()
     ret, times, states = run_episode(env, agent, learn=False, explore=False, obs_to_state=to_state)
     assert states.shape == (21, 2) and np.isfinite(ret)
+
+
+def test_background_training_fault_is_reported_and_control_continues():
+    import time
+    import warnings
+
+    from torchgpvi.errors import TorchGPVIWarning
+
+    agent = pendulum_agent(6, value_points=20, background=True)
+    try:
+        run(agent, 10, seed=6)
+        good = agent.value.hyperparameters().lengthscale.clone()
+
+        def boom(model, steps, lr):
+            raise RuntimeError("injected trainer fault")
+
+        agent.stop_training()
+        for tr in agent.trainers.values():
+            tr.fit_fn = boom
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            deadline = time.time() + 20
+            while not agent.trainer_errors and time.time() < deadline:
+                run(agent, 2, seed=7)
+                time.sleep(0.05)
+        assert agent.trainer_errors, "the fault never reached the agent"
+        assert any(issubclass(w.category, TorchGPVIWarning) for w in caught)
+        assert torch.equal(agent.value.hyperparameters().lengthscale, good)
+        a = agent.act(np.array([0.1, 0.0]), explore=False)  # still controlling
+        assert a.shape == (1,) and np.isfinite(a).all()
+        for tr in agent.trainers.values():
+            tr.fit_fn = lambda m, s, lr: m.fit(steps=s, lr=lr)
+        agent.restart_training()
+        deadline = time.time() + 30
+        while time.time() < deadline and all(
+            tr.failed or not tr.history for tr in agent.trainers.values()
+        ):
+            run(agent, 2, seed=8)
+    finally:
+        agent.close()
+    assert any(tr.history for tr in agent.trainers.values())

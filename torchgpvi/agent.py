@@ -393,16 +393,18 @@ class OnlineValueIteration(nn.Module):
         t["sweep"] = time.perf_counter()
         self.num_steps += 1
         # hyperparameters (lines 9 and 14)
-        if not cfg.background and self.num_steps % cfg.train_every == 0:
-            self.train_hyperparameters()
-        elif cfg.background:
+        training_threads = any(tr.running for tr in self.trainers.values())
+        if cfg.background:
             self.start_training()
+        elif not training_threads and self.num_steps % cfg.train_every == 0:
+            self.train_hyperparameters()
         t["train"] = time.perf_counter()
         keys = list(t)
         timings = {k: 1e3 * (t[k] - t[p]) for p, k in zip(keys, keys[1:])}
         timings["total"] = 1e3 * (t["train"] - t["start"])
         for k, v in timings.items():
             self.logger.record(f"time/{k}_ms", v)
+        self.logger.record("value/clipped_fraction", clipped)
         return StepInfo(added_d, added_v, clipped, timings)
 
     def sweep(self) -> float:
@@ -419,11 +421,8 @@ class OnlineValueIteration(nn.Module):
             values = res.values
             frac = 0.0
             if self.config.value_bounds:
-                lo_r, hi_r = self.reward.bounds
-                g = self.config.gamma
                 self._value_low = min(self._value_low, float(res.expected_reward.min()))
-                low = min(self._value_low, lo_r if math.isfinite(lo_r) else math.inf) / (1 - g)
-                high = hi_r / (1 - g) if math.isfinite(hi_r) else math.inf
+                low, high = self._set_value_bounds()
                 clipped = (values < low) | (values > high)
                 frac = float(clipped.double().mean())
                 values = values.clamp(low, high)
@@ -437,6 +436,17 @@ class OnlineValueIteration(nn.Module):
             self.value.set_targets(values)
             self.last_backup = res
         return frac
+
+    def _set_value_bounds(self) -> tuple[float, float]:
+        """``[max(inf r, min I_R) / (1 - gamma), sup r / (1 - gamma)]``, also given to the
+        Q-function (the GP mean can overshoot its targets). ``min I_R`` is the smallest expected
+        reward seen in any backup so far."""
+        lo_r, hi_r = self.reward.bounds
+        g = self.config.gamma
+        low = max(lo_r, self._value_low) / (1 - g)
+        high = hi_r / (1 - g)
+        self.q_function.value_low, self.q_function.value_high = low, high
+        return low, high
 
     def backup_spectral_radius(self) -> float:
         """Spectral radius of the linear map ``y -> gamma W_pi K^-1 y`` of the greedy backup.
@@ -507,6 +517,9 @@ class OnlineValueIteration(nn.Module):
             lg.record(f"support/{name}", len(gp))
             if len(gp) == 0:
                 continue
+            if name == "value":
+                lg.record("value/target_min", gp.targets.min())
+                lg.record("value/target_max", gp.targets.max())
             h = gp.hyperparameters()
             for i in range(h.lengthscale.shape[0]):
                 for j in range(h.lengthscale.shape[1]):
@@ -625,6 +638,8 @@ class OnlineValueIteration(nn.Module):
             agent.generator.set_state(ck["rng"])
             agent.num_steps = int(ck["num_steps"])
             agent._value_low = float(ck["value_low"])
+            if agent.config.value_bounds and math.isfinite(agent._value_low):
+                agent._set_value_bounds()
         except CheckpointError:
             raise
         except Exception as exc:

@@ -131,6 +131,16 @@ def train(
         One record per episode.
     """
     logger = logger or agent.logger or NullLogger()
+    agent_logger, agent.logger = agent.logger, logger  # per-step tags go to the same place
+    try:
+        return _train(
+            env, agent, episodes, evaluate, obs_to_state, seed, logger, on_episode, on_step
+        )
+    finally:
+        agent.logger = agent_logger
+
+
+def _train(env, agent, episodes, evaluate, obs_to_state, seed, logger, on_episode, on_step):
     records = []
     for ep in range(1, episodes + 1):
         ret, times, _ = run_episode(
@@ -154,16 +164,14 @@ def train(
             logger.record("charts/eval_error", rec.eval_error)
         logger.record("time/mean_step_ms", rec.mean_step_ms)
         logger.record("time/max_step_ms", rec.max_step_ms)
-        agent.logger, old = logger, agent.logger
         agent.log_models()
-        agent.logger = old
         logger.dump(ep)
         if on_episode is not None:
             on_episode(rec)
     return records
 
 
-def pendulum_value_points(n: int, rng: np.random.Generator, max_speed: float = 8.0) -> np.ndarray:
+def pendulum_value_points(n: int, rng: np.random.Generator, max_speed: float = 6.0) -> np.ndarray:
     """``n x 2`` states uniform in the pendulum's operating range ``[-pi, pi) x [-v, v]``."""
     return np.stack(
         [rng.uniform(-math.pi, math.pi, n), rng.uniform(-max_speed, max_speed, n)], axis=-1

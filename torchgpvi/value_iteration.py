@@ -16,6 +16,7 @@ the action (:func:`refine_actions`), projected onto the action bounds.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -91,6 +92,10 @@ class QFunction:
         self.value = value
         self.reward = reward
         self.gamma = gamma
+        # Known bounds of the true value function; the GP mean can overshoot its targets, so the
+        # expected value is projected onto them too (a no-op where the GP behaves).
+        self.value_low = -math.inf
+        self.value_high = math.inf
 
     def __call__(
         self, states: torch.Tensor, actions: torch.Tensor
@@ -101,6 +106,8 @@ class QFunction:
         if len(self.value) == 0:
             return ir, ir
         ev = self.value.expected_mean(mu, var)
+        if math.isfinite(self.value_low) or math.isfinite(self.value_high):
+            ev = ev.clamp(self.value_low, self.value_high)
         return ir + self.gamma * ev, ir
 
     def backup(self, states: torch.Tensor, actions: torch.Tensor) -> BackupResult:

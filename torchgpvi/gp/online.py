@@ -17,7 +17,7 @@ only where the data are new:
   overshoots by about ``sigma_f^2 / sigma_n^2`` and diverges. The default, ``"posterior"``, uses
   ``g = k(X_D, x') / (k(x', x') + sigma_n^2)``, the gain of the posterior mean of the function at
   the support inputs given one observation of the residual under the prior; the residual at
-  ``x'`` then contracts by ``1 - c`` with ``0 <= c < 1`` (derivation in ``docs/algorithm.md``).
+  ``x'`` then contracts by ``1 - c`` with ``0 <= c < 1`` (derivation in ``docs/gp.md``).
   Only targets change; inputs and the number of points stay.
 * **Incremental algebra.** Adding a point extends the Cholesky factor in ``O(n^2)``; a projection
   re-solves ``alpha`` with the existing factor in ``O(n^2)``. Dropping the oldest point
