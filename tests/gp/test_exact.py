@@ -36,10 +36,12 @@ def test_single_output_shapes(gen):
 
 
 def test_fit_recovers_known_hyperparameters():
-    """Data drawn from a 2-output GP with known hyperparameters, n = 400.
+    """Data drawn from a 2-output GP with known hyperparameters, n = 300.
 
-    Tolerances: with 300 points the MLE's spread (measured over seeds 0-4) was below 10% for
-    the lengthscales and 20% for the noise; we allow 25% and 35%.
+    Tolerances: the estimate itself scatters with the sample; over data seeds 0-4 this fit's
+    largest relative error was 32 % for the lengthscales and 24 % for the noise variances, so we
+    allow 40 % and 35 %. (The data-driven starting values are 1.7 and 1 % of the signal variance,
+    errors of 40-190 %, so the test still needs the optimiser to work.)
     """
     g = torch.Generator().manual_seed(7)
     n, d = 300, 2
@@ -57,7 +59,7 @@ def test_fit_recovers_known_hyperparameters():
     losses = gp.fit(steps=250, lr=0.05)
     assert losses[-1] < losses[0]
     h = gp.hyperparameters()
-    assert torch.allclose(h.lengthscale, true_ls, rtol=0.25), h.lengthscale
+    assert torch.allclose(h.lengthscale, true_ls, rtol=0.40), h.lengthscale
     assert torch.allclose(h.noise, true_noise, rtol=0.35), h.noise
 
 
@@ -189,3 +191,25 @@ def test_fit_does_not_leave_stale_predictions(gen):
         assert not torch.allclose(before, after)
         assert torch.allclose(after, naive_posterior(gp, xq)[0][:, 0], atol=1e-10)
         assert (after - torch.sin(xq[:, 0])).abs().max() < 0.05
+
+
+def test_batched_outputs_equal_independent_gps(gen):
+    """The batched MLL is the sum of the per-output MLLs (no term counted once per batch
+    element too many, cf. BoTorch issue 1259), and predictions match separate GPs."""
+    X = torch.rand(25, 2, generator=gen, dtype=torch.float64)
+    Y = torch.randn(25, 2, generator=gen, dtype=torch.float64)
+    both = GaussianProcess(X, Y)
+    both.set_hyperparameters(
+        lengthscale=torch.tensor([[0.3, 0.7], [1.1, 0.4]]),
+        outputscale=torch.tensor([1.0, 2.0]),
+        noise=torch.tensor([0.01, 0.1]),
+    )
+    h = both.hyperparameters()
+    xq = torch.rand(5, 2, generator=gen, dtype=torch.float64)
+    total = 0.0
+    for j in range(2):
+        one = GaussianProcess(X, Y[:, j])
+        one.set_hyperparameters(h.lengthscale[j], h.outputscale[j], h.noise[j])
+        total += float(one.mll())
+        assert torch.allclose(one.predict(xq)[0], both.predict(xq)[0][:, j], atol=1e-12)
+    assert abs(float(both.mll()) - total) < 1e-10
