@@ -316,6 +316,12 @@ class OnlineValueIteration(nn.Module):
             )
         return t.clamp(self.action_low, self.action_high)
 
+    def state_change(self, state: object, next_state: object) -> torch.Tensor:
+        """The GP^d target for a transition: ``s' - s`` with angle coordinates wrapped (``d``)."""
+        s = self._state(state, "state")
+        s1 = self._state(next_state, "next_state")
+        return wrap_periodic(s1 - s, self.config.periodic)
+
     # ---------------------------------------------------------------- act
     def greedy_action(self, state: torch.Tensor) -> torch.Tensor:
         """eq. 2 for one state (``d``) -> ``da`` (grid argmax, optionally refined by gradient)."""
