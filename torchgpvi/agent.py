@@ -86,7 +86,7 @@ class AgentConfig:
     hyper_lr: float = 0.05
     gradient_steps: int = 20
     gradient_lr: float = 0.05
-    value_bounds: bool = True
+    value_bounds: Literal["upper", "both", "none"] = "upper"
     dynamics_noise_floor: float = 1e-6
     value_noise_floor: float = 1e-6
     seed: int = 0
@@ -112,6 +112,10 @@ class AgentConfig:
                 f"action_selection: expected 'grid' or 'gradient', got {self.action_selection!r}"
             )
         V.check_int(self.sweeps, "sweeps", minimum=0)
+        if self.value_bounds not in ("upper", "both", "none"):
+            raise InputValidationError(
+                f"value_bounds: expected 'upper', 'both' or 'none', got {self.value_bounds!r}"
+            )
         for name in ("capacity_dynamics", "capacity_value"):
             if getattr(self, name) is not None:
                 V.check_int(getattr(self, name), name, minimum=1)
@@ -426,7 +430,7 @@ class OnlineValueIteration(nn.Module):
             res = self.q_function.backup(S, self.action_grid)
             values = res.values
             frac = 0.0
-            if self.config.value_bounds:
+            if self.config.value_bounds != "none":
                 self._value_low = min(self._value_low, float(res.expected_reward.min()))
                 low, high = self._set_value_bounds()
                 clipped = (values < low) | (values > high)
@@ -444,12 +448,20 @@ class OnlineValueIteration(nn.Module):
         return frac
 
     def _set_value_bounds(self) -> tuple[float, float]:
-        """``[max(inf r, min I_R) / (1 - gamma), sup r / (1 - gamma)]``, also given to the
-        Q-function (the GP mean can overshoot its targets). ``min I_R`` is the smallest expected
-        reward seen in any backup so far."""
+        """Bounds of the true value function, also given to the Q-function (the GP mean can
+        overshoot its targets): ``sup r / (1 - gamma)`` above, and below ``inf r / (1 - gamma)``
+        (``"upper"``, the default; ``-inf`` for a quadratic reward) or the heuristic
+        ``max(inf r, min I_R) / (1 - gamma)`` (``"both"``), ``min I_R`` being the smallest
+        expected reward seen in any backup so far. Measured: the heuristic lower bound binds on
+        states whose values the model has not yet learned and slows learning (see
+        ``docs/experiments.md``), so only the proven bounds are the default."""
         lo_r, hi_r = self.reward.bounds
         g = self.config.gamma
-        low = max(lo_r, self._value_low) / (1 - g)
+        low = (
+            max(lo_r, self._value_low) / (1 - g)
+            if self.config.value_bounds == "both"
+            else lo_r / (1 - g)
+        )
         high = hi_r / (1 - g)
         self.q_function.value_low, self.q_function.value_high = low, high
         return low, high
@@ -644,7 +656,7 @@ class OnlineValueIteration(nn.Module):
             agent.generator.set_state(ck["rng"])
             agent.num_steps = int(ck["num_steps"])
             agent._value_low = float(ck["value_low"])
-            if agent.config.value_bounds and math.isfinite(agent._value_low):
+            if agent.config.value_bounds != "none" and math.isfinite(agent._value_low):
                 agent._set_value_bounds()
         except CheckpointError:
             raise

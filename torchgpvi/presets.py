@@ -19,14 +19,14 @@ __all__ = ["PENDULUM_DEFAULTS", "pendulum_agent"]
 
 PENDULUM_DEFAULTS: dict[str, Any] = {
     "gamma": 0.97,
-    "nu_dynamics": 0.5,
-    "nu_value": 0.5,
+    "nu_dynamics": 0.2,
+    "nu_value": 0.3,
     "n_actions": 21,
     "epsilon": 0.1,
     "sweeps": 1,
     "train_every": 10,
     "hyper_steps": 50,
-    "value_points": 100,
+    "value_points": 200,
     "value_max_speed": 6.0,
 }
 """Settings of :func:`pendulum_agent` (see ``docs/experiments.md`` for how they were chosen)."""
