@@ -87,6 +87,7 @@ class AgentConfig:
     gradient_steps: int = 20
     gradient_lr: float = 0.05
     value_bounds: Literal["upper", "both", "none"] = "upper"
+    bound_expected_value: bool = False
     dynamics_noise_floor: float = 1e-6
     value_noise_floor: float = 1e-6
     seed: int = 0
@@ -448,9 +449,10 @@ class OnlineValueIteration(nn.Module):
         return frac
 
     def _set_value_bounds(self) -> tuple[float, float]:
-        """Bounds of the true value function, also given to the Q-function (the GP mean can
-        overshoot its targets): ``sup r / (1 - gamma)`` above, and below ``inf r / (1 - gamma)``
-        (``"upper"``, the default; ``-inf`` for a quadratic reward) or the heuristic
+        """Bounds of the true value function (given to the Q-function too, where the GP mean can
+        overshoot its targets, if ``bound_expected_value``): ``sup r / (1 - gamma)`` above, and
+        below ``inf r / (1 - gamma)`` (``"upper"``, the default; ``-inf`` for a quadratic reward)
+        or the heuristic
         ``max(inf r, min I_R) / (1 - gamma)`` (``"both"``), ``min I_R`` being the smallest
         expected reward seen in any backup so far. Measured: the heuristic lower bound binds on
         states whose values the model has not yet learned and slows learning (see
@@ -463,7 +465,8 @@ class OnlineValueIteration(nn.Module):
             else lo_r / (1 - g)
         )
         high = hi_r / (1 - g)
-        self.q_function.value_low, self.q_function.value_high = low, high
+        if self.config.bound_expected_value:
+            self.q_function.value_low, self.q_function.value_high = low, high
         return low, high
 
     def backup_spectral_radius(self) -> float:
