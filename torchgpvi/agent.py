@@ -323,8 +323,9 @@ class OnlineValueIteration(nn.Module):
 
     def state_change(self, state: object, next_state: object) -> torch.Tensor:
         """The GP^d target for a transition: ``s' - s`` with angle coordinates wrapped (``d``)."""
-        s = self._state(state, "state")
-        s1 = self._state(next_state, "next_state")
+        return self._change(self._state(state, "state"), self._state(next_state, "next_state"))
+
+    def _change(self, s: torch.Tensor, s1: torch.Tensor) -> torch.Tensor:
         return wrap_periodic(s1 - s, self.config.periodic)
 
     # ---------------------------------------------------------------- act
@@ -385,7 +386,7 @@ class OnlineValueIteration(nn.Module):
         cfg = self.config
         t = {"start": time.perf_counter()}
         # GP^d: add or project (lines 3-8); the target is the wrapped state change
-        delta = wrap_periodic(s1 - s, cfg.periodic)
+        delta = self._change(s, s1)
         added_d = self.dynamics.observe(torch.cat([s, a]), delta)
         t["dynamics"] = time.perf_counter()
         # GP^v: add s_t with R(s_{t+1}) + gamma V(s_{t+1}) (lines 10-12)

@@ -96,7 +96,7 @@ class HyperparameterTrainer:
             X = tgt.gp.train_x.clone()
             Y = tgt.gp.train_y.clone()
             version = tgt.data_version
-            state = {k: v.clone() for k, v in tgt.gp.state_dict().items()}
+            start = tgt.gp.hyperparameters()  # detached copies
             warm = tgt.n_trained > 0
         if X.shape[0] < self.min_points:
             return None
@@ -118,15 +118,10 @@ class HyperparameterTrainer:
             **cfg,
         )
         if warm:  # continue from the published hyperparameters
-            start = GaussianProcess(
-                X[:0], Y[:0], dtype=tgt.dtype, device=tgt.device, **tgt.gp._config
-            )
-            start.load_state_dict(state)
-            h = start.hyperparameters()
             gp.set_hyperparameters(
-                lengthscale=h.lengthscale,
-                outputscale=h.outputscale / rms.square(),
-                noise=(h.noise / rms.square()).clamp_min(cfg["noise_floor"] * 1.01),
+                lengthscale=start.lengthscale,
+                outputscale=start.outputscale / rms.square(),
+                noise=(start.noise / rms.square()).clamp_min(cfg["noise_floor"] * 1.01),
             )
         # (first round: the data-driven initialisation GaussianProcess did on construction)
         if self.fit_fn is _default_fit and interruptible:  # stop() interrupts a round
@@ -140,7 +135,7 @@ class HyperparameterTrainer:
         ):
             raise NumericalError("hyperparameter fit produced non-finite values; not published")
         h = gp.hyperparameters()
-        out = GaussianProcess(X[:0], Y[:0], dtype=tgt.dtype, device=tgt.device, **tgt.gp._config)
+        out = tgt.gp.spawn(X[:0], Y[:0])  # the target's parametrisation and constraints
         out.set_hyperparameters(
             lengthscale=h.lengthscale,
             outputscale=h.outputscale * rms.square(),
