@@ -1,0 +1,9 @@
+"""The paper's experiments as library code; the scripts in ``scripts/`` are thin wrappers.
+
+Submodules (import them explicitly, they are not loaded by ``import torchgpvi``):
+
+- :mod:`torchgpvi.experiments.pendulum`: Fig. 1 and Fig. 2 (learning curves over seeds and
+  sparsification thresholds, with the DP optimum and GPDP).
+- :mod:`torchgpvi.experiments.blimp`: Fig. 3 and Fig. 4 (online altitude control from scratch,
+  and re-learning after a loss of buoyancy).
+"""
