@@ -6,7 +6,9 @@
 
 Per episode: median and quartiles of the evaluation error over seeds, the median's ratio to the
 optimum (112.353, finite-horizon DP), and the median support-set sizes. Seeds run in parallel
-processes (``--jobs``), one torch thread each.
+processes (``--jobs``), one torch thread each. A thin wrapper over
+:mod:`torchgpvi.experiments.pendulum` (``scripts/reproduce_pendulum.py`` runs several settings,
+GPDP and the figures).
 """
 
 from __future__ import annotations
@@ -14,31 +16,12 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from concurrent.futures import ProcessPoolExecutor
 
-import numpy as np
+import torch
 
-OPTIMUM = 112.353
+from torchgpvi.experiments import pendulum as ex
 
-
-def one_seed(job: tuple[int, int, str, dict]) -> list[dict]:
-    seed, episodes, selection, overrides = job
-    import torch
-
-    from torchgpvi.envs import PaperPendulum
-    from torchgpvi.evaluation import evaluate_pendulum
-    from torchgpvi.presets import pendulum_agent
-    from torchgpvi.training import train
-
-    torch.set_num_threads(1)
-    agent = pendulum_agent(seed, action_selection=selection, **overrides)
-
-    def evaluate(ag):
-        res = evaluate_pendulum(lambda s: ag.act(s, explore=False))
-        return res.error, res.states
-
-    records = train(PaperPendulum(), agent, episodes, evaluate=evaluate, seed=seed)
-    return [r.as_dict() for r in records]
+OPTIMUM = ex.OPTIMAL_ERROR
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -58,34 +41,20 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--json", default=None, help="write all per-seed records here")
     args = p.parse_args(argv)
+    torch.set_num_threads(1)
     overrides = {}
     for kv in args.set:
         k, v = kv.split("=", 1)
         overrides[k] = json.loads(v)
-    jobs = [(s, args.episodes, args.action_selection, overrides) for s in range(args.seeds)]
-    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        runs = list(pool.map(one_seed, jobs))
-    err = np.array([[r["eval_error"] for r in run] for run in runs])  # seeds x episodes
-    nd = np.array([[r["n_dynamics"] for r in run] for run in runs])
-    nv = np.array([[r["n_value"] for r in run] for run in runs])
-    ms = np.array([[r["mean_step_ms"] for r in run] for run in runs])
+    setting = ex.Setting("benchmark", overrides, action_selection=args.action_selection)
+    (curve,) = ex.run_learning_curves([setting], range(args.seeds), args.episodes, jobs=args.jobs)
     print(
         f"pendulum learning curve: {args.seeds} seeds, action selection {args.action_selection}, "
         f"overrides {overrides or 'none'}; optimum {OPTIMUM}"
     )
-    print(
-        f"{'ep':>3} {'q25':>8} {'median':>8} {'q75':>8} {'median/opt':>10} {'balanced':>8} "
-        f"{'|D^d|':>6} {'|D^v|':>6} {'ms/step':>8}"
-    )
-    for e in range(args.episodes):
-        q25, med, q75 = np.percentile(err[:, e], [25, 50, 75])
-        bal = int(np.sum(err[:, e] <= 1.25 * OPTIMUM))
-        print(
-            f"{e + 1:>3} {q25:8.1f} {med:8.1f} {q75:8.1f} {med / OPTIMUM:10.3f} "
-            f"{bal:>5}/{args.seeds:<2} {np.median(nd[:, e]):6.0f} {np.median(nv[:, e]):6.0f} "
-            f"{np.median(ms[:, e]):8.1f}"
-        )
+    print(ex.format_curve_table(ex.summarize(curve, OPTIMUM)))
     if args.json:
+        runs = [[r.as_dict() for r in run.records] for run in curve.runs]
         with open(args.json, "w") as f:
             json.dump({"optimum": OPTIMUM, "args": vars(args), "runs": runs}, f, indent=1)
     return 0
