@@ -21,10 +21,12 @@ import platform
 import sys
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import torch
 
 from torchgpvi import plots
+from torchgpvi.errors import InputValidationError
 from torchgpvi.experiments import pendulum as ex
 
 
@@ -43,6 +45,14 @@ class Args:
         default=200,
         metadata={"help": "value support states preloaded per agent (preset 200)"},
     )
+    set: tuple[str, ...] = field(
+        default=(),
+        metadata={
+            "help": "KEY=VALUE (VALUE in JSON) agent setting for every run, repeatable, e.g. "
+            "--set gamma=0.98; GPDP's agent takes them too, except value_points, "
+            "value_max_speed and the nu thresholds"
+        },
+    )
     fig2_setting: float | None = field(
         default=None,
         metadata={
@@ -57,6 +67,17 @@ class Args:
     )
 
 
+def overrides(args: Args) -> dict[str, Any]:
+    """The agent settings of ``--value-points`` and ``--set``."""
+    out: dict[str, Any] = {"value_points": args.value_points}
+    for kv in args.set:
+        key, sep, value = kv.partition("=")
+        if not sep:
+            raise ValueError(f"expected KEY=VALUE, got {kv!r}")
+        out[key] = json.loads(value)
+    return out
+
+
 def parse(argv: list[str] | None = None) -> Args:
     p = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -66,6 +87,8 @@ def parse(argv: list[str] | None = None) -> Args:
         doc = f.metadata.get("help", "")
         if f.name == "nu":
             p.add_argument(flag, type=float, nargs="+", default=list(f.default), help=doc)
+        elif f.name == "set":
+            p.add_argument(flag, action="append", default=[], metavar="KEY=VALUE", help=doc)
         elif f.name == "fig2_setting":
             p.add_argument(flag, type=float, default=None, help=doc)
         else:
@@ -73,7 +96,12 @@ def parse(argv: list[str] | None = None) -> Args:
             p.add_argument(flag, type=typ, default=f.default, help=doc)
     ns = vars(p.parse_args(argv))
     ns["nu"] = tuple(ns["nu"])
+    ns["set"] = tuple(ns["set"])
     args = Args(**ns)
+    try:
+        ex.nu_settings(args.nu, **overrides(args))
+    except (InputValidationError, ValueError) as exc:
+        p.error(f"--set/--nu: {exc}")
     for name in ("seeds", "episodes", "jobs"):
         if getattr(args, name) < 1:
             p.error(f"--{name}: must be >= 1")
@@ -92,7 +120,10 @@ def main(argv: list[str] | None = None) -> int:
     os.makedirs(args.out, exist_ok=True)
     t_start = time.perf_counter()
     seeds = list(range(args.seeds))
-    settings = ex.nu_settings(args.nu, value_points=args.value_points)
+    agent_settings = overrides(args)
+    settings = ex.nu_settings(args.nu, **agent_settings)
+    skip = ("value_points", "value_max_speed", "nu_dynamics", "nu_value")
+    gpdp_settings = {k: v for k, v in agent_settings.items() if k not in skip}
 
     optimal = ex.optimal_run()
     optimum = optimal.error
@@ -122,6 +153,7 @@ def main(argv: list[str] | None = None) -> int:
             jobs=args.jobs,
             n_states=args.gpdp_states,
             max_sweeps=args.gpdp_sweeps,
+            **gpdp_settings,
             on_run=lambda r: print(
                 f"  GPDP seed {r.seed}: error {r.eval_error:.1f}, {r.sweeps} sweeps, "
                 f"{r.seconds:.0f} s",
@@ -139,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
     for s, c in zip(summaries, curves):
         print(
             f"\npendulum learning curve: {s.n_seeds} seeds, {s.setting}, "
-            f"{args.value_points} value points; optimum {optimum:.3f}; "
+            f"settings {agent_settings}; optimum {optimum:.3f}; "
             f"median from episode 5: "
             + (
                 f"{ex.from_episode_median(c.errors, 5) / optimum:.3f} x"

@@ -17,7 +17,8 @@ from torchgpvi.plots import available
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "scripts" / "reproduce_pendulum.py"
-TINY = ["--episodes", "1", "--value-points", "20", "--gpdp-states", "40", "--gpdp-sweeps", "3"]
+TINY = ["--episodes", "1", "--value-points", "20", "--set", "hyper_steps=10"]
+TINY += ["--gpdp-states", "40", "--gpdp-sweeps", "3"]
 
 
 def load_script(monkeypatch):
@@ -48,6 +49,7 @@ def test_cli_writes_csv_json_figures_and_logs(tmp_path):
         assert s["seeds"] == [0] and s["median_from_episode_5"] is None
         assert float(row["median"]) == pytest.approx(s["errors"][0][0])  # one seed: the median
         assert s["overrides"]["nu_dynamics"] == float(name.split("=")[1])
+        assert s["overrides"]["hyper_steps"] == 10 and s["overrides"]["value_points"] == 20
     g = summary["gpdp"]
     assert [r["seed"] for r in g["runs"]] == [0, 1] and all(r["sweeps"] == 3 for r in g["runs"])
     assert g["q25"] <= g["median"] <= g["q75"]
@@ -86,9 +88,13 @@ def test_bad_arguments_exit_with_a_usage_error(monkeypatch, capsys):
         (["--seeds", "2", "--fig2-seed", "2"], "--fig2-seed"),
         (["--nu", "0.2", "--fig2-setting", "0.5"], "--fig2-setting"),
         (["--gpdp-seeds", "-1"], "--gpdp-seeds"),
+        (["--set", "nu_value=-1"], "nu_value"),
+        (["--set", "no_such_setting=1"], "unknown"),
+        (["--set", "gamma"], "KEY=VALUE"),
     ]:
         with pytest.raises(SystemExit) as exc:
             mod.parse(argv)
         assert exc.value.code == 2 and flag in capsys.readouterr().err
-    args = mod.parse(["--nu", "0.1", "0.5", "--seeds", "3"])
+    args = mod.parse(["--nu", "0.1", "0.5", "--seeds", "3", "--set", "gamma=0.98"])
     assert args.nu == (0.1, 0.5) and args.seeds == 3 and args.jobs == 1
+    assert mod.overrides(args) == {"value_points": 200, "gamma": 0.98}
