@@ -74,3 +74,18 @@ class query_chunk_size(_Setting):
         if int(size) < 1:
             raise ValueError("query_chunk_size: must be >= 1")
         super().__init__(int(size))
+
+
+class fixed_query_cache_mb(_Setting):
+    """Memory budget (MiB) of one :class:`~torchgpvi.gp.FixedQueries` cache (default 512).
+
+    The cache keeps two ``k x q x n`` tensors (``q`` queries, ``n`` support points, ``k``
+    outputs); above the budget every call recomputes in blocks instead.
+    """
+
+    _value = 512.0
+
+    def __init__(self, mb: float = 512.0) -> None:
+        if not float(mb) >= 0:
+            raise ValueError("fixed_query_cache_mb: must be >= 0")
+        super().__init__(float(mb))

@@ -17,11 +17,12 @@ the action (:func:`refine_actions`), projected onto the action bounds.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Hashable, Sequence
 from dataclasses import dataclass
 
 import torch
 
+from torchgpvi.gp.exact import FixedQueries
 from torchgpvi.gp.online import OnlineGP
 from torchgpvi.rewards import Reward
 from torchgpvi.utils import wrap_periodic
@@ -62,6 +63,8 @@ class NextStateModel:
         self.dynamics = dynamics
         self.periodic = tuple(periodic)
         self.include_noise = include_noise
+        self._plan: FixedQueries | None = None
+        self._plan_key: Hashable | None = None
 
     def __call__(
         self, states: torch.Tensor, actions: torch.Tensor
@@ -74,6 +77,45 @@ class NextStateModel:
             torch.cat([s, a], dim=-1), include_noise=self.include_noise
         )
         mu = wrap_periodic(s + delta, self.periodic)
+        return mu, var
+
+    def grid(
+        self, states: torch.Tensor, actions: torch.Tensor, key: Hashable | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Next-state moments for every ``(state, action)`` pair, reusable across sweeps.
+
+        Same result as ``self(states.unsqueeze(1), actions.unsqueeze(0))`` (no gradients). With
+        a ``key`` the query-side kernel quantities are kept in a
+        :class:`~torchgpvi.gp.FixedQueries` and reused by the next call with an equal key, so a
+        sweep in which GP^d only projected (eq. 9) or appended points does not recompute them.
+        The key must change whenever ``states`` or ``actions`` change (the agent uses the value
+        GP's input version).
+
+        Args:
+            states: ``m x d``; actions: ``p x da``.
+            key: identifies the contents of ``states`` and ``actions``; ``None``: no reuse.
+
+        Returns:
+            ``(mu, var)``, each ``m x p x d``.
+        """
+        m, p = states.shape[0], actions.shape[0]
+        key = (key, id(self.dynamics.gp), m, p) if key is not None else None
+        plan = self._plan
+        if plan is None or key is None or key != self._plan_key:
+            x = torch.cat(
+                [
+                    states.unsqueeze(1).expand(m, p, states.shape[-1]),
+                    actions.unsqueeze(0).expand(m, p, actions.shape[-1]),
+                ],
+                dim=-1,
+            ).reshape(m * p, -1)
+            plan = FixedQueries(self.dynamics.gp, x)
+            self._plan, self._plan_key = (plan, key) if key is not None else (None, None)
+        self.dynamics._sync()
+        delta, var = plan.predict(include_noise=self.include_noise)
+        d = states.shape[-1]
+        delta, var = delta.reshape(m, p, d), var.reshape(m, p, d)
+        mu = wrap_periodic(states.unsqueeze(1) + delta, self.periodic)
         return mu, var
 
 
@@ -101,7 +143,12 @@ class QFunction:
         self, states: torch.Tensor, actions: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """``... x d`` and ``... x da`` (broadcast) -> ``(Q, I_R)``, each ``...``."""
-        mu, var = self.next_state(states, actions)
+        return self.q_from_moments(*self.next_state(states, actions))
+
+    def q_from_moments(
+        self, mu: torch.Tensor, var: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(Q, I_R)`` for next-state moments ``mu``, ``var`` (``... x d`` each) -> ``...``."""
         ir = self.reward.expected(mu, var)
         if len(self.value) == 0:
             return ir, ir
@@ -110,17 +157,25 @@ class QFunction:
             ev = ev.clamp(self.value_low, self.value_high)
         return ir + self.gamma * ev, ir
 
-    def backup(self, states: torch.Tensor, actions: torch.Tensor) -> BackupResult:
+    def backup(
+        self, states: torch.Tensor, actions: torch.Tensor, key: Hashable | None = None
+    ) -> BackupResult:
         """Greedy backup of every state over a grid of actions.
 
         Args:
             states: ``m x d``.
             actions: ``p x da`` candidate actions.
+            key: see :meth:`NextStateModel.grid` (reuse of the dynamics' query-side cache
+                across calls; only used without grad mode).
 
         Returns:
             :class:`BackupResult`.
         """
-        q, ir = self(states.unsqueeze(1), actions.unsqueeze(0))  # m x p
+        if torch.is_grad_enabled():
+            q, ir = self(states.unsqueeze(1), actions.unsqueeze(0))  # m x p
+        else:
+            mu, var = self.next_state.grid(states, actions, key)  # m x p x d
+            q, ir = self.q_from_moments(mu, var)
         values, idx = q.max(dim=1)
         return BackupResult(values, actions[idx], q, ir)
 

@@ -14,6 +14,7 @@ log likelihood used by :meth:`GaussianProcess.fit`. What it lacks, and what this
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -34,7 +35,11 @@ from torchgpvi.gp import moments
 from torchgpvi.gp.kernels import PeriodicImagesKernel
 from torchgpvi.gp.linalg import cho_solve, cholesky_append, cholesky_with_jitter
 
-__all__ = ["GaussianProcess", "Hyperparameters"]
+__all__ = ["FixedQueries", "GaussianProcess", "Hyperparameters"]
+
+# Each factorisation from scratch gets a new number; appends and target changes keep it, so a
+# cache of query-side quantities knows when it can be extended instead of recomputed.
+_GENERATION = itertools.count()
 
 
 @dataclass(frozen=True)
@@ -82,6 +87,7 @@ class _Cache:
     noise: torch.Tensor  # k
     kxx: torch.Tensor  # k, prior variance k(x, x)
     jitter: float
+    generation: int = -1  # which factorisation from scratch this factor extends
 
 
 def _chunked(fn, *tensors: torch.Tensor) -> tuple[torch.Tensor, ...]:
@@ -208,6 +214,7 @@ class GaussianProcess(nn.Module):
         self.model.eval()
         self.likelihood.eval()
         self._data_version = 0
+        self._input_version = 0
         self._cache: _Cache | None = None
         self.initialize_from_data()
 
@@ -219,6 +226,7 @@ class GaussianProcess(nn.Module):
         model = self.model
         model.train_inputs = tuple(fn(t) for t in model.train_inputs)
         model.train_targets = fn(model.train_targets)
+        self._input_version = getattr(self, "_input_version", 0) + 1
         self._cache = None
         return self
 
@@ -235,6 +243,11 @@ class GaussianProcess(nn.Module):
         """``n`` or ``n x k`` training targets (a copy's view; edit through ``set_train_data``)."""
         Y = self.model.train_targets.transpose(0, 1)
         return Y[:, 0] if self.single_output else Y
+
+    @property
+    def input_version(self) -> int:
+        """Counter that changes whenever the training *inputs* change (not on new targets)."""
+        return self._input_version
 
     @property
     def num_data(self) -> int:
@@ -273,6 +286,7 @@ class GaussianProcess(nn.Module):
         )
         Y = self._check_y(train_y, x.shape[0], "train_y")
         self._set_data(x, Y)
+        self._input_version += 1
         self._cache = None
 
     def _set_data(self, x: torch.Tensor, Y: torch.Tensor) -> None:
@@ -485,7 +499,18 @@ class GaussianProcess(nn.Module):
             L = torch.zeros(k, 0, 0, dtype=self.dtype, device=self.device)
             alpha, jitter = Y, 0.0
         kxx = moments.periodic_kxx(ell, sf2, **self._per())
-        return _Cache(self._param_key(), L, alpha, self._batched_x(x), ell, sf2, noise, kxx, jitter)
+        return _Cache(
+            self._param_key(),
+            L,
+            alpha,
+            self._batched_x(x),
+            ell,
+            sf2,
+            noise,
+            kxx,
+            jitter,
+            next(_GENERATION),
+        )
 
     def _state(self) -> _Cache:
         """The factors for the current data and hyperparameters (with graph if grads needed)."""
@@ -522,6 +547,7 @@ class GaussianProcess(nn.Module):
         valid = self._cache is not None and self._cache.key == self._param_key()
         x = torch.cat([self.train_x, xn], dim=0)
         Y = torch.cat([self.model.train_targets.transpose(0, 1), Yn], dim=0)
+        self._input_version += 1
         if not valid:
             self._set_data(x, Y)
             self._cache = None
@@ -565,6 +591,7 @@ class GaussianProcess(nn.Module):
             c.noise,
             c.kxx,
             jitter,
+            c.generation,
         )
 
     # ---------------------------------------------------------- predictions
@@ -662,6 +689,9 @@ class GaussianProcess(nn.Module):
         m, vt, batch = self._uncertain(mu, var)
         c = self._state()
         per = self._per()
+        if moments._fast_path(m):  # blocks its own temporaries
+            out = moments.expected_mean(m, vt, c.X, c.alpha, c.ell, c.sf2, **per)
+            return self._out(out, batch)
         (out,) = _chunked(
             lambda ms, vs: (moments.expected_mean(ms, vs, c.X, c.alpha, c.ell, c.sf2, **per),),
             m,
@@ -701,3 +731,129 @@ class GaussianProcess(nn.Module):
             f"input_dim={self.input_dim}, num_outputs={self.num_outputs}, n={self.num_data}, "
             f"periodic={self.periodic}"
         )
+
+
+class FixedQueries:
+    """Repeated predictions of one GP at one fixed set of query points.
+
+    A value sweep asks the dynamics GP, at every step, for the same ``q`` inputs (every support
+    state with every action) while mostly only the GP's *targets* change (eq. 9 projections).
+    This keeps the query-side quantities for the GP's current factor ``L``: the cross-covariance
+    ``k(x, X)`` (``k x q x n``), the whitened ``V = L^-1 k(X, x)`` (``k x n x q``) and the latent
+    variance ``k(x, x) - sum V^2`` (``k x q``). A call then costs
+
+    * one matrix product, ``O(k q n)``, when only the targets changed;
+    * ``O(k q n m)`` when ``m`` support points were appended (the new rows of ``V`` are
+      ``L_22^-1 (k(X_new, x) - L_21 V)``, and the variance drops by their squares);
+    * a recomputation, ``O(k q n^2)``, after anything else (new hyperparameters, evictions).
+
+    Results equal :meth:`GaussianProcess.predict` at the same inputs (to round-off). The cache
+    uses at most ``settings.fixed_query_cache_mb`` megabytes; above that every call recomputes
+    in blocks, as ``predict`` does. No gradients flow through it (use ``predict`` for those).
+
+    Args:
+        gp: the GP.
+        x: ``q x d`` query inputs (copied).
+    """
+
+    def __init__(self, gp: GaussianProcess, x: torch.Tensor) -> None:
+        xq, _ = gp._queries(x, "x")
+        self.gp = gp
+        self.x = xq.detach().clone()
+        self._generation = -1
+        self._n = 0
+        self._ks: torch.Tensor | None = None  # k x q x cap
+        self._v: torch.Tensor | None = None  # k x cap x q
+        self._var: torch.Tensor | None = None  # k x q
+        self.recomputed = 0  # counters, for tests and benchmarks
+        self.extended = 0
+        self.reused = 0
+
+    @property
+    def num_queries(self) -> int:
+        return self.x.shape[0]
+
+    def _fits(self, n: int) -> bool:
+        k, q = self.gp.num_outputs, self.num_queries
+        nbytes = 2 * k * q * n * self.x.element_size()
+        return nbytes <= settings.fixed_query_cache_mb.value() * 2**20
+
+    def _recompute(self, c: _Cache) -> None:
+        gp, n = self.gp, self.gp.num_data
+        k, q = gp.num_outputs, self.num_queries
+        self._ks = self._v = self._var = None
+        self._generation, self._n = c.generation, n
+        if not self._fits(max(n, 1)):
+            return
+        cap = max(8, int(1.25 * n))
+        ks = self.x.new_empty(k, q, cap)
+        v = self.x.new_empty(k, cap, q)
+        size = settings.query_chunk_size.value()
+        for i in range(0, q, size):
+            blk = gp._cross_reduced(self.x[i : i + size], c)  # k x b x n
+            ks[:, i : i + size, :n] = blk
+            if n:
+                v[:, :n, i : i + size] = torch.linalg.solve_triangular(
+                    c.L, blk.transpose(-1, -2), upper=False
+                )
+        self._ks, self._v = ks, v
+        self._var = c.kxx.view(k, 1) - v[:, :n].square().sum(-2) if n else c.kxx.view(k, 1)
+        self._var = self._var.expand(k, q).clone()
+        self.recomputed += 1
+
+    def _extend(self, c: _Cache) -> None:
+        gp, n0, n = self.gp, self._n, self.gp.num_data
+        assert self._ks is not None and self._v is not None and self._var is not None
+        k, q = gp.num_outputs, self.num_queries
+        cap = self._ks.shape[-1]
+        if n > cap:
+            if not self._fits(n):
+                self._recompute(c)
+                return
+            cap = max(n, int(1.5 * cap))
+            ks = self.x.new_empty(k, q, cap)
+            v = self.x.new_empty(k, cap, q)
+            ks[..., :n0] = self._ks[..., :n0]
+            v[:, :n0] = self._v[:, :n0]
+            self._ks, self._v = ks, v
+        X_new = c.X[:, n0:n]  # k x m x d
+        k_new = moments.se_cross_kernel(self.x, X_new, c.ell, c.sf2, **gp._per())  # k x q x m
+        L21 = c.L[:, n0:n, :n0]  # k x m x n0
+        L22 = c.L[:, n0:n, n0:n]  # k x m x m
+        rhs = k_new.transpose(-1, -2) - torch.matmul(L21, self._v[:, :n0])  # k x m x q
+        v_new = torch.linalg.solve_triangular(L22, rhs, upper=False)
+        self._ks[..., n0:n] = k_new
+        self._v[:, n0:n] = v_new
+        self._var = self._var - v_new.square().sum(-2)
+        self._n = n
+        self.extended += 1
+
+    def predict(self, *, include_noise: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        """Posterior mean and variance at the fixed queries, as :meth:`GaussianProcess.predict`.
+
+        Args:
+            include_noise: add the likelihood noise to the variance.
+
+        Returns:
+            ``(mean, var)``, each ``q x k`` (``q`` for one output).
+        """
+        gp = self.gp
+        with torch.no_grad():
+            c = gp._state()
+            n = gp.num_data
+            if c.generation != self._generation or n < self._n:
+                self._recompute(c)
+            elif n > self._n and self._ks is not None:
+                self._extend(c)
+            else:
+                self.reused += 1
+            if self._ks is None:  # over the memory budget: plain blocked prediction
+                mean, var = _chunked(lambda xs: gp._predict_block(xs, c), self.x)
+            else:
+                mean = torch.matmul(self._ks[..., :n], c.alpha.unsqueeze(-1)).squeeze(-1)
+                mean, var = mean.transpose(0, 1), self._var.clamp_min(0.0).transpose(0, 1)
+            if include_noise:
+                var = var + c.noise.view(1, -1)
+        if gp.single_output:
+            return mean[:, 0], var[:, 0]
+        return mean, var

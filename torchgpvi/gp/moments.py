@@ -72,6 +72,105 @@ def _wrap(x: torch.Tensor, period: float) -> torch.Tensor:
     return x - period * torch.floor(x / period + 0.5)
 
 
+def _image_features(
+    mu: torch.Tensor,
+    var: torch.Tensor | None,
+    X: torch.Tensor,
+    ell: torch.Tensor,
+    sf2: torch.Tensor,
+    periodic: tuple[int, ...],
+    period: float,
+    n_images: int,
+) -> tuple[torch.Tensor, torch.Tensor, int]:
+    """Features whose product is the log of every image's kernel term (the fast path).
+
+    With the periodic coordinates of queries and support wrapped to ``[-P/2, P/2)`` the raw
+    difference ``mu - y`` lies in ``(-P, P/2)`` for ``y >= 0`` and in ``(-P/2, P)`` for
+    ``y < 0``, so the images ``raw + m P`` with ``-M <= m <= M + 1`` (``y >= 0``), resp.
+    ``-M - 1 <= m <= M`` (``y < 0``), contain the ``2M + 1`` images of the *wrapped* difference
+    that define the kernel, plus one farther image that lies within the kernel's stated
+    truncation bound (``2M + 2`` terms per pair and periodic coordinate). Each image term is then
+    ``exp(a_q . b_i)``: a query row ``a = [-w x^2 / 2, w x, -w / 2, log c]`` against a support row
+    ``b = [1, y, y^2, 1]`` per coordinate (``w = 1 / (ell^2 + var)``, centred coordinates), so all
+    terms come from one matrix product and one ``exp``.
+
+    Returns:
+        ``(A, B, K)``: ``b x q x (3d + 1)``, ``b x K n x (3d + 1)`` (image-major) and ``K``.
+    """
+    b, n, d = X.shape
+    q = mu.shape[0]
+    ell2 = ell.square().unsqueeze(1)  # b x 1 x d
+    w = (1.0 / ell2).expand(b, q, d) if var is None else 1.0 / (ell2 + var.unsqueeze(0))
+    log_c = torch.log(sf2).view(b, 1, 1).expand(b, q, 1)
+    if var is not None:
+        log_c = log_c + 0.5 * torch.log(ell2 * w).sum(-1, keepdim=True)
+    per = list(periodic)
+    if per:
+        mu = mu.clone()
+        mu[:, per] = _wrap(mu[:, per], period)
+        X = X.clone()
+        X[..., per] = _wrap(X[..., per], period)
+    center = (
+        X.mean(dim=1, keepdim=True)
+        if n > 0
+        else torch.zeros(b, 1, d, dtype=X.dtype, device=X.device)
+    )
+    if per:
+        center[..., per] = 0.0
+    x = mu.unsqueeze(0) - center  # b x q x d
+    y = X - center  # b x n x d
+    A = torch.cat([-0.5 * w * x.square(), w * x, -0.5 * w, log_c], dim=-1)
+    K = 1
+    if per:
+        # per support point and periodic coordinate the offsets -M - [y < 0] ... M + 1 - [y < 0]
+        r = torch.arange(2 * n_images + 2, dtype=X.dtype, device=X.device)
+        grids = torch.meshgrid(*([r] * len(per)), indexing="ij")
+        K = grids[0].numel()
+        offsets = torch.zeros(K, d, dtype=X.dtype, device=X.device)
+        for col, g in zip(per, grids):
+            offsets[:, col] = g.reshape(-1) - n_images
+        base = torch.zeros_like(y)
+        base[..., per] = -(y[..., per] < 0).to(y.dtype)
+        m = base.unsqueeze(1) + offsets.view(1, K, 1, d)  # b x K x n x d image index
+        y = (y.unsqueeze(1) - period * m).reshape(b, K * n, d)
+    ones = torch.ones_like(y[..., :1])
+    B = torch.cat([ones.expand_as(y), y, y.square(), ones], dim=-1)
+    return A, B, K
+
+
+# Exponents below this are clamped: exp() of them would be a subnormal number or underflow,
+# both of which take a slow path (measured 20-50x slower on this CPU); exp(-700) = 1e-304.
+_LOG_TINY = -700.0
+
+
+def _sum_exp_products(A: torch.Tensor, Bt: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """``exp(A @ Bt) @ w`` without autograd, in row blocks through one reused buffer.
+
+    Args:
+        A: ``b x q x r``; Bt: ``b x r x N``; w: ``b x N x 1``.
+
+    Returns:
+        ``b x q``.
+    """
+    b, q, _ = A.shape
+    N = Bt.shape[-1]
+    rows = max(16, min(q, (1 << 18) // max(1, b * N)))  # a block of about 2 MB in float64
+    out = A.new_empty(b, q)
+    buf = A.new_empty(b, rows, N)
+    for i in range(0, q, rows):
+        j = min(q, i + rows)
+        e = buf[:, : j - i]
+        torch.matmul(A[:, i:j], Bt, out=e)
+        e.clamp_min_(_LOG_TINY).exp_()
+        out[:, i:j] = torch.matmul(e, w).squeeze(-1)
+    return out
+
+
+def _fast_path(mu: torch.Tensor) -> bool:
+    """The product form is used in float64 (in float32 its cancellation costs ~1e-3)."""
+    return mu.dtype == torch.float64
+
+
 def expected_kernel(
     mu: torch.Tensor,
     var: torch.Tensor | None,
@@ -100,6 +199,10 @@ def expected_kernel(
     """
     b, n, d = X.shape
     q = mu.shape[0]
+    if _fast_path(mu):
+        A, B, K = _image_features(mu, var, X, ell, sf2, periodic, period, n_images)
+        out = torch.exp(torch.matmul(A, B.transpose(-1, -2)).clamp_min(_LOG_TINY))  # b x q x Kn
+        return out.view(b, q, K, n).sum(2) if K > 1 else out
     ell2 = ell.square().unsqueeze(1)  # b x 1 x d
     if var is None:
         inv_scale = (1.0 / ell2).expand(b, q, d)
@@ -197,6 +300,14 @@ def expected_mean(
     Returns:
         ``q x b``.
     """
+    if _fast_path(mu):
+        A, B, K = _image_features(mu, var, X, ell, sf2, periodic, period, n_images)
+        Bt = B.transpose(-1, -2)  # b x (3d + 1) x K n
+        bk = beta.unsqueeze(1).expand(-1, K, -1).reshape(beta.shape[0], -1, 1)  # b x K n x 1
+        if torch.is_grad_enabled() and (A.requires_grad or Bt.requires_grad or bk.requires_grad):
+            e = torch.exp(torch.matmul(A, Bt).clamp_min(_LOG_TINY))  # b x q x K n
+            return torch.matmul(e, bk).squeeze(-1).transpose(0, 1)
+        return _sum_exp_products(A, Bt.contiguous(), bk).transpose(0, 1)
     kq = expected_kernel(mu, var, X, ell, sf2, periodic, period, n_images)  # b x q x n
     return torch.matmul(kq, beta.unsqueeze(-1)).squeeze(-1).transpose(0, 1)
 

@@ -1,0 +1,286 @@
+"""The benchmark suite's entry point: backup sweeps and control steps, with a loop reference.
+
+Measured in one run, on one device (``--device``; one CPU thread by default):
+
+* one full backup sweep (``OnlineValueIteration.sweep``: dynamics moments at every
+  (support state, action) pair, closed-form expected reward, moment-matched expected value,
+  max over actions, new GP^v targets) at the paper's sizes (110 value points x 41 actions x
+  140 dynamics points, pendulum: 2-D state, 1-D action, periodic angle), at the blimp's size
+  of the paper's 0.25 s figure (100 x 41 x 69), and at 300 x 300 and 1,000 x 1,000 points;
+* one control step (``act`` + ``observe``, which includes the sweep) at the paper's sizes, on
+  the pendulum with epsilon-greedy actions, support sets capped at their size (so a step that
+  adds a point evicts the oldest), hyperparameter training off (it runs in the background in
+  the real loop);
+* the straightforward reference: the same Q-values computed one (state, action) pair at a time
+  in a Python loop, with GPyTorch's own posterior for the dynamics (``model(x)``) and eq. 8
+  written out for the expected value; its time is measured on ``--loop-pairs`` pairs and
+  scaled to all of them, and its Q-values are compared with the batched ones.
+
+Each sweep is timed as the agent runs it during learning: after a step that changed only
+GP^d's targets (an eq. 9 projection), so the dynamics' query-side cache is valid; the cost of a
+sweep right after GP^d's factor changed (new hyperparameters, an eviction) is the "cold" row.
+
+Usage::
+
+    python benchmarks/run.py [--json PATH] [--device cuda] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _scenario import scenario_agent  # noqa: E402
+from _timing import fmt_ms, header, machine, table, write_json  # noqa: E402
+
+from torchgpvi.envs import PaperPendulum  # noqa: E402
+
+PAPER_UPDATE_S = 0.25  # the paper's time of one update of all 100 value points (2009 laptop)
+
+
+@dataclass(frozen=True)
+class Stats:
+    """Median, 99th percentile and count of repeated times, in seconds."""
+
+    median: float
+    p99: float
+    reps: int
+
+    @staticmethod
+    def of(times: list[float]) -> Stats:
+        s = np.sort(np.asarray(times))
+        return Stats(
+            float(np.median(s)), float(s[min(len(s) - 1, math.ceil(0.99 * len(s)) - 1)]), len(s)
+        )
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def time_sweeps(agent, reps: int, *, cold: bool = False) -> Stats:
+    """Time ``agent.sweep()``; ``cold``: GP^d's factor is rebuilt before each (untimed)."""
+    dev = agent.device
+    gp = agent.dynamics.gp
+    for _ in range(2):
+        agent.sweep()
+    times = []
+    for _ in range(reps):
+        if cold:
+            gp.refresh()  # a new factor, as after new hyperparameters or an eviction
+        else:  # what a projection does: new targets, same factor
+            gp.set_targets(gp.train_y * (1.0 + 1e-9))
+        _sync(dev)
+        t0 = time.perf_counter()
+        agent.sweep()
+        _sync(dev)
+        times.append(time.perf_counter() - t0)
+    return Stats.of(times)
+
+
+def time_steps(agent, steps: int, seed: int) -> tuple[Stats, dict[str, float]]:
+    """Time ``act`` + ``observe`` on the pendulum; also the fraction of steps that added points."""
+    env = PaperPendulum()
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    dev = agent.device
+    times, added_d, added_v = [], 0, 0
+    for t in range(steps + 5):
+        if t % 50 == 0:  # episodes of the paper's length, from random states
+            start = [rng.uniform(-math.pi, math.pi), rng.uniform(-3.0, 3.0)]
+            obs, _ = env.reset(options={"state": start})
+        _sync(dev)
+        t0 = time.perf_counter()
+        a = agent.act(obs)
+        nxt, _, _, _, _ = env.step(a)
+        info = agent.observe(obs, a, nxt)
+        _sync(dev)
+        if t >= 5:  # warm-up
+            times.append(time.perf_counter() - t0)
+            added_d += info.added_dynamics
+            added_v += info.added_value
+        obs = nxt
+    return Stats.of(times), {"added_dynamics": added_d / steps, "added_value": added_v / steps}
+
+
+def loop_reference(agent, pairs: int, seed: int) -> tuple[float, float]:
+    """Per-pair Q-values with GPyTorch's posterior and eq. 8 written out, in a Python loop.
+
+    Returns:
+        ``(seconds per full sweep (scaled), max |Q_loop - Q_batched|)`` over ``pairs`` pairs.
+    """
+    from torchgpvi.utils import wrap_periodic
+
+    S = agent.value.inputs
+    A = agent.action_grid
+    m, p = S.shape[0], A.shape[0]
+    g = torch.Generator().manual_seed(seed)
+    idx = torch.randperm(m * p, generator=g)[:pairs]
+    dyn = agent.dynamics.gp
+    model, lik = dyn.model, dyn.likelihood
+    model.eval()
+    lik.eval()
+    val = agent.value.gp
+    vc = val._state()
+    Xv, beta = vc.X[0], vc.alpha[0]  # n x d, n
+    ell2, sf2 = vc.ell[0].square(), vc.sf2[0]
+    per = agent.config.periodic
+    P = 2 * math.pi
+    gamma = agent.config.gamma
+
+    def q_one(i: int) -> torch.Tensor:
+        s, a = S[i // p], A[i % p]
+        x = torch.cat([s, a]).view(1, -1)
+        post = lik(model(dyn._batched_x(x)))  # GPyTorch's own predictive distribution
+        mean, var = post.mean[:, 0], post.variance[:, 0]  # d each
+        mu = wrap_periodic(s + mean, per)
+        ir = agent.reward.expected(mu.view(1, -1), var.view(1, -1))[0]
+        # eq. 8: E[k(x, x_j)] = sf2 |Lambda^-1 Sigma + I|^-1/2 exp(-1/2 d^T (Lambda + Sigma)^-1 d)
+        tot = ell2 + var
+        c = sf2 * torch.sqrt(torch.prod(ell2 / tot))
+        diff = mu.view(1, -1) - Xv
+        ek = torch.zeros(Xv.shape[0], dtype=S.dtype, device=S.device)
+        shifts = [0.0] if not per else [-P, 0.0, P]
+        for j in per:  # wrapped difference, three images (the kernel's definition)
+            diff[:, j] = diff[:, j] - P * torch.round(diff[:, j] / P)
+        for sh in shifts:
+            dd = diff.clone()
+            for j in per:
+                dd[:, j] = dd[:, j] + sh
+            ek = ek + c * torch.exp(-0.5 * (dd.square() / tot).sum(-1))
+        ev = (ek * beta).sum()
+        return ir + gamma * ev
+
+    with torch.no_grad(), torch.autograd.set_grad_enabled(False):
+        for i in idx[:5].tolist():  # warm-up
+            q_one(i)
+        _sync(agent.device)
+        t0 = time.perf_counter()
+        q_loop = torch.stack([q_one(i) for i in idx.tolist()])
+        _sync(agent.device)
+        elapsed = time.perf_counter() - t0
+        res = agent.q_function.backup(S, A, key=agent._sweep_key())
+        q_batched = res.q.reshape(-1)[idx]
+    if len(per) > 1:  # pragma: no cover - the pendulum has one angle
+        raise NotImplementedError("the loop reference handles one periodic coordinate")
+    return elapsed * (m * p) / pairs, float((q_loop - q_batched).abs().max())
+
+
+def main(argv: list[str] | None = None) -> dict[str, object]:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", default=None, help="also write the figures to this path")
+    ap.add_argument("--device", default="cpu", help="cpu (default), cuda, or auto")
+    ap.add_argument("--threads", type=int, default=1, help="torch intra-op threads (CPU)")
+    ap.add_argument("--reps", type=int, default=200, help="sweeps timed at the paper's sizes")
+    ap.add_argument("--steps", type=int, default=500, help="control steps timed")
+    ap.add_argument("--loop-pairs", type=int, default=300, help="pairs the loop reference runs")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--quick", action="store_true", help="few repetitions, no 1,000 x 1,000")
+    a = ap.parse_args(argv)
+    if a.device == "auto":
+        a.device = "cuda" if torch.cuda.is_available() else "cpu"
+    if a.device.startswith("cuda") and not torch.cuda.is_available():
+        ap.error("--device cuda: no CUDA device is available")
+    if a.quick:
+        a.reps, a.steps, a.loop_pairs = 10, 30, 40
+    torch.set_num_threads(a.threads)
+    dev = torch.device(a.device)
+    info = machine(dev)
+    print(header("benchmarks/run.py: backup sweeps and control steps", info))
+
+    rows: list[list[object]] = []
+    figures: dict[str, object] = {}
+
+    def sweep_row(name: str, nv: int, nd: int, reps: int, key: str | None) -> Stats:
+        agent, _ = scenario_agent(nv, nd, 41, seed=a.seed, device=dev)
+        warm = time_sweeps(agent, reps)
+        cold = time_sweeps(agent, max(3, reps // 10), cold=True)
+        rows.append(
+            [
+                name,
+                f"{nv} x 41 x {nd}",
+                fmt_ms(warm.median),
+                fmt_ms(warm.p99),
+                fmt_ms(cold.median),
+                warm.reps,
+            ]
+        )
+        if key:
+            figures[key] = 1e3 * warm.median
+            figures[key + "_p99"] = 1e3 * warm.p99
+            figures[key + "_cold"] = 1e3 * cold.median
+        return warm
+
+    paper = sweep_row("sweep, paper's pendulum sizes", 110, 140, a.reps, "sweep_ms_paper")
+    blimp = sweep_row("sweep, paper's 0.25 s case", 100, 69, a.reps, "sweep_ms_100x69")
+    sweep_row("sweep", 300, 300, max(5, a.reps // 10), "sweep_ms_300")
+    if not a.quick:
+        sweep_row("sweep", 1000, 1000, 3, "sweep_ms_1000")
+
+    agent, _ = scenario_agent(110, 140, 41, seed=a.seed, device=dev)
+    step, frac = time_steps(agent, a.steps, a.seed)
+    figures["step_ms"] = 1e3 * step.median
+    figures["step_ms_p99"] = 1e3 * step.p99
+    figures.update({f"step_fraction_{k}": v for k, v in frac.items()})
+
+    loop_s, diff = loop_reference(agent, a.loop_pairs, a.seed)
+    figures["loop_sweep_ms"] = 1e3 * loop_s
+    figures["speedup_vs_loop"] = loop_s / paper.median
+    figures["loop_max_abs_diff"] = diff
+    figures["paper_update_ratio"] = PAPER_UPDATE_S / blimp.median
+
+    print()
+    print(
+        table(
+            ["what", "size (value x actions x dynamics)", "median ms", "p99 ms", "cold ms", "reps"],
+            rows,
+        )
+    )
+    print()
+    print(
+        table(
+            ["what", "median ms", "p99 ms", "note"],
+            [
+                [
+                    "step (act + observe, incl. sweep)",
+                    fmt_ms(step.median),
+                    fmt_ms(step.p99),
+                    f"{step.reps} steps; {100 * frac['added_dynamics']:.0f} % added a GP^d point, "
+                    f"{100 * frac['added_value']:.0f} % a GP^v point",
+                ],
+                [
+                    "loop reference, one sweep",
+                    fmt_ms(loop_s),
+                    "-",
+                    f"GPyTorch per pair; {a.loop_pairs} pairs timed, scaled to 4510",
+                ],
+            ],
+        )
+    )
+    print()
+    print(
+        f"speed-up of the batched sweep over the loop: {figures['speedup_vs_loop']:.0f}x "
+        f"(max |Q difference| {diff:.1e})"
+    )
+    print(
+        f"paper's 0.25 s for one 100-point update / ours at 100 x 41 x 69: "
+        f"{figures['paper_update_ratio']:.0f}x"
+    )
+    if a.json:
+        write_json(a.json, {"machine": info, "settings": vars(a), "figures": figures})
+        print(f"wrote {a.json}")
+    return figures
+
+
+if __name__ == "__main__":
+    main()
