@@ -88,13 +88,19 @@ def time_sweeps(agent, reps: int, *, cold: bool = False) -> Stats:
     return Stats.of(times)
 
 
-def time_steps(agent, steps: int, seed: int) -> tuple[Stats, dict[str, float]]:
-    """Time ``act`` + ``observe`` on the pendulum; also the fraction of steps that added points."""
+def time_steps(agent, steps: int, seed: int) -> dict[str, Stats | float]:
+    """Time ``act`` + ``observe`` on the pendulum, split by what the step did.
+
+    Returns:
+        ``all``, ``projected`` (no point added: the eq. 9 projection), ``added`` (a point added
+        to either support set, evicting the oldest) as :class:`Stats`, and the fractions of steps
+        that added a GP^d and a GP^v point.
+    """
     env = PaperPendulum()
     obs, _ = env.reset(seed=seed)
     rng = np.random.default_rng(seed)
     dev = agent.device
-    times, added_d, added_v = [], 0, 0
+    times, added_d, added_v = [], [], []
     for t in range(steps + 5):
         if t % 50 == 0:  # episodes of the paper's length, from random states
             start = [rng.uniform(-math.pi, math.pi), rng.uniform(-3.0, 3.0)]
@@ -107,10 +113,19 @@ def time_steps(agent, steps: int, seed: int) -> tuple[Stats, dict[str, float]]:
         _sync(dev)
         if t >= 5:  # warm-up
             times.append(time.perf_counter() - t0)
-            added_d += info.added_dynamics
-            added_v += info.added_value
+            added_d.append(info.added_dynamics)
+            added_v.append(info.added_value)
         obs = nxt
-    return Stats.of(times), {"added_dynamics": added_d / steps, "added_value": added_v / steps}
+    any_added = [d or v for d, v in zip(added_d, added_v)]
+    proj = [t for t, a in zip(times, any_added) if not a]
+    add = [t for t, a in zip(times, any_added) if a]
+    return {
+        "all": Stats.of(times),
+        "projected": Stats.of(proj) if proj else Stats(math.nan, math.nan, 0),
+        "added": Stats.of(add) if add else Stats(math.nan, math.nan, 0),
+        "added_dynamics": float(np.mean(added_d)),
+        "added_value": float(np.mean(added_v)),
+    }
 
 
 def loop_reference(agent, pairs: int, seed: int) -> tuple[float, float]:
@@ -169,7 +184,7 @@ def loop_reference(agent, pairs: int, seed: int) -> tuple[float, float]:
         q_loop = torch.stack([q_one(i) for i in idx.tolist()])
         _sync(agent.device)
         elapsed = time.perf_counter() - t0
-        res = agent.q_function.backup(S, A, key=agent._sweep_key())
+        res = agent.q_function.backup(S, A)
         q_batched = res.q.reshape(-1)[idx]
     if len(per) > 1:  # pragma: no cover - the pendulum has one angle
         raise NotImplementedError("the loop reference handles one periodic coordinate")
@@ -228,9 +243,14 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
         sweep_row("sweep", 1000, 1000, 3, "sweep_ms_1000")
 
     agent, _ = scenario_agent(110, 140, 41, seed=a.seed, device=dev)
-    step, frac = time_steps(agent, a.steps, a.seed)
+    st = time_steps(agent, a.steps, a.seed)
+    step = st["all"]
     figures["step_ms"] = 1e3 * step.median
     figures["step_ms_p99"] = 1e3 * step.p99
+    for kind in ("projected", "added"):
+        figures[f"step_ms_{kind}"] = 1e3 * st[kind].median
+        figures[f"step_ms_{kind}_p99"] = 1e3 * st[kind].p99
+    frac = {k: st[k] for k in ("added_dynamics", "added_value")}
     figures.update({f"step_fraction_{k}": v for k, v in frac.items()})
 
     loop_s, diff = loop_reference(agent, a.loop_pairs, a.seed)
@@ -257,6 +277,18 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
                     fmt_ms(step.p99),
                     f"{step.reps} steps; {100 * frac['added_dynamics']:.0f} % added a GP^d point, "
                     f"{100 * frac['added_value']:.0f} % a GP^v point",
+                ],
+                [
+                    "  steps that only projected (eq. 9)",
+                    fmt_ms(st["projected"].median),
+                    fmt_ms(st["projected"].p99),
+                    f"{st['projected'].reps} steps",
+                ],
+                [
+                    "  steps that added (and evicted) a point",
+                    fmt_ms(st["added"].median),
+                    fmt_ms(st["added"].p99),
+                    f"{st['added'].reps} steps",
                 ],
                 [
                     "loop reference, one sweep",

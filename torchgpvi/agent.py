@@ -429,7 +429,7 @@ class OnlineValueIteration(nn.Module):
             return 0.0
         with torch.no_grad():
             S = self.value.inputs
-            res = self.q_function.backup(S, self.action_grid, key=self._sweep_key())
+            res = self.q_function.backup(S, self.action_grid)
             values = res.values
             frac = 0.0
             if self.config.value_bounds != "none":
@@ -448,10 +448,6 @@ class OnlineValueIteration(nn.Module):
             self.value.set_targets(values)
             self.last_backup = res
         return frac
-
-    def _sweep_key(self) -> tuple[int, int]:
-        """Identifies the sweep's queries (value support inputs x action grid)."""
-        return (id(self.value.gp), self.value.gp.input_version)
 
     def _set_value_bounds(self) -> tuple[float, float]:
         """Bounds of the true value function (given to the Q-function too, where the GP mean can

@@ -17,7 +17,7 @@ the action (:func:`refine_actions`), projected onto the action bounds.
 from __future__ import annotations
 
 import math
-from collections.abc import Hashable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
@@ -47,6 +47,21 @@ class BackupResult:
     expected_reward: torch.Tensor
 
 
+_MAX_DROPPED = 4  # evicted value points per call that NextStateModel.grid follows
+
+
+def _pairs(states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """``m x d`` and ``p x da`` -> ``(m p) x (d + da)``, state-major."""
+    m, p = states.shape[0], actions.shape[0]
+    return torch.cat(
+        [
+            states.unsqueeze(1).expand(m, p, states.shape[-1]),
+            actions.unsqueeze(0).expand(m, p, actions.shape[-1]),
+        ],
+        dim=-1,
+    ).reshape(m * p, -1)
+
+
 class NextStateModel:
     """Gaussian next-state predictions from a dynamics GP on inputs ``(s, a)``.
 
@@ -64,7 +79,8 @@ class NextStateModel:
         self.periodic = tuple(periodic)
         self.include_noise = include_noise
         self._plan: FixedQueries | None = None
-        self._plan_key: Hashable | None = None
+        self._plan_states: torch.Tensor | None = None
+        self._plan_actions: torch.Tensor | None = None
 
     def __call__(
         self, states: torch.Tensor, actions: torch.Tensor
@@ -80,37 +96,45 @@ class NextStateModel:
         return mu, var
 
     def grid(
-        self, states: torch.Tensor, actions: torch.Tensor, key: Hashable | None = None
+        self, states: torch.Tensor, actions: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Next-state moments for every ``(state, action)`` pair, reusable across sweeps.
+        """Next-state moments for every ``(state, action)`` pair, reusing work across calls.
 
-        Same result as ``self(states.unsqueeze(1), actions.unsqueeze(0))`` (no gradients). With
-        a ``key`` the query-side kernel quantities are kept in a
-        :class:`~torchgpvi.gp.FixedQueries` and reused by the next call with an equal key, so a
-        sweep in which GP^d only projected (eq. 9) or appended points does not recompute them.
-        The key must change whenever ``states`` or ``actions`` change (the agent uses the value
-        GP's input version).
+        Same result as ``self(states.unsqueeze(1), actions.unsqueeze(0))`` (no gradients). The
+        query-side kernel quantities are kept in a :class:`~torchgpvi.gp.FixedQueries`: when the
+        next call has the same actions and the same states, or the same states with the first
+        few dropped and new ones appended (a value support set growing or evicting its oldest
+        points), only the new pairs are computed, and a GP^d that only projected (eq. 9) or
+        appended points since costs one matrix product. Anything else recomputes.
 
         Args:
             states: ``m x d``; actions: ``p x da``.
-            key: identifies the contents of ``states`` and ``actions``; ``None``: no reuse.
 
         Returns:
             ``(mu, var)``, each ``m x p x d``.
         """
         m, p = states.shape[0], actions.shape[0]
-        key = (key, id(self.dynamics.gp), m, p) if key is not None else None
         plan = self._plan
-        if plan is None or key is None or key != self._plan_key:
-            x = torch.cat(
-                [
-                    states.unsqueeze(1).expand(m, p, states.shape[-1]),
-                    actions.unsqueeze(0).expand(m, p, actions.shape[-1]),
-                ],
-                dim=-1,
-            ).reshape(m * p, -1)
-            plan = FixedQueries(self.dynamics.gp, x)
-            self._plan, self._plan_key = (plan, key) if key is not None else (None, None)
+        if plan is not None and plan.gp is self.dynamics.gp and self._plan_states is not None:
+            old, old_a = self._plan_states, self._plan_actions
+            if old_a is None or old_a.shape != actions.shape or not torch.equal(old_a, actions):
+                plan = None
+            else:
+                m0 = old.shape[0]
+                for r in range(min(m0, _MAX_DROPPED) + 1):
+                    keep = m0 - r
+                    if keep <= m and torch.equal(states[:keep], old[r:]):
+                        plan.drop_queries(r * p)
+                        if m > keep:
+                            plan.append_queries(_pairs(states[keep:], actions))
+                        break
+                else:
+                    plan = None
+        else:
+            plan = None
+        if plan is None:
+            plan = self._plan = FixedQueries(self.dynamics.gp, _pairs(states, actions))
+        self._plan_states, self._plan_actions = states.detach().clone(), actions.detach().clone()
         self.dynamics._sync()
         delta, var = plan.predict(include_noise=self.include_noise)
         d = states.shape[-1]
@@ -157,16 +181,15 @@ class QFunction:
             ev = ev.clamp(self.value_low, self.value_high)
         return ir + self.gamma * ev, ir
 
-    def backup(
-        self, states: torch.Tensor, actions: torch.Tensor, key: Hashable | None = None
-    ) -> BackupResult:
+    def backup(self, states: torch.Tensor, actions: torch.Tensor) -> BackupResult:
         """Greedy backup of every state over a grid of actions.
 
         Args:
             states: ``m x d``.
             actions: ``p x da`` candidate actions.
-            key: see :meth:`NextStateModel.grid` (reuse of the dynamics' query-side cache
-                across calls; only used without grad mode).
+
+        Without grad mode the dynamics' query side is reused across calls
+        (:meth:`NextStateModel.grid`).
 
         Returns:
             :class:`BackupResult`.
@@ -174,7 +197,7 @@ class QFunction:
         if torch.is_grad_enabled():
             q, ir = self(states.unsqueeze(1), actions.unsqueeze(0))  # m x p
         else:
-            mu, var = self.next_state.grid(states, actions, key)  # m x p x d
+            mu, var = self.next_state.grid(states, actions)  # m x p x d
             q, ir = self.q_from_moments(mu, var)
         values, idx = q.max(dim=1)
         return BackupResult(values, actions[idx], q, ir)

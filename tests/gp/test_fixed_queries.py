@@ -42,10 +42,28 @@ def test_equals_predict_through_target_changes_appends_and_new_hyperparameters(g
     gp.set_hyperparameters(lengthscale=0.7)
     _check(fq, xq)
     assert fq.recomputed == 2
-    # fewer points (an eviction): recompute
+    # the oldest points evicted (alone, and followed by appends): the posterior without them
     gp.set_train_data(gp.train_x[3:], gp.train_y[3:])
     _check(fq, xq)
+    for _ in range(3):
+        X, Y = gp.train_x, gp.train_y
+        x_new = torch.rand(2, 3, generator=gen, dtype=torch.float64) * 4 - 2
+        gp.set_train_data(X[1:], Y[1:])
+        gp.append_data(x_new, torch.randn(2, 2, generator=gen, dtype=torch.float64))
+        _check(fq, xq)
+    assert fq.evicted == 4 and fq.recomputed == 2
+    # a point removed from the middle: recompute
+    X, Y = gp.train_x, gp.train_y
+    gp.set_train_data(torch.cat([X[:5], X[6:]]), torch.cat([Y[:5], Y[6:]]))
+    _check(fq, xq)
     assert fq.recomputed == 3
+    # drift guard: a recomputation after refresh_every incremental updates
+    fq.refresh_every = 1
+    gp.append_data(torch.zeros(1, 3, dtype=torch.float64), torch.zeros(1, 2).double())
+    _check(fq, xq)
+    gp.append_data(torch.ones(1, 3, dtype=torch.float64), torch.zeros(1, 2).double())
+    _check(fq, xq)
+    assert fq.recomputed == 4
 
 
 def test_single_output_and_empty_gp(gen):
@@ -75,3 +93,29 @@ def test_rejects_bad_queries(gen):
         FixedQueries(gp, torch.zeros(3, 4, dtype=torch.float64))
     with pytest.raises(ValueError, match="x"):
         FixedQueries(gp, torch.full((3, 2), math.nan, dtype=torch.float64))
+
+
+@pytest.mark.parametrize("budget", [512.0, 0.0])
+def test_appending_and_dropping_queries_equals_predict(gen, budget):
+    gp = random_gp(gen, 3, 2, n=25, periodic=(0,))
+    with settings.fixed_query_cache_mb(budget):
+        xq = torch.rand(40, 3, generator=gen, dtype=torch.float64) * 4 - 2
+        fq = FixedQueries(gp, xq)
+        _check(fq, xq)
+        for step in range(12):  # interleave query and support changes
+            new = torch.rand(1 + step % 3, 3, generator=gen, dtype=torch.float64) * 4 - 2
+            fq.append_queries(new)
+            xq = torch.cat([xq, new])
+            if step % 2:
+                fq.drop_queries(2)
+                xq = xq[2:]
+            if step % 3 == 0:
+                gp.append_data(new[:1] + 0.1, torch.randn(1, 2, generator=gen).double())
+            if step % 4 == 0:
+                gp.set_targets(torch.randn(gp.num_data, 2, generator=gen).double())
+            assert torch.equal(fq.x, xq)
+            _check(fq, xq, noise=bool(step % 2))
+        if budget:
+            assert fq.recomputed == 1 and fq.extended == 4, (fq.recomputed, fq.extended)
+    with pytest.raises(ValueError, match="r"):
+        fq.drop_queries(10**6)

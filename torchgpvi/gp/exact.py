@@ -734,102 +734,245 @@ class GaussianProcess(nn.Module):
 
 
 class FixedQueries:
-    """Repeated predictions of one GP at one fixed set of query points.
+    """Repeated predictions of one GP at one (slowly changing) set of query points.
 
     A value sweep asks the dynamics GP, at every step, for the same ``q`` inputs (every support
-    state with every action) while mostly only the GP's *targets* change (eq. 9 projections).
-    This keeps the query-side quantities for the GP's current factor ``L``: the cross-covariance
-    ``k(x, X)`` (``k x q x n``), the whitened ``V = L^-1 k(X, x)`` (``k x n x q``) and the latent
-    variance ``k(x, x) - sum V^2`` (``k x q``). A call then costs
+    state with every action) while the GP changes a little: new targets (eq. 9 projections),
+    an appended point, the oldest point evicted. This keeps the cross-covariance ``k(x, X)``
+    (``k x q x n``) and the latent variance (``k x q``) for the GP's current support set and
+    updates them instead of recomputing. A call costs
 
     * one matrix product, ``O(k q n)``, when only the targets changed;
-    * ``O(k q n m)`` when ``m`` support points were appended (the new rows of ``V`` are
-      ``L_22^-1 (k(X_new, x) - L_21 V)``, and the variance drops by their squares);
-    * a recomputation, ``O(k q n^2)``, after anything else (new hyperparameters, evictions).
+    * ``O(k q n m + k n^2 m)`` when ``m`` support points were appended: with
+      ``L_new = [[L, 0], [L_21, L_22]]``, ``G = L^-T L_21^T = K^-1 B`` and
+      ``R = k(x, X_new) - k(x, X) G``, the variance drops by the column sums of
+      ``(L_22^-1 R^T)^2``;
+    * ``O(k q n r + k n^2 r)`` when the ``r`` oldest points were dropped (same hyperparameters):
+      with the *old* ``K``, ``W = K^-1 E_r`` and ``Z = k(x, X) W``, the variance grows by
+      ``diag(Z W_rr^-1 Z^T)`` (the posterior without those points);
+    * a recomputation, ``O(k q n^2)``, after anything else (new hyperparameters, a factor that
+      needed jitter, or every ``refresh_every`` updates, against drift).
 
-    Results equal :meth:`GaussianProcess.predict` at the same inputs (to round-off). The cache
-    uses at most ``settings.fixed_query_cache_mb`` megabytes; above that every call recomputes
-    in blocks, as ``predict`` does. No gradients flow through it (use ``predict`` for those).
+    Queries can be appended (:meth:`append_queries`, ``O(k r n^2)`` for ``r`` new ones) and
+    dropped from the front (:meth:`drop_queries`, free). Results equal
+    :meth:`GaussianProcess.predict` at the same inputs (to round-off). The cache uses at most
+    ``settings.fixed_query_cache_mb`` megabytes; above that every call recomputes in blocks, as
+    ``predict`` does. No gradients flow through it (use ``predict`` for those).
 
     Args:
         gp: the GP.
         x: ``q x d`` query inputs (copied).
+        refresh_every: incremental updates after which everything is recomputed.
     """
 
-    def __init__(self, gp: GaussianProcess, x: torch.Tensor) -> None:
+    def __init__(self, gp: GaussianProcess, x: torch.Tensor, refresh_every: int = 500) -> None:
         xq, _ = gp._queries(x, "x")
         self.gp = gp
-        self.x = xq.detach().clone()
-        self._generation = -1
-        self._n = 0
-        self._ks: torch.Tensor | None = None  # k x q x cap
-        self._v: torch.Tensor | None = None  # k x cap x q
-        self._var: torch.Tensor | None = None  # k x q
+        self.refresh_every = V.check_int(refresh_every, "refresh_every", minimum=1)
+        self._x = xq.detach().clone()  # qcap x d buffer; queries are rows [q0, q0 + q)
+        self._q0, self._q = 0, xq.shape[0]
+        self._c: _Cache | None = None  # the GP factor the cache matches
+        self._X: torch.Tensor | None = None  # n x d, the support inputs it matches
+        self._s0 = 0  # support columns are [s0, s0 + n) of the buffer
+        self._ks: torch.Tensor | None = None  # k x qcap x ncap
+        self._var: torch.Tensor | None = None  # k x qcap
+        self._updates = 0
         self.recomputed = 0  # counters, for tests and benchmarks
         self.extended = 0
+        self.evicted = 0
         self.reused = 0
 
     @property
-    def num_queries(self) -> int:
-        return self.x.shape[0]
+    def x(self) -> torch.Tensor:
+        """``q x d`` the current queries (a view)."""
+        return self._x[self._q0 : self._q0 + self._q]
 
-    def _fits(self, n: int) -> bool:
-        k, q = self.gp.num_outputs, self.num_queries
-        nbytes = 2 * k * q * n * self.x.element_size()
+    @property
+    def num_queries(self) -> int:
+        return self._q
+
+    def _fits(self, q: int, n: int) -> bool:
+        nbytes = self.gp.num_outputs * q * (n + 1) * self._x.element_size()
         return nbytes <= settings.fixed_query_cache_mb.value() * 2**20
+
+    @property
+    def _n(self) -> int:
+        return 0 if self._X is None else self._X.shape[0]
+
+    def _qs(self) -> slice:
+        return slice(self._q0, self._q0 + self._q)
+
+    def _ns(self) -> slice:
+        return slice(self._s0, self._s0 + self._n)
+
+    def _var_block(self, ks: torch.Tensor, c: _Cache) -> torch.Tensor:
+        """Latent variance ``k x r`` of queries with cross-covariance ``ks`` (``k x r x n``)."""
+        var = c.kxx.view(-1, 1).expand(ks.shape[0], ks.shape[1]).clone()
+        if ks.shape[-1]:
+            v = torch.linalg.solve_triangular(c.L, ks.transpose(-1, -2), upper=False)
+            var -= v.square().sum(-2)
+        return var
 
     def _recompute(self, c: _Cache) -> None:
         gp, n = self.gp, self.gp.num_data
-        k, q = gp.num_outputs, self.num_queries
-        self._ks = self._v = self._var = None
-        self._generation, self._n = c.generation, n
-        if not self._fits(max(n, 1)):
+        k, q = gp.num_outputs, self._q
+        self._ks = self._var = None
+        self._c, self._X = c, gp.train_x.clone()
+        self._x, self._q0, self._s0, self._updates = self.x.clone(), 0, 0, 0
+        if not self._fits(q, n):
             return
-        cap = max(8, int(1.25 * n))
-        ks = self.x.new_empty(k, q, cap)
-        v = self.x.new_empty(k, cap, q)
+        ks = self._x.new_empty(k, q, max(8, int(1.25 * n)))
+        var = self._x.new_empty(k, q)
         size = settings.query_chunk_size.value()
         for i in range(0, q, size):
-            blk = gp._cross_reduced(self.x[i : i + size], c)  # k x b x n
-            ks[:, i : i + size, :n] = blk
-            if n:
-                v[:, :n, i : i + size] = torch.linalg.solve_triangular(
-                    c.L, blk.transpose(-1, -2), upper=False
-                )
-        self._ks, self._v = ks, v
-        self._var = c.kxx.view(k, 1) - v[:, :n].square().sum(-2) if n else c.kxx.view(k, 1)
-        self._var = self._var.expand(k, q).clone()
+            j = min(q, i + size)
+            kb = gp._cross_reduced(self._x[i:j], c)  # k x b x n
+            ks[:, i:j, :n] = kb
+            var[:, i:j] = self._var_block(kb, c)
+        self._ks, self._var = ks, var
         self.recomputed += 1
 
+    def _room(self, m: int) -> None:
+        """Make room for ``m`` more support columns after the current ones."""
+        assert self._ks is not None
+        n, ncap = self._n, self._ks.shape[-1]
+        if self._s0 + n + m <= ncap:
+            return
+        new_cap = max(n + m, int(1.25 * (n + m)), ncap if n + m <= ncap // 2 else 0)
+        qs, ns = self._qs(), self._ns()
+        ks = self._x.new_empty(self.gp.num_outputs, self._x.shape[0], new_cap)
+        ks[:, qs, :n] = self._ks[:, qs, ns]
+        self._ks, self._s0 = ks, 0
+
+    def _evict(self, c_old: _Cache, r: int) -> None:
+        """Forget the ``r`` oldest support points (old factor ``c_old``)."""
+        assert self._ks is not None and self._var is not None
+        n = self._n
+        k = self.gp.num_outputs
+        qs, ns = self._qs(), self._ns()
+        E = torch.zeros(k, n, r, dtype=self._x.dtype, device=self._x.device)
+        E[:, :r, :] = torch.eye(r, dtype=self._x.dtype, device=self._x.device)
+        W = cho_solve(c_old.L, E)  # k x n x r
+        Z = torch.matmul(self._ks[:, qs, ns], W)  # k x q x r
+        Lw = torch.linalg.cholesky(W[:, :r, :])  # W_rr is s.p.d. (a block of K^-1)
+        Y = torch.linalg.solve_triangular(Lw, Z.transpose(-1, -2), upper=False)  # k x r x q
+        self._var[:, qs] += Y.square().sum(-2)
+        self._s0 += r
+        self._X = self._X[r:]  # type: ignore[index]
+        self.evicted += 1
+
     def _extend(self, c: _Cache) -> None:
+        """Append the GP's support points after the cached ones (``c``: the new factor)."""
+        assert self._ks is not None and self._var is not None and self._X is not None
         gp, n0, n = self.gp, self._n, self.gp.num_data
-        assert self._ks is not None and self._v is not None and self._var is not None
-        k, q = gp.num_outputs, self.num_queries
-        cap = self._ks.shape[-1]
-        if n > cap:
-            if not self._fits(n):
-                self._recompute(c)
-                return
-            cap = max(n, int(1.5 * cap))
-            ks = self.x.new_empty(k, q, cap)
-            v = self.x.new_empty(k, cap, q)
-            ks[..., :n0] = self._ks[..., :n0]
-            v[:, :n0] = self._v[:, :n0]
-            self._ks, self._v = ks, v
+        m = n - n0
+        self._room(m)
+        qs = self._qs()
         X_new = c.X[:, n0:n]  # k x m x d
         k_new = moments.se_cross_kernel(self.x, X_new, c.ell, c.sf2, **gp._per())  # k x q x m
-        L21 = c.L[:, n0:n, :n0]  # k x m x n0
-        L22 = c.L[:, n0:n, n0:n]  # k x m x m
-        rhs = k_new.transpose(-1, -2) - torch.matmul(L21, self._v[:, :n0])  # k x m x q
-        v_new = torch.linalg.solve_triangular(L22, rhs, upper=False)
-        self._ks[..., n0:n] = k_new
-        self._v[:, n0:n] = v_new
-        self._var = self._var - v_new.square().sum(-2)
-        self._n = n
+        if n0:
+            G = torch.linalg.solve_triangular(
+                c.L[:, :n0, :n0].transpose(-1, -2), c.L[:, n0:n, :n0].transpose(-1, -2), upper=True
+            )  # k x n0 x m, = K^-1 B
+            R = k_new - torch.matmul(self._ks[:, qs, self._ns()], G)
+        else:
+            R = k_new
+        Y = torch.linalg.solve_triangular(c.L[:, n0:n, n0:n], R.transpose(-1, -2), upper=False)
+        self._var[:, qs] -= Y.square().sum(-2)
+        self._ks[:, qs, self._s0 + n0 : self._s0 + n] = k_new
+        self._X = torch.cat([self._X, gp.train_x[n0:n]])
         self.extended += 1
 
+    def _same_hypers(self, a: _Cache, b: _Cache) -> bool:
+        return (
+            a.jitter == 0.0
+            and b.jitter == 0.0
+            and torch.equal(a.ell, b.ell)
+            and torch.equal(a.sf2, b.sf2)
+            and torch.equal(a.noise, b.noise)
+        )
+
+    def _sync_factor(self) -> _Cache:
+        c = self.gp._state()
+        old = self._c
+        if old is None or self._ks is None or self._updates >= self.refresh_every:
+            self._recompute(c)
+            return c
+        if c is old or (c.generation == old.generation and self.gp.num_data == self._n):
+            self._c = c
+            self.reused += 1
+            return c
+        X, n0, n = self.gp.train_x, self._n, self.gp.num_data
+        assert self._X is not None
+        if c.generation != old.generation:
+            # an eviction of the oldest points (perhaps followed by appends), same hypers?
+            r = next(
+                (
+                    r
+                    for r in range(1, min(n0, 8) + 1)
+                    if n >= n0 - r and torch.equal(X[: n0 - r], self._X[r:])
+                ),
+                0,
+            )
+            if not r or not self._same_hypers(old, c):
+                self._recompute(c)
+                return c
+            self._evict(old, r)
+        elif n < n0:
+            self._recompute(c)
+            return c
+        if self.gp.num_data > self._n:
+            self._extend(c)
+        self._c = c
+        self._updates += 1
+        return c
+
+    def drop_queries(self, r: int) -> None:
+        """Forget the first ``r`` queries (no computation)."""
+        r = V.check_int(r, "r", minimum=0)
+        if r > self._q:
+            raise InputValidationError(f"r: {r} exceeds the {self._q} queries")
+        self._q0 += r
+        self._q -= r
+
+    def append_queries(self, x_new: torch.Tensor) -> None:
+        """Add queries at the end (``r x d``); costs their own rows only (``O(k r n^2)``)."""
+        xn, _ = self.gp._queries(x_new, "x_new")
+        xn = xn.detach()
+        r = xn.shape[0]
+        if r == 0:
+            return
+        with torch.no_grad():
+            c = self._sync_factor()
+            end = self._q0 + self._q
+            if end + r > self._x.shape[0]:  # no room: compact to the front, with spare rows
+                q_new = self._q + r
+                qcap = int(1.25 * q_new) + 1
+                x = self._x.new_empty(qcap, self._x.shape[1])
+                x[: self._q] = self.x
+                if self._ks is not None and self._fits(qcap, self._ks.shape[-1]):
+                    k, ncap = self.gp.num_outputs, self._ks.shape[-1]
+                    qs = self._qs()
+                    ks = x.new_empty(k, qcap, ncap)
+                    var = x.new_empty(k, qcap)
+                    ks[:, : self._q] = self._ks[:, qs]
+                    var[:, : self._q] = self._var[:, qs]  # type: ignore[index]
+                    self._ks, self._var = ks, var
+                else:
+                    self._ks = self._var = None
+                    self._c = None
+                self._x, self._q0 = x, 0
+                end = self._q
+            self._x[end : end + r] = xn
+            self._q += r
+            if self._ks is None:
+                return
+            kb = self.gp._cross_reduced(xn, c)
+            self._ks[:, end : end + r, self._ns()] = kb
+            self._var[:, end : end + r] = self._var_block(kb, c)  # type: ignore[index]
+
     def predict(self, *, include_noise: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
-        """Posterior mean and variance at the fixed queries, as :meth:`GaussianProcess.predict`.
+        """Posterior mean and variance at the queries, as :meth:`GaussianProcess.predict`.
 
         Args:
             include_noise: add the likelihood noise to the variance.
@@ -839,19 +982,14 @@ class FixedQueries:
         """
         gp = self.gp
         with torch.no_grad():
-            c = gp._state()
-            n = gp.num_data
-            if c.generation != self._generation or n < self._n:
-                self._recompute(c)
-            elif n > self._n and self._ks is not None:
-                self._extend(c)
-            else:
-                self.reused += 1
+            c = self._sync_factor()
             if self._ks is None:  # over the memory budget: plain blocked prediction
                 mean, var = _chunked(lambda xs: gp._predict_block(xs, c), self.x)
             else:
-                mean = torch.matmul(self._ks[..., :n], c.alpha.unsqueeze(-1)).squeeze(-1)
-                mean, var = mean.transpose(0, 1), self._var.clamp_min(0.0).transpose(0, 1)
+                qs = self._qs()
+                ks = self._ks[:, qs, self._ns()]
+                mean = torch.matmul(ks, c.alpha.unsqueeze(-1)).squeeze(-1).transpose(0, 1)
+                var = self._var[:, qs].clamp_min(0.0).transpose(0, 1)  # type: ignore[index]
             if include_noise:
                 var = var + c.noise.view(1, -1)
         if gp.single_output:
