@@ -1,0 +1,172 @@
+"""The blimp experiments (Fig. 3, Fig. 4): measures on synthetic data, short seeded flights, and
+(slow) the full learning and re-learning run."""
+
+from __future__ import annotations
+
+import csv
+import math
+
+import numpy as np
+import pytest
+
+from torchgpvi.envs import Blimp
+from torchgpvi.errors import InputValidationError
+from torchgpvi.experiments import blimp as B
+from torchgpvi.presets import BLIMP_DEFAULTS, blimp_agent, blimp_value_points
+
+T = np.arange(0, 100, 0.5)  # 200 samples, dt = 0.5 s
+
+
+# ------------------------------------------------------------------------------- measures
+def test_recovery_time_of_a_known_excursion() -> None:
+    # In band, then out from 40 s to 55 s, then in band until the end: back at 55.5 s.
+    d = np.where((T >= 40) & (T <= 55), 0.3, 0.01)
+    assert B.recovery_time(T, d, after=40.0, band=0.1, hold=10.0) == pytest.approx(15.5)
+
+
+def test_recovery_time_needs_the_full_hold_and_ignores_short_returns() -> None:
+    d = np.full_like(T, 0.3)
+    d[(T >= 50) & (T < 55)] = 0.0  # 5 s inside: too short for a 10-s hold
+    d[T >= 70] = 0.0
+    assert B.recovery_time(T, d, after=40.0, hold=10.0) == pytest.approx(30.0)
+    assert B.recovery_time(T, d, after=40.0, hold=4.0) == pytest.approx(10.0)
+    # never back for long enough before the record ends
+    d[T >= 95] = 0.3
+    assert math.isnan(B.recovery_time(T, d, after=40.0, hold=30.0))
+
+
+def test_recovery_time_is_zero_when_the_blimp_never_leaves_the_band() -> None:
+    assert B.recovery_time(T, 0.05 * np.sin(T), after=40.0, band=0.1) == 0.0
+    assert math.isnan(B.recovery_time(T, np.full_like(T, 0.2), after=40.0, band=0.1))
+
+
+def test_settling_time_of_an_exponential_approach() -> None:
+    d = 1.4 * np.exp(-T / 5.0)  # 20-s windows from t average 1.4 * 5/20 e^{-t/5} (1 - e^-4)
+    t_star = -5.0 * math.log(0.1 * 20 / (1.4 * 5.0 * (1 - math.exp(-4))))
+    got = B.settling_time(T, d, band=0.1, window=20.0)
+    assert t_star <= got <= t_star + 0.6  # the first sample after the analytic crossing
+    # a late excursion that lifts a window mean above the band moves the settling time
+    d2 = d.copy()
+    d2[(T >= 70) & (T < 72)] = 10.0  # any window holding one of these samples averages > 0.25
+    assert B.settling_time(T, d2, band=0.1, window=20.0) == pytest.approx(72.0)
+    assert math.isnan(B.settling_time(T, np.ones_like(T), band=0.1))
+
+
+def test_steady_state_and_integrated_error() -> None:
+    d = np.where(T < 50, -1.0, 0.2)
+    assert B.steady_state_error(T, d, window=40.0) == pytest.approx(0.2)
+    assert B.integrated_error(T, d, start=50.0) == pytest.approx(0.2 * 50.0)
+    assert B.integrated_error(T, d) == pytest.approx(50.0 + 10.0)
+
+
+@pytest.mark.parametrize(
+    ("call", "name"),
+    [
+        (lambda: B.recovery_time(T, T[:-1], after=1.0), "d"),
+        (lambda: B.recovery_time(T[::-1], T, after=1.0), "time_s"),
+        (lambda: B.recovery_time(T, T, after=1.0, band=0.0), "band"),
+        (lambda: B.settling_time(T, T, window=-1.0), "window"),
+        (lambda: B.steady_state_error([], [], window=1.0), "time_s"),
+        (lambda: B.write_csv("/tmp/x.csv", {"a": [1, 2], "b": [1]}), "columns"),
+        (lambda: B.fly(Blimp(), 0, policy=lambda o: np.zeros(1)), "steps"),
+        (lambda: B.fly(Blimp(), 3), "agent/policy"),
+        (lambda: blimp_agent(0, projection="sometimes"), "projection"),
+        (lambda: blimp_agent(0, value_points=-1), "value_points"),
+        (lambda: blimp_value_points(5, np.random.default_rng(0), (1.0, 0.0)), "d_range"),
+        (lambda: B.run_adaptation("x.pt", flights=("projection", "wild")), "flights"),
+    ],
+)
+def test_bad_arguments_name_themselves(call, name) -> None:
+    with pytest.raises(InputValidationError, match=f"^{name}"):
+        call()
+
+
+# --------------------------------------------------------------------------------- preset
+def test_blimp_agent_follows_the_paper() -> None:
+    agent = blimp_agent(3)
+    assert len(agent.value) == BLIMP_DEFAULTS["value_points"] == 100
+    assert agent.action_grid.shape == (41, 1)
+    assert np.allclose(np.diff(agent.action_grid[:, 0].numpy()), 0.05)
+    assert agent.config.nu_dynamics == 0.04
+    assert agent.dynamics.projection == "posterior"
+    pts = agent.value.inputs.numpy()
+    assert pts[:, 0].min() >= -1.0 and pts[:, 0].max() <= 2.0 and np.abs(pts[:, 1]).max() <= 0.5
+    # reward -d^2 of the next state, whatever the velocity
+    r = agent.reward(agent.value.inputs[:2])
+    assert np.allclose(r.numpy(), -(pts[:2, 0] ** 2))
+    # same seed, same value states; another seed, others
+    assert np.array_equal(blimp_agent(3).value.inputs.numpy(), pts)
+    assert not np.array_equal(blimp_agent(4).value.inputs.numpy(), pts)
+    assert blimp_agent(3, projection="none").dynamics.projection == "none"
+
+
+# -------------------------------------------------------------------------------- flights
+def test_fly_records_a_continuous_seeded_run() -> None:
+    env = Blimp(max_steps=5)  # the flight ignores the truncation after 5 steps
+    f = B.fly(env, 12, policy=lambda o: np.array([1.0]), seed=2, start_h=1.0)
+    assert len(f) == 12
+    assert np.allclose(f.time, 0.5 * np.arange(12))
+    assert f.altitude[0] == 1.0 and f.velocity[0] == 0.0
+    assert np.all(np.diff(f.altitude) > 0)  # full thrust climbs
+    assert f.observations.shape == (12, 2) and np.all(f.actions == 1.0)
+    assert np.allclose(f.d, 2.0 - f.altitude)
+    g = B.fly(env, 12, policy=lambda o: np.array([1.0]), seed=2, start_h=1.0)
+    assert np.array_equal(f.observations, g.observations)
+    with pytest.raises(ValueError):
+        f.altitude[0] = 3.0
+
+
+def test_a_short_learning_flight_grows_the_dynamics_support_set() -> None:
+    agent = blimp_agent(0)
+    f = B.fly(Blimp(), 30, agent=agent, seed=0, start_h=0.6)
+    assert f.n_dynamics[-1] == len(agent.dynamics) > 10
+    assert np.all(np.diff(f.n_dynamics) >= 0)
+    assert f.n_value[0] >= 100
+    assert np.all(np.abs(f.actions) <= 1.0)
+    # the value update of 100 points takes milliseconds (paper: 0.25 s on a 1.6 GHz laptop)
+    assert 0.0 < B.value_update_seconds(agent, repeats=3) < 1.0
+
+
+def test_adaptation_without_projection_leaves_the_targets_alone(tmp_path) -> None:
+    ck = tmp_path / "agent.pt"
+    res = B.run_online_learning(ck, seed=1, duration_s=8.0)
+    assert res.n_dynamics == int(res.flight.n_dynamics[-1]) and ck.exists()
+    assert np.array_equal(res.baseline.time, res.flight.time)
+    ad = B.run_adaptation(ck, seed=1, duration_s=6.0, change_time_s=2.0)
+    flights = ad.flights
+    assert set(flights) == {"projection", "no_projection", "frozen"}
+    for f in flights.values():
+        assert np.array_equal(f.extra_mass > 0, f.time >= 2.0)
+        assert f.altitude[0] == 2.0
+    # frozen: nothing learned; the learning flights add points
+    assert flights["frozen"].n_dynamics[-1] == res.n_dynamics
+    assert flights["projection"].n_dynamics[-1] > res.n_dynamics
+    # same start and same noise: identical until the first projected observation changes GP^d
+    assert flights["projection"].actions[0] == flights["no_projection"].actions[0]
+    s = ad.summary()
+    assert {"recovery_s", "recovery_s_without_projection", "iae_ms"} <= s.keys()
+
+
+def test_csv_columns_and_round_trip(tmp_path) -> None:
+    path = tmp_path / "x.csv"
+    B.write_csv(path, {"time_s": [0.0, 0.5], "n": np.array([3, 4])})
+    rows = list(csv.reader(path.open()))
+    assert rows == [["time_s", "n"], ["0", "3"], ["0.5", "4"]]
+
+
+# ------------------------------------------------------------------------------ the paper
+@pytest.mark.slow
+def test_the_agent_learns_to_hold_two_metres_and_recovers_after_the_mass_change(tmp_path):
+    ck = tmp_path / "agent.pt"
+    res = B.run_online_learning(ck, seed=0, duration_s=180.0)
+    assert res.steady_state_error_m < 0.1
+    assert res.settling_time_s < 120.0
+    assert res.mean_error_to_baseline_m < 0.1
+    ad = B.run_adaptation(ck, seed=0)
+    assert ad.recovery_s["projection"] < 40.0
+    f = ad.flights["projection"]
+    late = f.time >= f.time[-1] - 40.0
+    assert np.mean(np.abs(f.d[late])) < 0.1
+    # after the change the learned policy pushes harder (the paper's "increased throttle")
+    before = (f.time >= 10.0) & (f.time < 40.0)
+    assert np.mean(f.actions[late]) > np.mean(f.actions[before])
