@@ -1,0 +1,110 @@
+"""The blimp CLI end to end with a tiny budget: in a subprocess (as a user runs it), and in
+process without matplotlib (CSV only)."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from torchgpvi.logging import list_tags
+
+ROOT = Path(__file__).resolve().parents[2]
+SCRIPT = ROOT / "scripts" / "train_blimp.py"
+TINY = ["--duration", "6", "--adaptation-duration", "6", "--change-time", "3", "--eval-steps", "8"]
+
+
+def _header(path: Path) -> list[str]:
+    with path.open() as f:
+        return next(csv.reader(f))
+
+
+def _rows(path: Path) -> int:
+    with path.open() as f:
+        return sum(1 for _ in f) - 1
+
+
+def test_train_blimp_cli_writes_results_figures_and_logs(tmp_path):
+    out, results, logdir = tmp_path / "out", tmp_path / "r.json", tmp_path / "logs"
+    cmd = [sys.executable, str(SCRIPT), "--seed", "3", "--out", str(out)]
+    cmd += ["--results", str(results), "--logdir", str(logdir), *TINY]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env, cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.count("seed 3: steady-state error") == 1
+    data = json.loads(results.read_text())
+    assert data["seeds"] == [3]
+    assert data["settings"]["duration"] == 6.0 and data["settings"]["agent"]["n_actions"] == 41
+    online, adapt = data["online"], data["adaptation"]
+    for key in ("steady_state_error_m", "settling_time_s", "n_dynamics", "n_value"):
+        assert key in online
+    assert online["steady_state_error_m"] >= 0.0 and online["n_value"] >= 100
+    assert 0 < online["value_update_s"] < 1.0
+    assert {"recovery_s", "recovery_s_without_projection", "iae_ms"} <= adapt.keys()
+    assert set(adapt["iae_ms"]) == {"projection", "no_projection", "frozen"}
+    assert _header(out / "fig3_learning.csv")[:6] == [
+        "time_s",
+        "altitude_m",
+        "velocity_mps",
+        "action",
+        "dp_altitude_m",
+        "error_to_dp_m",
+    ]
+    assert _rows(out / "fig3_learning.csv") == 12
+    h4 = _header(out / "fig4_mass_change.csv")
+    assert {"time_s", "extra_mass_kg", "altitude_projection_m", "altitude_no_projection_m"} <= set(
+        h4
+    )
+    assert _rows(out / "fig4_mass_change.csv") == 12
+    pytest.importorskip("matplotlib")
+    assert (out / "fig3_learning.png").stat().st_size > 1000
+    assert (out / "fig4_mass_change.png").stat().st_size > 1000
+    tags = list_tags(str(logdir / "seed3"))
+    assert {"fig3/altitude_m", "fig4_projection/action", "support/dynamics"} <= set(tags["scalars"])
+
+
+def _load_script(monkeypatch):
+    spec = importlib.util.spec_from_file_location("train_blimp_script", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, spec.name, module)  # dataclasses look their module up
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_train_blimp_without_matplotlib_writes_csv_only(tmp_path, monkeypatch, capsys):
+    module = _load_script(monkeypatch)
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib -> ImportError
+    out = tmp_path / "out"
+    argv = ["--seed", "1", "--repeats", "2", "--out", str(out), "--logdir", str(tmp_path / "l")]
+    assert module.main([*argv, "--results", str(tmp_path / "r.json"), *TINY]) == 0
+    assert sorted(p.name for p in out.iterdir()) == [
+        "agent_seed1.pt",
+        "agent_seed2.pt",
+        "fig3_learning.csv",
+        "fig4_mass_change.csv",
+    ]
+    printed = capsys.readouterr().out
+    assert "(no PNG)" in printed and "median over seeds [1, 2]" in printed
+    data = json.loads((tmp_path / "r.json").read_text())
+    per_seed = [s["steady_state_error_m"] for s in data["online"]["per_seed"]]
+    assert len(per_seed) == 2
+    assert data["online"]["steady_state_error_m"] == pytest.approx(sum(per_seed) / 2)
+    rec = [s["recovery_s"] for s in data["adaptation"]["per_seed"]]
+    if None in rec:  # not recovered within the tiny flight: the median is undefined too
+        assert data["adaptation"]["recovery_s"] is None
+    else:
+        assert math.isclose(data["adaptation"]["recovery_s"], sum(rec) / 2)
+
+
+def test_train_blimp_rejects_a_change_after_the_flight(monkeypatch, capsys):
+    module = _load_script(monkeypatch)
+    with pytest.raises(SystemExit):
+        module.parse(["--change-time", "50", "--adaptation-duration", "40"])
+    assert "--change-time" in capsys.readouterr().err
