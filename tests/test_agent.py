@@ -12,7 +12,7 @@ import torch
 
 from torchgpvi.agent import OnlineValueIteration
 from torchgpvi.envs import PaperPendulum
-from torchgpvi.errors import CheckpointError
+from torchgpvi.errors import CheckpointError, DivergenceError, DivergenceWarning
 from torchgpvi.presets import pendulum_agent
 from torchgpvi.rewards import QuadraticReward
 from torchgpvi.training import run_episode, train
@@ -288,3 +288,51 @@ def test_background_training_fault_is_reported_and_control_continues():
     finally:
         agent.close()
     assert any(tr.history for tr in agent.trainers.values())
+
+
+def _diverging_agent(**kw):
+    """Unbounded values, a GP^v whose backup has spectral radius > 1 (measured: 2.1)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
+    from _scenario import scenario_agent
+
+    agent, _ = scenario_agent(40, 60, 11, **{"value_bounds": "none", **kw})
+    agent.value.gp.set_hyperparameters(lengthscale=[[2.0, 6.0]], outputscale=1e4, noise=1e-4)
+    return agent
+
+
+def test_a_diverging_value_function_is_detected_reported_and_not_applied():
+    agent = _diverging_agent()
+    assert agent.backup_spectral_radius() > 1.0
+    bound = None
+    with pytest.warns(DivergenceWarning, match="diverging") as rec:
+        for _ in range(300):
+            before = agent.value.targets.clone()
+            frac = agent.sweep()
+            if agent.divergences:
+                bound = float(str(rec[0].message).split("above ")[1].split(" ")[0])
+                break
+    assert agent.divergences == 1 and frac == 1.0
+    assert torch.equal(agent.value.targets, before)  # the diverged sweep was not applied
+    assert before.abs().max() <= bound  # the targets kept are within the bound
+    # the true values are bounded by max|r| / (1 - gamma); the kept targets grew past that
+    assert before.abs().max() > agent._reward_scale / (1 - agent.config.gamma)
+
+
+def test_divergence_raise_mode_raises_and_keeps_the_targets():
+    agent = _diverging_agent(divergence="raise")
+    with pytest.raises(DivergenceError, match="diverging"):
+        for _ in range(300):
+            before = agent.value.targets.clone()
+            agent.sweep()
+    assert torch.equal(agent.value.targets, before)
+
+
+def test_a_bounded_agent_does_not_report_divergence():
+    agent = _diverging_agent(value_bounds="both")
+    agent.value.gp.set_hyperparameters(lengthscale=[[2.0, 6.0]], outputscale=1e4, noise=1e-4)
+    for _ in range(100):
+        agent.sweep()
+    assert agent.divergences == 0

@@ -44,8 +44,9 @@ from torch import nn
 from torchgpvi import _validation as V
 from torchgpvi.errors import (
     CheckpointError,
+    DivergenceError,
+    DivergenceWarning,
     InputValidationError,
-    NumericalWarning,
     TorchGPVIWarning,
     TrainerError,
 )
@@ -90,6 +91,8 @@ class AgentConfig:
     bound_expected_value: bool = False
     dynamics_noise_floor: float = 1e-6
     value_noise_floor: float = 1e-6
+    divergence: Literal["warn", "raise"] = "warn"
+    divergence_factor: float = 10.0
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -127,6 +130,11 @@ class AgentConfig:
         V.check_positive(self.gradient_lr, "gradient_lr")
         V.check_positive(self.dynamics_noise_floor, "dynamics_noise_floor")
         V.check_positive(self.value_noise_floor, "value_noise_floor")
+        if self.divergence not in ("warn", "raise"):
+            raise InputValidationError(
+                f"divergence: expected 'warn' or 'raise', got {self.divergence!r}"
+            )
+        V.check_in_range(self.divergence_factor, "divergence_factor", 1.0, math.inf)
         V.check_int(self.seed, "seed", minimum=0)
 
     @property
@@ -275,6 +283,8 @@ class OnlineValueIteration(nn.Module):
         self.trainer_errors: list[BaseException] = []
         self.last_backup: BackupResult | None = None
         self._value_low = math.inf
+        self._reward_scale = 0.0  # largest |I_R| seen in any backup
+        self.divergences = 0  # sweeps rejected as diverging
         if value_points is not None:
             pts = V.as_tensor(value_points, "value_points", ndim=2, last_dim=d, **kw)
             self.value.add(pts, torch.zeros(pts.shape[0], **kw))
@@ -422,8 +432,17 @@ class OnlineValueIteration(nn.Module):
     def sweep(self) -> float:
         """One eq. 8 backup of every GP^v target over the action grid.
 
+        The backup ``y <- I_R + gamma W K^-1 y`` is not a contraction in general, so each sweep
+        is checked: targets that are not finite, or larger in magnitude than
+        ``divergence_factor`` times ``max |I_R| / (1 - gamma)`` (the largest expected reward seen
+        in any backup, discounted: a bound of the true values), mean the value function is
+        diverging. Such a sweep is not applied (the last targets stay), counted in
+        ``divergences``, logged as ``value/diverged`` and reported: a
+        :class:`~torchgpvi.errors.DivergenceWarning`, or with ``divergence="raise"`` a
+        :class:`~torchgpvi.errors.DivergenceError`.
+
         Returns:
-            the fraction of targets the value bounds clipped (0.0 if none).
+            the fraction of targets the value bounds clipped (0.0 if none; 1.0 if rejected).
         """
         if len(self.value) == 0:
             return 0.0
@@ -438,16 +457,34 @@ class OnlineValueIteration(nn.Module):
                 clipped = (values < low) | (values > high)
                 frac = float(clipped.double().mean())
                 values = values.clamp(low, high)
-            if not bool(torch.isfinite(values).all()):
-                warnings.warn(
-                    "value backup produced non-finite targets; skipped",
-                    NumericalWarning,
-                    stacklevel=2,
-                )
+            ir_max = res.expected_reward.abs().max()
+            v_max = values.abs().max()
+            if bool(torch.isfinite(ir_max)):
+                self._reward_scale = max(self._reward_scale, float(ir_max))
+            bound = (
+                self.config.divergence_factor
+                * max(self._reward_scale, 1e-12)
+                / (1.0 - self.config.gamma)
+            )
+            if not bool(torch.isfinite(v_max)) or float(v_max) > bound:
+                self._diverged(float(v_max), bound)
                 return 1.0
             self.value.set_targets(values)
             self.last_backup = res
         return frac
+
+    def _diverged(self, v_max: float, bound: float) -> None:
+        self.divergences += 1
+        self.logger.record("value/diverged", float(self.divergences))
+        msg = (
+            f"value function diverging: a backup gave |V| up to {v_max:.3g}, above "
+            f"{bound:.3g} (divergence_factor x max|I_R| / (1 - gamma)); the sweep was not "
+            f"applied ({self.divergences} so far). Bound the values (value_bounds), lower gamma "
+            "or raise GP^v's noise"
+        )
+        if self.config.divergence == "raise":
+            raise DivergenceError(msg)
+        warnings.warn(msg, DivergenceWarning, stacklevel=3)
 
     def _set_value_bounds(self) -> tuple[float, float]:
         """Bounds of the true value function (given to the Q-function too, where the GP mean can
@@ -584,6 +621,8 @@ class OnlineValueIteration(nn.Module):
             "rng": self.generator.get_state(),
             "num_steps": self.num_steps,
             "value_low": self._value_low,
+            "reward_scale": self._reward_scale,
+            "divergences": self.divergences,
         }
         path = os.fspath(path)
         folder = os.path.dirname(os.path.abspath(path))
@@ -660,6 +699,8 @@ class OnlineValueIteration(nn.Module):
             agent.generator.set_state(ck["rng"])
             agent.num_steps = int(ck["num_steps"])
             agent._value_low = float(ck["value_low"])
+            agent._reward_scale = float(ck.get("reward_scale", 0.0))
+            agent.divergences = int(ck.get("divergences", 0))
             if agent.config.value_bounds != "none" and math.isfinite(agent._value_low):
                 agent._set_value_bounds()
         except CheckpointError:

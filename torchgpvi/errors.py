@@ -37,3 +37,7 @@ class TorchGPVIWarning(UserWarning):
 
 class NumericalWarning(TorchGPVIWarning):
     """A numerical problem was recovered (jitter added, a guard engaged)."""
+
+
+class DivergenceWarning(NumericalWarning):
+    """The value function's targets were growing without bound; the sweep was not applied."""
