@@ -1,0 +1,189 @@
+"""Soak run: many online steps on the pendulum with capped support sets.
+
+The agent runs Algorithm 1 continuously (50-step episodes from ``[-pi, 0]``, epsilon-greedy,
+hyperparameters trained in the background thread as on the robot) with GP^d capped at
+``--capacity-dynamics`` and GP^v at ``--capacity-value`` points (the oldest are evicted). It
+reports, per window of steps: the median and 99th percentile step time, the resident memory,
+the support sizes, and counts of exceptions, non-finite actions or targets, divergence
+reports and trainer failures. A flat run has flat step times and flat memory once the sets
+are full.
+
+Usage::
+
+    python benchmarks/soak.py [--steps 20000] [--json PATH]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import resource
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _timing import header, machine, table, write_json  # noqa: E402
+
+from torchgpvi.envs import PaperPendulum  # noqa: E402
+from torchgpvi.errors import TorchGPVIWarning  # noqa: E402
+from torchgpvi.presets import pendulum_agent  # noqa: E402
+
+
+def rss_mb() -> float:
+    """Resident set size now (MiB), from /proc (Linux); the peak where /proc is missing."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:  # pragma: no cover - not Linux
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # pragma: no cover
+
+
+def soak(
+    steps: int = 20000,
+    *,
+    window: int = 1000,
+    capacity_dynamics: int = 140,
+    capacity_value: int = 110,
+    background: bool = True,
+    seed: int = 0,
+    progress: bool = True,
+) -> dict[str, object]:
+    """Run the soak and return its figures (see the module docstring).
+
+    Returns:
+        ``{"windows": [...], "summary": {...}}``; each window has ``end_step``,
+        ``step_ms_median``, ``step_ms_p99``, ``rss_mb``, ``n_dynamics``, ``n_value``.
+    """
+    torch.manual_seed(seed)
+    agent = pendulum_agent(
+        seed,
+        capacity_dynamics=capacity_dynamics,
+        capacity_value=capacity_value,
+        background=background,
+        value_points=min(200, capacity_value),
+    )
+    env = PaperPendulum()
+    obs, _ = env.reset(seed=seed)
+    times: list[float] = []
+    windows: list[dict[str, float]] = []
+    counts = {"exceptions": 0, "non_finite_actions": 0, "warnings": 0}
+    first_exc: str | None = None
+    rss0 = rss_mb()
+    t_start = time.perf_counter()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", TorchGPVIWarning)
+        for t in range(1, steps + 1):
+            t0 = time.perf_counter()
+            try:
+                a = agent.act(obs)
+                nxt, _, term, trunc, _ = env.step(a)
+                agent.observe(obs, a, nxt)
+            except Exception as exc:  # counted and reported, the run goes on
+                counts["exceptions"] += 1
+                first_exc = first_exc or f"step {t}: {type(exc).__name__}: {exc}"
+                nxt, term, trunc = obs, False, True
+                a = np.zeros(1)
+            times.append(time.perf_counter() - t0)
+            counts["non_finite_actions"] += int(not np.isfinite(a).all())
+            obs = nxt
+            if term or trunc:
+                obs, _ = env.reset()
+            if t % window == 0:
+                w = np.asarray(times[-window:]) * 1e3
+                windows.append(
+                    {
+                        "end_step": t,
+                        "step_ms_median": float(np.median(w)),
+                        "step_ms_p99": float(np.percentile(w, 99)),
+                        "rss_mb": rss_mb(),
+                        "n_dynamics": len(agent.dynamics),
+                        "n_value": len(agent.value),
+                    }
+                )
+                if progress:
+                    ww = windows[-1]
+                    print(
+                        f"step {t:6d}: {ww['step_ms_median']:.1f} ms median, "
+                        f"{ww['step_ms_p99']:.1f} ms p99, RSS {ww['rss_mb']:.0f} MiB, "
+                        f"|D^d| {ww['n_dynamics']}, |D^v| {ww['n_value']}",
+                        flush=True,
+                    )
+        counts["warnings"] = len(caught)
+    agent.stop_training()
+    targets_finite = bool(torch.isfinite(agent.value.targets).all()) and bool(
+        torch.isfinite(agent.dynamics.targets).all()
+    )
+    full = [w for w in windows if w["end_step"] > 0.1 * steps] or windows
+    summary = {
+        "steps": steps,
+        "seconds": time.perf_counter() - t_start,
+        **counts,
+        "first_exception": first_exc,
+        "targets_finite": targets_finite,
+        "divergences": agent.divergences,
+        "trainer_errors": len(agent.trainer_errors),
+        "hyperparameter_rounds": agent.dynamics.n_trained + agent.value.n_trained,
+        "rss_start_mb": rss0,
+        "rss_peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "rss_growth_after_warmup_mb": full[-1]["rss_mb"] - full[0]["rss_mb"],
+        "step_ms_first_window": windows[0]["step_ms_median"] if windows else math.nan,
+        "step_ms_last_window": windows[-1]["step_ms_median"] if windows else math.nan,
+        "step_ms_ratio_last_to_first_full": full[-1]["step_ms_median"] / full[0]["step_ms_median"],
+    }
+    return {"windows": windows, "summary": summary}
+
+
+def main(argv: list[str] | None = None) -> dict[str, object]:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=20000)
+    ap.add_argument("--window", type=int, default=1000)
+    ap.add_argument("--capacity-dynamics", type=int, default=140)
+    ap.add_argument("--capacity-value", type=int, default=110)
+    ap.add_argument("--sync", action="store_true", help="synchronous hyperparameter rounds")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args(argv)
+    torch.set_num_threads(a.threads)
+    info = machine("cpu")
+    print(header("benchmarks/soak.py: a long online run with capped support sets", info))
+    out = soak(
+        a.steps,
+        window=min(a.window, a.steps),
+        capacity_dynamics=a.capacity_dynamics,
+        capacity_value=a.capacity_value,
+        background=not a.sync,
+        seed=a.seed,
+    )
+    rows = [
+        [
+            w["end_step"],
+            f"{w['step_ms_median']:.2f}",
+            f"{w['step_ms_p99']:.2f}",
+            f"{w['rss_mb']:.0f}",
+            w["n_dynamics"],
+            w["n_value"],
+        ]
+        for w in out["windows"]
+    ]
+    print()
+    print(table(["step", "median ms", "p99 ms", "RSS MiB", "|D^d|", "|D^v|"], rows))
+    print()
+    for k, v in out["summary"].items():
+        print(f"{k}: {v:.2f}" if isinstance(v, float) else f"{k}: {v}")
+    if a.json:
+        write_json(a.json, {"machine": info, "settings": vars(a), **out})
+    return out
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,37 @@
+"""Soak: a long online run with capped support sets (benchmarks/soak.py) stays healthy."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
+
+from soak import soak  # noqa: E402
+
+
+def _healthy(s: dict[str, object]) -> None:
+    assert s["exceptions"] == 0, s["first_exception"]
+    assert s["non_finite_actions"] == 0
+    assert s["targets_finite"]
+    assert s["trainer_errors"] == 0
+    assert s["hyperparameter_rounds"] > 0  # the background trainer did publish
+
+
+def test_short_soak_with_evictions_and_background_training():
+    out = soak(300, window=100, capacity_dynamics=40, capacity_value=30, progress=False)
+    _healthy(out["summary"])
+    assert [w["n_dynamics"] for w in out["windows"]][-1] == 40
+    assert [w["n_value"] for w in out["windows"]][-1] == 30
+
+
+@pytest.mark.slow
+def test_soak_20000_steps_memory_flat():
+    out = soak(20000, progress=False)
+    s = out["summary"]
+    _healthy(s)
+    # memory flat once the sets are full: allow allocator noise, not growth with the steps
+    assert s["rss_growth_after_warmup_mb"] < 100, s
+    print(s)
