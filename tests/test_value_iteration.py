@@ -55,3 +55,21 @@ def test_grid_rebuilds_its_cache_for_other_queries():
     agent.next_state.grid(S.flip(0), A[:3])
     assert agent.next_state._plan is not plan
     assert np.isfinite(mu.numpy()).all()
+
+
+def test_variance_scale_scales_the_next_state_variance():
+    a1 = pendulum_agent(0, value_points=10, n_actions=5)
+    a0 = pendulum_agent(0, value_points=10, n_actions=5, variance_scale=0.0)
+    for ag in (a1, a0):
+        ag.dynamics.add(
+            torch.zeros(3, 3, dtype=torch.float64) + torch.arange(3.0).view(3, 1),
+            torch.zeros(3, 2, dtype=torch.float64),
+        )
+    S, A = a1.value.inputs, a1.action_grid
+    mu1, var1 = a1.next_state.grid(S, A)
+    mu0, var0 = a0.next_state.grid(S, A)
+    assert torch.equal(mu0, mu1) and bool((var1 > 0).all()) and bool((var0 == 0).all())
+    _, v0 = a0.next_state(S.unsqueeze(1), A.unsqueeze(0))
+    assert bool((v0 == 0).all())
+    with pytest.raises(ValueError, match="variance_scale"):
+        pendulum_agent(0, value_points=0, variance_scale=-1.0)

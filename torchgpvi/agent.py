@@ -91,6 +91,7 @@ class AgentConfig:
     bound_expected_value: bool = False
     dynamics_noise_floor: float = 1e-6
     value_noise_floor: float = 1e-6
+    variance_scale: float = 1.0
     divergence: Literal["warn", "raise"] = "warn"
     divergence_factor: float = 10.0
     seed: int = 0
@@ -130,6 +131,7 @@ class AgentConfig:
         V.check_positive(self.gradient_lr, "gradient_lr")
         V.check_positive(self.dynamics_noise_floor, "dynamics_noise_floor")
         V.check_positive(self.value_noise_floor, "value_noise_floor")
+        V.check_nonnegative(self.variance_scale, "variance_scale")
         if self.divergence not in ("warn", "raise"):
             raise InputValidationError(
                 f"divergence: expected 'warn' or 'raise', got {self.divergence!r}"
@@ -270,7 +272,9 @@ class OnlineValueIteration(nn.Module):
             noise_floor=cfg.value_noise_floor,
             **kw,
         )
-        self.next_state = NextStateModel(self.dynamics, cfg.periodic)
+        self.next_state = NextStateModel(
+            self.dynamics, cfg.periodic, variance_scale=cfg.variance_scale
+        )
         self.q_function = QFunction(self.next_state, self.value, self.reward, cfg.gamma)
         self.trainers = {
             name: HyperparameterTrainer(gp, steps=cfg.hyper_steps, lr=cfg.hyper_lr, min_points=5)

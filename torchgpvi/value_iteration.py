@@ -72,12 +72,21 @@ class NextStateModel:
         dynamics: ``OnlineGP`` with ``input_dim = d + da`` and ``output_dim = d``.
         periodic: angle coordinates of the state.
         include_noise: add the learned noise variance (the next *observed* state's spread).
+        variance_scale: multiplies the predicted variance (1: the paper's uncertain next state;
+            0: certainty equivalence, ``s'`` at the predicted mean).
     """
 
-    def __init__(self, dynamics: OnlineGP, periodic: Sequence[int], include_noise: bool = True):
+    def __init__(
+        self,
+        dynamics: OnlineGP,
+        periodic: Sequence[int],
+        include_noise: bool = True,
+        variance_scale: float = 1.0,
+    ):
         self.dynamics = dynamics
         self.periodic = tuple(periodic)
         self.include_noise = include_noise
+        self.variance_scale = float(variance_scale)
         self._plan: FixedQueries | None = None
         self._plan_states: torch.Tensor | None = None
         self._plan_actions: torch.Tensor | None = None
@@ -93,7 +102,7 @@ class NextStateModel:
             torch.cat([s, a], dim=-1), include_noise=self.include_noise
         )
         mu = wrap_periodic(s + delta, self.periodic)
-        return mu, var
+        return mu, (var * self.variance_scale if self.variance_scale != 1.0 else var)
 
     def grid(
         self, states: torch.Tensor, actions: torch.Tensor
@@ -140,7 +149,7 @@ class NextStateModel:
         d = states.shape[-1]
         delta, var = delta.reshape(m, p, d), var.reshape(m, p, d)
         mu = wrap_periodic(states.unsqueeze(1) + delta, self.periodic)
-        return mu, var
+        return mu, (var * self.variance_scale if self.variance_scale != 1.0 else var)
 
 
 class QFunction:
