@@ -31,6 +31,7 @@ test-slow: $(STAMP)
 	$(BIN)/python -m pytest -q -m slow
 
 bench: $(STAMP)
+	$(BIN)/python benchmarks/run.py
 	$(BIN)/python benchmarks/bench_moments.py
 	$(BIN)/python benchmarks/bench_online.py
 	$(BIN)/python benchmarks/learning_curve.py
