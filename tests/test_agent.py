@@ -303,22 +303,47 @@ def _diverging_agent(**kw):
     return agent
 
 
-def test_a_diverging_value_function_is_detected_reported_and_not_applied():
+def test_a_diverging_value_function_is_detected_reported_and_clipped():
     agent = _diverging_agent()
     assert agent.backup_spectral_radius() > 1.0
-    bound = None
     with pytest.warns(DivergenceWarning, match="diverging") as rec:
         for _ in range(300):
-            before = agent.value.targets.clone()
             frac = agent.sweep()
             if agent.divergences:
-                bound = float(str(rec[0].message).split("above ")[1].split(" ")[0])
                 break
-    assert agent.divergences == 1 and frac == 1.0
-    assert torch.equal(agent.value.targets, before)  # the diverged sweep was not applied
-    assert before.abs().max() <= bound  # the targets kept are within the bound
-    # the true values are bounded by max|r| / (1 - gamma); the kept targets grew past that
-    assert before.abs().max() > agent._reward_scale / (1 - agent.config.gamma)
+    assert agent.divergences == 1 and 0.0 < frac <= 1.0
+    assert "clipped" in str(rec[0].message)
+    bound = agent.config.divergence_factor * agent._reward_scale / (1 - agent.config.gamma)
+    v = agent.value.targets
+    # clipped to the bound, which lies far beyond the true values' max|r| / (1 - gamma)
+    assert float(v.abs().max()) == pytest.approx(bound, rel=1e-12)
+    assert bound > 9.9 * agent._reward_scale / (1 - agent.config.gamma)
+    # it stays bounded however long it runs
+    with pytest.warns(DivergenceWarning):
+        for _ in range(200):
+            agent.sweep()
+    assert bool(torch.isfinite(agent.value.targets).all())
+    assert float(agent.value.targets.abs().max()) <= 1.001 * (
+        agent.config.divergence_factor * agent._reward_scale / (1 - agent.config.gamma)
+    )
+
+
+def test_non_finite_targets_are_not_applied(monkeypatch):
+    agent = _diverging_agent()
+    agent.sweep()
+    before = agent.value.targets.clone()
+    real = agent.q_function.backup
+
+    def poisoned(S, A):
+        res = real(S, A)
+        vals = res.values.clone()
+        vals[0] = math.nan
+        return type(res)(vals, res.actions, res.q, res.expected_reward)
+
+    monkeypatch.setattr(agent.q_function, "backup", poisoned)
+    with pytest.warns(DivergenceWarning, match="not applied"):
+        assert agent.sweep() == 1.0
+    assert torch.equal(agent.value.targets, before)
 
 
 def test_divergence_raise_mode_raises_and_keeps_the_targets():

@@ -440,13 +440,14 @@ class OnlineValueIteration(nn.Module):
         is checked: targets that are not finite, or larger in magnitude than
         ``divergence_factor`` times ``max |I_R| / (1 - gamma)`` (the largest expected reward seen
         in any backup, discounted: a bound of the true values), mean the value function is
-        diverging. Such a sweep is not applied (the last targets stay), counted in
-        ``divergences``, logged as ``value/diverged`` and reported: a
-        :class:`~torchgpvi.errors.DivergenceWarning`, or with ``divergence="raise"`` a
-        :class:`~torchgpvi.errors.DivergenceError`.
+        diverging. This is counted in ``divergences``, logged as ``value/diverged`` and
+        reported with a :class:`~torchgpvi.errors.DivergenceWarning`; the targets are clipped to
+        that bound (non-finite ones: the sweep is not applied). With ``divergence="raise"`` a
+        :class:`~torchgpvi.errors.DivergenceError` is raised instead and the targets stay.
 
         Returns:
-            the fraction of targets the value bounds clipped (0.0 if none; 1.0 if rejected).
+            the fraction of targets clipped (by the value bounds or the divergence bound; 1.0 if
+            the sweep was not applied).
         """
         if len(self.value) == 0:
             return 0.0
@@ -470,21 +471,31 @@ class OnlineValueIteration(nn.Module):
                 * max(self._reward_scale, 1e-12)
                 / (1.0 - self.config.gamma)
             )
-            if not bool(torch.isfinite(v_max)) or float(v_max) > bound:
-                self._diverged(float(v_max), bound)
-                return 1.0
+            finite = bool(torch.isfinite(values).all())
+            if not finite or float(v_max) > bound:
+                self._diverged(float(v_max), bound, finite)
+                if not finite:
+                    return 1.0
+                over = values.abs() > bound
+                frac = max(frac, float(over.double().mean()))
+                values = values.clamp(-bound, bound)
             self.value.set_targets(values)
             self.last_backup = res
         return frac
 
-    def _diverged(self, v_max: float, bound: float) -> None:
+    def _diverged(self, v_max: float, bound: float, finite: bool) -> None:
         self.divergences += 1
         self.logger.record("value/diverged", float(self.divergences))
+        what = (
+            "the targets were clipped to it"
+            if finite
+            else "the sweep was not applied (non-finite targets)"
+        )
         msg = (
             f"value function diverging: a backup gave |V| up to {v_max:.3g}, above "
-            f"{bound:.3g} (divergence_factor x max|I_R| / (1 - gamma)); the sweep was not "
-            f"applied ({self.divergences} so far). Bound the values (value_bounds), lower gamma "
-            "or raise GP^v's noise"
+            f"{bound:.3g} (divergence_factor x max|I_R| / (1 - gamma)); {what} "
+            f"({self.divergences} so far). Bound the values (value_bounds), lower gamma or raise "
+            "GP^v's noise"
         )
         if self.config.divergence == "raise":
             raise DivergenceError(msg)

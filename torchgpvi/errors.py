@@ -40,4 +40,4 @@ class NumericalWarning(TorchGPVIWarning):
 
 
 class DivergenceWarning(NumericalWarning):
-    """The value function's targets were growing without bound; the sweep was not applied."""
+    """The value function's targets were growing without bound (clipped, or not applied)."""
