@@ -361,3 +361,12 @@ def test_a_bounded_agent_does_not_report_divergence():
     for _ in range(100):
         agent.sweep()
     assert agent.divergences == 0
+
+
+def test_dynamics_projection_setting_is_used_and_saved(tmp_path):
+    agent = pendulum_agent(0, value_points=5, dynamics_projection="none")
+    assert agent.dynamics.projection == "none"
+    agent.save(tmp_path / "a.pt")
+    assert OnlineValueIteration.load(tmp_path / "a.pt").dynamics.projection == "none"
+    with pytest.raises(ValueError, match="dynamics_projection"):
+        pendulum_agent(0, value_points=5, dynamics_projection="kalman")

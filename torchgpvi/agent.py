@@ -92,6 +92,7 @@ class AgentConfig:
     dynamics_noise_floor: float = 1e-6
     value_noise_floor: float = 1e-6
     variance_scale: float = 1.0
+    dynamics_projection: Literal["posterior", "literal", "none"] = "posterior"
     divergence: Literal["warn", "raise"] = "warn"
     divergence_factor: float = 10.0
     seed: int = 0
@@ -132,6 +133,11 @@ class AgentConfig:
         V.check_positive(self.dynamics_noise_floor, "dynamics_noise_floor")
         V.check_positive(self.value_noise_floor, "value_noise_floor")
         V.check_nonnegative(self.variance_scale, "variance_scale")
+        if self.dynamics_projection not in ("posterior", "literal", "none"):
+            raise InputValidationError(
+                "dynamics_projection: expected 'posterior', 'literal' or 'none', "
+                f"got {self.dynamics_projection!r}"
+            )
         if self.divergence not in ("warn", "raise"):
             raise InputValidationError(
                 f"divergence: expected 'warn' or 'raise', got {self.divergence!r}"
@@ -257,7 +263,7 @@ class OnlineValueIteration(nn.Module):
             d,
             nu=cfg.nu_dynamics,
             capacity=cfg.capacity_dynamics,
-            projection="posterior",
+            projection=cfg.dynamics_projection,
             periodic=cfg.periodic,
             noise_floor=cfg.dynamics_noise_floor,
             **kw,

@@ -137,8 +137,7 @@ def blimp_agent(
         device, dtype, logger: see :class:`OnlineValueIteration`.
         **overrides: any key of :data:`BLIMP_DEFAULTS` or :class:`~torchgpvi.agent.AgentConfig`.
             ``value_points = 0`` starts with an empty GP^v; ``projection`` sets the eq. 9 update
-            of GP^d (``agent.dynamics.projection``; it is not part of the checkpoint, set it
-            again after :meth:`~torchgpvi.agent.OnlineValueIteration.load`).
+            of GP^d (``AgentConfig.dynamics_projection``, saved in checkpoints).
 
     Raises:
         InputValidationError: for a bad override (naming it).
@@ -167,7 +166,7 @@ def blimp_agent(
         device=device,
         dtype=dtype,
         logger=logger,
+        dynamics_projection=projection,
         **cfg,
     )
-    agent.dynamics.projection = projection
     return agent
