@@ -197,15 +197,13 @@ def test_curve_csv_has_one_row_per_setting_and_episode(tmp_path):
     assert float(rows[0]["q25"]) == pytest.approx(312.5) and rows[0]["n_seeds"] == "2"
 
 
-def test_wrapped_angle_is_broken_where_it_crosses_the_bottom():
-    t = np.arange(6) * 0.1
-    phi = np.array([-3.0, -2.8, 3.0, 2.0, 1.0, 0.1])  # -2.8 -> 3.0 crosses -pi == pi
-    tb, pb = ex._with_breaks(t, phi)
-    assert pb.shape == (7,) and np.isnan(pb[2]) and np.isnan(tb[2])
-    np.testing.assert_array_equal(pb[~np.isnan(pb)], phi)
-    np.testing.assert_array_equal(
-        ex._with_breaks(t, np.linspace(-3, 0, 6))[1], np.linspace(-3, 0, 6)
-    )
+def test_displayed_angle_is_continuous_and_ends_in_the_principal_range():
+    phi = np.array([-3.0, -2.8, -3.1, 3.0, 2.0, 1.0, 0.1])  # -3.1 -> 3.0 crosses -pi == pi
+    u = ex._continuous(phi)
+    assert np.all(np.abs(np.diff(u)) < 0.5) and -math.pi <= u[-1] < math.pi
+    np.testing.assert_allclose(u[-1], 0.1)
+    np.testing.assert_allclose(np.cos(u), np.cos(phi), atol=1e-12)  # same angles mod 2 pi
+    np.testing.assert_allclose(u[0], -3.0 + 2 * math.pi)  # it swung up on the positive side
 
 
 @pytest.mark.skipif(not available(), reason="matplotlib not installed")

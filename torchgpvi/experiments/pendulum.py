@@ -845,22 +845,20 @@ def learning_curve_figure(
     return fig
 
 
-def _with_breaks(time: np.ndarray, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(time, phi)`` with a NaN inserted wherever the wrapped angle jumps by more than pi
-    (crossing the bottom, ``-pi == pi``), so that a plot does not draw a vertical line there."""
-    jumps = np.flatnonzero(np.abs(np.diff(phi)) > np.pi) + 1
-    return (
-        np.insert(np.asarray(time, float), jumps, np.nan),
-        np.insert(np.asarray(phi, float), jumps, np.nan),
-    )
+def _continuous(phi: np.ndarray) -> np.ndarray:
+    """The angle unwrapped (no jumps of 2 pi), shifted by a multiple of 2 pi so that its last
+    sample lies in ``[-pi, pi)``: a run that ends upright ends near 0 and starts at ``-pi`` or
+    ``+pi`` (hanging) depending on the side it swung up on."""
+    u = np.unwrap(np.asarray(phi, dtype=float))
+    return u - 2 * np.pi * np.round(u[-1] / (2 * np.pi))
 
 
 def angle_figure(traces: AngleTraces) -> Any:
     """Fig. 2: the angle over time in the evaluation runs after each episode, and the DP optimum.
 
-    The angle is plotted as the environment reports it, wrapped to ``[-pi, pi)`` (the quantity
-    the error squares): 0 is upright, ``+-pi`` hanging down; a line that leaves the plot at one
-    edge re-enters at the other (it is broken there, not joined).
+    For display the angle is unwrapped (see :func:`_continuous`): 0 is upright, ``+-pi`` (and
+    ``+-3 pi``) hanging down, so that a swing-up is one continuous curve that ends near 0. The
+    CSV of :func:`write_angle_csv` holds the wrapped angle the error squares.
 
     Returns:
         A matplotlib ``Figure`` (needs matplotlib).
@@ -873,19 +871,21 @@ def angle_figure(traces: AngleTraces) -> Any:
     n = traces.phi.shape[0]
     for e in range(n):
         ax.plot(
-            *_with_breaks(traces.time, traces.phi[e]),
+            traces.time,
+            _continuous(traces.phi[e]),
             color=cmap(e / max(n - 1, 1)),
             lw=1.2,
             label=f"after episode {e + 1} ({traces.errors[e]:.0f})",
         )
     if traces.optimal_phi is not None:
-        ax.plot(*_with_breaks(traces.time, traces.optimal_phi), "k--", lw=1.5, label="DP optimum")
+        ax.plot(traces.time, _continuous(traces.optimal_phi), "k--", lw=1.5, label="DP optimum")
     ax.axhline(0.0, color="k", lw=0.5)
     ax.set_xlabel("time (s)")
-    ax.set_ylim(-math.pi - 0.1, math.pi + 0.1)
-    ax.set_yticks([-math.pi, -math.pi / 2, 0.0, math.pi / 2, math.pi])
-    ax.set_yticklabels(["-pi", "-pi/2", "0", "pi/2", "pi"])
-    ax.set_ylabel("phi (rad)")
+    ticks = np.arange(-2, 3) * math.pi
+    ax.set_yticks(ticks, ["-2 pi", "-pi", "0", "pi", "2 pi"])
+    for y in (-math.pi, math.pi):
+        ax.axhline(y, color="k", lw=0.5, ls=":")
+    ax.set_ylabel("phi (rad, unwrapped; +-pi = hanging down)")
     ax.set_title(f"evaluation runs during learning ({traces.setting}, seed {traces.seed})")
     ax.legend(fontsize=7, ncol=2, loc="best")
     return fig
