@@ -200,7 +200,7 @@ def test_curve_csv_has_one_row_per_setting_and_episode(tmp_path):
 def test_displayed_angle_is_continuous_and_ends_in_the_principal_range():
     phi = np.array([-3.0, -2.8, -3.1, 3.0, 2.0, 1.0, 0.1])  # -3.1 -> 3.0 crosses -pi == pi
     u = ex._continuous(phi)
-    assert np.all(np.abs(np.diff(u)) < 0.5) and -math.pi <= u[-1] < math.pi
+    assert np.all(np.abs(np.diff(u)) <= 1.0 + 1e-12) and -math.pi <= u[-1] < math.pi
     np.testing.assert_allclose(u[-1], 0.1)
     np.testing.assert_allclose(np.cos(u), np.cos(phi), atol=1e-12)  # same angles mod 2 pi
     np.testing.assert_allclose(u[0], -3.0 + 2 * math.pi)  # it swung up on the positive side
@@ -224,7 +224,7 @@ def test_figures_have_a_band_per_setting_and_reference_lines(tmp_path):
     plt.close(fig)
     curve = fake_curve(np.array([[300.0, 200.0, 120.0]]))
     fig = ex.angle_figure(ex.angle_traces(curve, 0, _optimal()))
-    assert len(fig.axes[0].lines) == 3 + 1 + 1  # episodes, DP, zero line
+    assert len(fig.axes[0].lines) == 3 + 1 + 3  # episodes, DP, the lines at 0 and +-pi
     fig.savefig(tmp_path / "f2.png")
     plt.close(fig)
     assert (tmp_path / "f1.png").stat().st_size > 1000 and (tmp_path / "f2.png").exists()
