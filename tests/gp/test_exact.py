@@ -213,3 +213,28 @@ def test_batched_outputs_equal_independent_gps(gen):
         total += float(one.mll())
         assert torch.allclose(one.predict(xq)[0], both.predict(xq)[0][:, j], atol=1e-12)
     assert abs(float(both.mll()) - total) < 1e-10
+
+
+@pytest.mark.parametrize("periodic", [(), (0,)])
+def test_drop_first_equals_a_fresh_factorisation(gen, periodic):
+    gp = random_gp(gen, 3, 2, n=40, periodic=periodic)
+    xq = torch.rand(20, 3, generator=gen, dtype=torch.float64) * 4 - 2
+    with torch.no_grad():
+        gp.predict(xq)  # cache warm
+    key_before = gp._cache.generation
+    gp.drop_first(5)
+    assert gp.num_data == 35 and gp._cache is not None and gp._cache.generation != key_before
+    with torch.no_grad():
+        m, v = gp.predict(xq)
+    m_ref, v_ref = naive_posterior(gp, xq)
+    assert torch.allclose(m, m_ref, atol=1e-9) and torch.allclose(v, v_ref, atol=1e-9)
+    gp.refresh()
+    with torch.no_grad():
+        m2, v2 = gp.predict(xq)
+    assert torch.allclose(m, m2, atol=1e-9) and torch.allclose(v, v2, atol=1e-9)
+    gp.drop_first(0)
+    assert gp.num_data == 35
+    with pytest.raises(ValueError, match="r"):
+        gp.drop_first(36)
+    gp.drop_first(35)
+    assert gp.num_data == 0 and torch.all(gp.predict(xq)[0] == 0)

@@ -563,6 +563,50 @@ class GaussianProcess(nn.Module):
             self._set_data(x, Y)
             self._cache = self._refit_alpha(c, L, max(c.jitter, jitter))
 
+    def drop_first(self, r: int) -> None:
+        """Remove the ``r`` oldest points; with a valid cache in ``O(n^3)`` matrix products.
+
+        The factor of the remaining points is the Cholesky factor of ``L[r:] L[r:]^T`` (their
+        block of ``K + sigma_n^2 I``, rebuilt from the cached factor), which avoids evaluating
+        the kernel again; the targets are re-solved. Without a valid cache the data are just
+        replaced.
+
+        Args:
+            r: number of points to drop from the front (``0 <= r <= n``).
+        """
+        n = self.num_data
+        r = V.check_int(r, "r", minimum=0)
+        if r > n:
+            raise InputValidationError(f"r: {r} exceeds the {n} points")
+        if r == 0:
+            return
+        c = self._cache
+        valid = c is not None and c.key == self._param_key() and c.jitter == 0.0
+        x = self.train_x[r:]
+        Y = self.model.train_targets.transpose(0, 1)[r:]
+        self._set_data(x, Y)
+        self._input_version += 1
+        if not valid or n - r == 0:
+            self._cache = None
+            return
+        assert c is not None
+        with torch.no_grad():
+            Lr = c.L[:, r:, :]  # k x (n - r) x n
+            A = torch.matmul(Lr, Lr.transpose(-1, -2))
+            L, jitter = cholesky_with_jitter(0.5 * (A + A.transpose(-1, -2)))
+            self._cache = _Cache(
+                self._param_key(),
+                L,
+                cho_solve(L, self.model.train_targets.unsqueeze(-1)).squeeze(-1),
+                self._batched_x(x),
+                c.ell,
+                c.sf2,
+                c.noise,
+                c.kxx,
+                jitter,
+                next(_GENERATION),
+            )
+
     def set_targets(self, train_y: torch.Tensor) -> None:
         """Replace the targets only; re-solves ``alpha`` with the cached factor (``O(n^2)``).
 

@@ -298,9 +298,7 @@ class OnlineGP(nn.Module):
         with self._lock:
             drop = 0 if self.capacity is None else max(0, len(self) + m - self.capacity)
             if drop:
-                X = self.gp.train_x[drop:]
-                Y = self.gp.model.train_targets.transpose(0, 1)[drop:]
-                self.gp.set_train_data(X, self._fmt(Y))
+                self.gp.drop_first(drop)
                 self.n_evicted += drop
             self.gp.append_data(X_new, self._fmt(Y_new))
             self.n_added += m
