@@ -168,10 +168,11 @@ def main(argv: list[str] | None = None) -> int:
     fig2_curve = curves[list(args.nu).index(fig2_nu)]
     traces = ex.angle_traces(fig2_curve, args.fig2_seed, optimal)
 
+    extra = f", --set {' '.join(args.set)}" if args.set else ""
     for s, c in zip(summaries, curves):
         print(
             f"\npendulum learning curve: {s.n_seeds} seeds, {s.setting}, "
-            f"settings {agent_settings}; optimum {optimum:.3f}; "
+            f"{args.value_points} value points{extra}; optimum {optimum:.3f}; "
             f"median from episode 5: "
             + (
                 f"{ex.from_episode_median(c.errors, 5) / optimum:.3f} x"
