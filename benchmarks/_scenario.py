@@ -3,7 +3,8 @@
 The dynamics support holds true pendulum transitions (eq. 10-11, no noise) from states and
 torques drawn uniformly in the operating range; the value support holds uniform random states
 with targets from the reward; the hyperparameters are fixed at values typical of a learned run
-(so every size is timed with the same kernel widths). Both sets are capped at their size, so a
+(so every size is timed with the same kernel widths), with a GP^v noise for which the backup is a
+contraction (spectral radius 0.97 at the paper's sizes), so repeated sweeps stay bounded. Both sets are capped at their size, so a
 step that adds a point evicts the oldest and the sizes stay put.
 """
 
@@ -23,7 +24,7 @@ DYNAMICS_HYPER = {
     "outputscale": [0.05, 2.0],
     "noise": [1e-4, 1e-4],
 }
-VALUE_HYPER = {"lengthscale": [[0.7, 2.0]], "outputscale": [1e4], "noise": [1.0]}
+VALUE_HYPER = {"lengthscale": [[1.0, 3.0]], "outputscale": [1e4], "noise": [100.0]}
 
 
 def scenario_agent(

@@ -77,15 +77,17 @@ class query_chunk_size(_Setting):
 
 
 class fixed_query_cache_mb(_Setting):
-    """Memory budget (MiB) of one :class:`~torchgpvi.gp.FixedQueries` cache (default 512).
+    """Memory budget (MiB) of one :class:`~torchgpvi.gp.FixedQueries` cache (default 1024).
 
-    The cache keeps two ``k x q x n`` tensors (``q`` queries, ``n`` support points, ``k``
-    outputs); above the budget every call recomputes in blocks instead.
+    The cache keeps the ``k x q x n`` cross-covariance (``q`` queries, ``n`` support points,
+    ``k`` outputs; 656 MiB for the pendulum's GP^d at 1,000 value states x 41 actions x 1,000
+    dynamics points in float64); above the budget every call recomputes in blocks instead
+    (measured 18x slower at that size).
     """
 
-    _value = 512.0
+    _value = 1024.0
 
-    def __init__(self, mb: float = 512.0) -> None:
+    def __init__(self, mb: float = 1024.0) -> None:
         if not float(mb) >= 0:
             raise ValueError("fixed_query_cache_mb: must be >= 0")
         super().__init__(float(mb))

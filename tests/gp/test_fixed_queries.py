@@ -95,7 +95,7 @@ def test_rejects_bad_queries(gen):
         FixedQueries(gp, torch.full((3, 2), math.nan, dtype=torch.float64))
 
 
-@pytest.mark.parametrize("budget", [512.0, 0.0])
+@pytest.mark.parametrize("budget", [1024.0, 0.0])
 def test_appending_and_dropping_queries_equals_predict(gen, budget):
     gp = random_gp(gen, 3, 2, n=25, periodic=(0,))
     with settings.fixed_query_cache_mb(budget):
