@@ -194,7 +194,9 @@ def loop_reference(agent, pairs: int, seed: int) -> tuple[float, float]:
 def main(argv: list[str] | None = None) -> dict[str, object]:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", default=None, help="also write the figures to this path")
-    ap.add_argument("--device", default="cpu", help="cpu (default), cuda, or auto")
+    ap.add_argument(
+        "--device", default="cpu", help="cpu (default), cuda (the CPU if none), or auto"
+    )
     ap.add_argument("--threads", type=int, default=1, help="torch intra-op threads (CPU)")
     ap.add_argument("--reps", type=int, default=200, help="sweeps timed at the paper's sizes")
     ap.add_argument("--steps", type=int, default=500, help="control steps timed")
@@ -205,7 +207,8 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
     if a.device == "auto":
         a.device = "cuda" if torch.cuda.is_available() else "cpu"
     if a.device.startswith("cuda") and not torch.cuda.is_available():
-        ap.error("--device cuda: no CUDA device is available")
+        print("--device cuda: no CUDA device is available; running on the CPU")
+        a.device = "cpu"
     if a.quick:
         a.reps, a.steps, a.loop_pairs = 10, 30, 40
     torch.set_num_threads(a.threads)
