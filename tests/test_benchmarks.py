@@ -1,0 +1,29 @@
+"""The benchmark entry point runs and writes the figures the issue asks for (not a timing test)."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
+
+import run  # noqa: E402
+
+KEYS = ("sweep_ms_paper", "step_ms", "step_ms_p99", "sweep_ms_300", "speedup_vs_loop")
+
+
+def test_quick_run_writes_the_figures(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    figures = run.main(["--quick", "--json", str(out)])
+    payload = json.loads(out.read_text())
+    for k in KEYS:
+        assert k in payload["figures"] and math.isfinite(payload["figures"][k]) and figures[k] > 0
+    assert "sweep_ms_1000" not in figures  # --quick skips the 1,000-point row
+    # the loop reference computes the same Q-values as the batched sweep
+    assert figures["loop_max_abs_diff"] < 1e-6
+    assert figures["step_ms_p99"] >= figures["step_ms"]
+    text = capsys.readouterr().out
+    assert "speed-up of the batched sweep over the loop" in text
+    assert payload["machine"]["torch_threads"] == 1
