@@ -52,7 +52,7 @@ class Args:
         default=None, metadata={"help": "write the measured numbers as JSON to this path"}
     )
     duration: float = field(
-        default=180.0, metadata={"help": "simulated seconds of online learning (Fig. 3)"}
+        default=300.0, metadata={"help": "simulated seconds of online learning (Fig. 3)"}
     )
     start_h: float = field(default=0.6, metadata={"help": "start altitude (m) of the learning"})
     eval_steps: int = field(

@@ -388,7 +388,7 @@ def run_online_learning(
     checkpoint: str | os.PathLike[str],
     *,
     seed: int = 0,
-    duration_s: float = 180.0,
+    duration_s: float = 300.0,
     start_h: float = 0.6,
     steady_state_window_s: float = 60.0,
     band_m: float = 0.1,
