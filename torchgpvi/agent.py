@@ -72,7 +72,7 @@ class AgentConfig:
     action_low: tuple[float, ...]
     action_high: tuple[float, ...]
     periodic: tuple[int, ...] = ()
-    gamma: float = 0.97
+    gamma: float = 0.99
     nu_dynamics: float = 0.5
     nu_value: float = 0.5
     n_actions: int = 21
@@ -205,7 +205,7 @@ class OnlineValueIteration(nn.Module):
         reward: Reward,
         *,
         periodic: Sequence[int] = (),
-        gamma: float = 0.97,
+        gamma: float = 0.99,
         nu_dynamics: float = 0.5,
         nu_value: float = 0.5,
         n_actions: int = 21,

@@ -26,7 +26,7 @@ __all__ = [
 ]
 
 PENDULUM_DEFAULTS: dict[str, Any] = {
-    "gamma": 0.97,
+    "gamma": 0.99,
     "nu_dynamics": 0.2,
     "nu_value": 0.3,
     "n_actions": 21,
