@@ -131,7 +131,9 @@ gp_call = st.one_of(
 )
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(
+    max_examples=60, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow]
+)
 @given(calls=st.lists(gp_call, min_size=1, max_size=12))
 def test_online_gp_observe_rejects_bad_input_and_changes_nothing(calls):
     gp = OnlineGP(3, 2, nu=0.3, capacity=6, periodic=(0,))
@@ -175,6 +177,7 @@ agent_call = st.one_of(
 @settings(
     max_examples=40,
     deadline=None,
+    derandomize=True,  # seeded: the same examples on every run
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
 )
 @given(calls=st.lists(agent_call, min_size=1, max_size=8))
