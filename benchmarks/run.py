@@ -150,6 +150,8 @@ def loop_reference(agent, pairs: int, seed: int) -> tuple[float, float]:
     Xv, beta = vc.X[0], vc.alpha[0]  # n x d, n
     ell2, sf2 = vc.ell[0].square(), vc.sf2[0]
     per = agent.config.periodic
+    if len(per) > 1:  # pragma: no cover - the pendulum has one angle
+        raise NotImplementedError("the loop reference handles one periodic coordinate")
     P = 2 * math.pi
     gamma = agent.config.gamma
 
@@ -176,7 +178,7 @@ def loop_reference(agent, pairs: int, seed: int) -> tuple[float, float]:
         ev = (ek * beta).sum()
         return ir + gamma * ev
 
-    with torch.no_grad(), torch.autograd.set_grad_enabled(False):
+    with torch.no_grad():
         for i in idx[:5].tolist():  # warm-up
             q_one(i)
         _sync(agent.device)
@@ -186,8 +188,6 @@ def loop_reference(agent, pairs: int, seed: int) -> tuple[float, float]:
         elapsed = time.perf_counter() - t0
         res = agent.q_function.backup(S, A)
         q_batched = res.q.reshape(-1)[idx]
-    if len(per) > 1:  # pragma: no cover - the pendulum has one angle
-        raise NotImplementedError("the loop reference handles one periodic coordinate")
     return elapsed * (m * p) / pairs, float((q_loop - q_batched).abs().max())
 
 
