@@ -258,12 +258,14 @@ def test_background_training_fault_is_reported_and_control_continues():
     agent = pendulum_agent(6, value_points=20, background=True)
     try:
         run(agent, 10, seed=6)
+        # stop first: a round that finished as the thread stopped is applied by stop_training,
+        # so what is in use now is the last good set the fault must not disturb
+        agent.stop_training()
         good = agent.value.hyperparameters().lengthscale.clone()
 
         def boom(model, steps, lr):
             raise RuntimeError("injected trainer fault")
 
-        agent.stop_training()
         for tr in agent.trainers.values():
             tr.fit_fn = boom
         with warnings.catch_warnings(record=True) as caught:
@@ -288,6 +290,23 @@ def test_background_training_fault_is_reported_and_control_continues():
     finally:
         agent.close()
     assert any(tr.history for tr in agent.trainers.values())
+
+
+def test_stop_training_applies_a_result_offered_as_the_thread_ended():
+    agent = pendulum_agent(6, value_points=20, background=False)
+    try:
+        run(agent, 10, seed=6)
+        trained = agent.value.gp.spawn(agent.value.gp.train_x[:0], agent.value.gp.train_y[:0])
+        trained.set_hyperparameters(lengthscale=torch.tensor([[0.7, 2.5]], dtype=torch.float64))
+        agent.value.offer_hyperparameters(trained.state_dict())  # as a round ending does
+        agent.stop_training()
+        assert agent.value._pending is None  # in use now, not at some later call
+        torch.testing.assert_close(
+            agent.value.gp.hyperparameters().lengthscale,
+            torch.tensor([[0.7, 2.5]], dtype=torch.float64),
+        )
+    finally:
+        agent.close()
 
 
 def _diverging_agent(**kw):

@@ -563,9 +563,15 @@ class OnlineValueIteration(nn.Module):
                 tr.start()
 
     def stop_training(self) -> None:
-        """Stop the background trainers."""
+        """Stop the background trainers and put their last results in use.
+
+        On return no thread is running, and hyperparameters a round offered just before it
+        ended are applied (so they cannot land later, at an arbitrary call).
+        """
         for tr in self.trainers.values():
             tr.stop()
+        for gp in (self.dynamics, self.value):
+            gp._sync()
         self._poll_trainers()
 
     def restart_training(self) -> None:
