@@ -222,6 +222,8 @@ def test_bad_input_raises_naming_the_argument_and_changes_nothing(call, name):
         ({"epsilon": 1.5}, "epsilon"),
         ({"n_actions": 1}, "n_actions"),
         ({"capacity_value": 0}, "capacity_value"),
+        ({"value_noise_ratio": -0.01}, "value_noise_ratio"),
+        ({"value_noise_ratio": 2.0}, "value_noise_ratio"),
         ({"action_selection": "random"}, "action_selection"),
         ({"bogus": 1}, "settings"),
     ],
@@ -307,6 +309,16 @@ def test_stop_training_applies_a_result_offered_as_the_thread_ended():
         )
     finally:
         agent.close()
+
+
+def test_value_noise_ratio_bounds_gp_v_and_is_saved(tmp_path):
+    agent = pendulum_agent(3, value_points=20, value_noise_ratio=0.02)
+    run(agent, 30, seed=3)  # three synchronous training rounds
+    h = agent.value.hyperparameters()
+    assert agent.trainers["value"].history and float(h.noise / h.outputscale) >= 0.02 * (1 - 1e-9)
+    assert agent.trainers["dynamics"].min_noise_ratio == 0.0  # GP^d is not affected
+    agent.save(tmp_path / "a.pt")
+    assert OnlineValueIteration.load(tmp_path / "a.pt").config.value_noise_ratio == 0.02
 
 
 def _diverging_agent(**kw):

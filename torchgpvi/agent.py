@@ -91,6 +91,7 @@ class AgentConfig:
     bound_expected_value: bool = False
     dynamics_noise_floor: float = 1e-6
     value_noise_floor: float = 1e-6
+    value_noise_ratio: float = 0.0
     variance_scale: float = 1.0
     dynamics_projection: Literal["posterior", "literal", "none"] = "posterior"
     divergence: Literal["warn", "raise"] = "warn"
@@ -132,6 +133,7 @@ class AgentConfig:
         V.check_positive(self.gradient_lr, "gradient_lr")
         V.check_positive(self.dynamics_noise_floor, "dynamics_noise_floor")
         V.check_positive(self.value_noise_floor, "value_noise_floor")
+        V.check_in_range(self.value_noise_ratio, "value_noise_ratio", 0.0, 1.0)
         V.check_nonnegative(self.variance_scale, "variance_scale")
         if self.dynamics_projection not in ("posterior", "literal", "none"):
             raise InputValidationError(
@@ -283,8 +285,13 @@ class OnlineValueIteration(nn.Module):
         )
         self.q_function = QFunction(self.next_state, self.value, self.reward, cfg.gamma)
         self.trainers = {
-            name: HyperparameterTrainer(gp, steps=cfg.hyper_steps, lr=cfg.hyper_lr, min_points=5)
-            for name, gp in (("dynamics", self.dynamics), ("value", self.value))
+            name: HyperparameterTrainer(
+                gp, steps=cfg.hyper_steps, lr=cfg.hyper_lr, min_points=5, min_noise_ratio=ratio
+            )
+            for name, gp, ratio in (
+                ("dynamics", self.dynamics, 0.0),
+                ("value", self.value, cfg.value_noise_ratio),
+            )
         }
         self.generator = torch.Generator(device=self._device)
         self.generator.manual_seed(cfg.seed)

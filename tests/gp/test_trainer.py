@@ -173,3 +173,22 @@ def test_per_output_noise_floors_survive_standardisation(gen):
     tr.step()
     noise = gp.hyperparameters().noise
     assert noise[1] < 1e-2, noise  # true noise variance 1e-4; the inflated floor was 1.0
+
+
+def test_min_noise_ratio_bounds_the_published_noise_to_signal_ratio(gen):
+    """Two outputs 1e3 apart in scale, nearly noise-free: the likelihood alone drives the noise
+    far below 1 % of the signal; with the bound every output's ratio is exactly at it."""
+    x = torch.rand(120, 1, generator=gen, dtype=torch.float64) * 6 - 3
+    gp = OnlineGP(1, output_dim=2, nu=0.0, noise_floor=1e-9)
+    for xi in x:
+        gp.observe(xi, torch.stack([torch.sin(xi[0]), 1e3 * torch.sin(xi[0])]))
+    tr = HyperparameterTrainer(gp, steps=100, lr=0.05)
+    tr.step()
+    h = gp.hyperparameters()
+    assert ((h.noise / h.outputscale) < 1e-3).all(), h  # unconstrained: far below the bound
+    tr_bound = HyperparameterTrainer(gp, steps=100, lr=0.05, min_noise_ratio=0.01)
+    tr_bound.step()
+    h = gp.hyperparameters()
+    torch.testing.assert_close(h.noise / h.outputscale, torch.full((2,), 0.01, dtype=h.noise.dtype))
+    with pytest.raises(ValueError, match="min_noise_ratio"):
+        HyperparameterTrainer(gp, min_noise_ratio=-0.1)

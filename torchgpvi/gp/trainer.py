@@ -58,6 +58,11 @@ class HyperparameterTrainer:
         interval: seconds to wait between background rounds.
         fit_fn: ``fit_fn(gp, steps, lr) -> losses``; the default is ``gp.fit`` (a hook for
             custom objectives and for fault-injection tests).
+        min_noise_ratio: lower bound of the published noise-to-signal variance ratio
+            ``noise / outputscale`` per output (``0`` = none). The fitted noise is raised to
+            ``min_noise_ratio * outputscale`` where it is below; scale-free, so it means the
+            same whatever the targets' units. A regulariser for GPs fitted to bootstrapped
+            targets (the value GP), whose likelihood can drive the noise towards zero.
 
     Use either ``start()``/``stop()`` (or ``with trainer:``) for background training, or call
     :meth:`step` from the owner's thread for reproducible runs.
@@ -72,6 +77,7 @@ class HyperparameterTrainer:
         min_points: int = 3,
         interval: float = 0.0,
         fit_fn: FitFn | None = None,
+        min_noise_ratio: float = 0.0,
     ) -> None:
         if not isinstance(target, OnlineGP):
             raise InputValidationError(f"target: expected an OnlineGP, got {type(target).__name__}")
@@ -81,6 +87,7 @@ class HyperparameterTrainer:
         self.min_points = V.check_int(min_points, "min_points", minimum=1)
         self.interval = V.check_nonnegative(interval, "interval")
         self.fit_fn: FitFn = fit_fn or _default_fit
+        self.min_noise_ratio = V.check_nonnegative(min_noise_ratio, "min_noise_ratio")
         self.history: list[TrainingRound] = []
         self.errors: list[BaseException] = []
         self._error: BaseException | None = None
@@ -135,11 +142,12 @@ class HyperparameterTrainer:
         ):
             raise NumericalError("hyperparameter fit produced non-finite values; not published")
         h = gp.hyperparameters()
+        noise = torch.maximum(h.noise, self.min_noise_ratio * h.outputscale)  # ratio: unitless
         out = tgt.gp.spawn(X[:0], Y[:0])  # the target's parametrisation and constraints
         out.set_hyperparameters(
             lengthscale=h.lengthscale,
             outputscale=h.outputscale * rms.square(),
-            noise=(h.noise * rms.square()).clamp_min(floor * 1.01),
+            noise=(noise * rms.square()).clamp_min(floor * 1.01),
         )
         new_state = out.state_dict()
         self._pending_state = new_state
