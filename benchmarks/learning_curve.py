@@ -29,6 +29,12 @@ def main(argv: list[str] | None = None) -> int:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     p.add_argument("--seeds", type=int, default=10)
+    p.add_argument(
+        "--first-seed",
+        type=int,
+        default=0,
+        help="seeds are FIRST_SEED .. FIRST_SEED + SEEDS - 1 (held-out seeds: e.g. 10)",
+    )
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--action-selection", default="grid", choices=["grid", "gradient"])
     p.add_argument("--jobs", type=int, default=2)
@@ -47,9 +53,13 @@ def main(argv: list[str] | None = None) -> int:
         k, v = kv.split("=", 1)
         overrides[k] = json.loads(v)
     setting = ex.Setting("benchmark", overrides, action_selection=args.action_selection)
-    (curve,) = ex.run_learning_curves([setting], range(args.seeds), args.episodes, jobs=args.jobs)
+    if args.first_seed < 0:
+        p.error("--first-seed: must be >= 0")
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
+    (curve,) = ex.run_learning_curves([setting], seeds, args.episodes, jobs=args.jobs)
     print(
-        f"pendulum learning curve: {args.seeds} seeds, action selection {args.action_selection}, "
+        f"pendulum learning curve: {args.seeds} seeds ({seeds.start}-{seeds.stop - 1}), "
+        f"action selection {args.action_selection}, "
         f"overrides {overrides or 'none'}; optimum {OPTIMUM}"
     )
     print(ex.format_curve_table(ex.summarize(curve, OPTIMUM)))

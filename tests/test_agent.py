@@ -329,7 +329,9 @@ def _diverging_agent(**kw):
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
     from _scenario import scenario_agent
 
-    agent, _ = scenario_agent(40, 60, 11, **{"value_bounds": "none", **kw})
+    agent, _ = scenario_agent(
+        40, 60, 11, **{"value_bounds": "none", "value_noise_floor": 1e-6, **kw}
+    )
     agent.value.gp.set_hyperparameters(lengthscale=[[2.0, 6.0]], outputscale=1e4, noise=1e-4)
     return agent
 

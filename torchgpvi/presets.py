@@ -26,9 +26,10 @@ __all__ = [
 ]
 
 PENDULUM_DEFAULTS: dict[str, Any] = {
-    "gamma": 0.99,
+    "gamma": 0.995,
     "nu_dynamics": 0.2,
-    "nu_value": 0.3,
+    "nu_value": 0.2,
+    "value_noise_floor": 30.0,
     "n_actions": 21,
     "epsilon": 0.1,
     "sweeps": 1,
