@@ -75,6 +75,10 @@ class Args:
         default=PENDULUM_DEFAULTS["sweeps"],
         metadata={"help": "value backups of all support states per step"},
     )
+    value_noise_floor: float = field(
+        default=PENDULUM_DEFAULTS["value_noise_floor"],
+        metadata={"help": "lower bound of GP^v's noise variance (value units squared)"},
+    )
     value_points: int = field(
         default=PENDULUM_DEFAULTS["value_points"],
         metadata={"help": "value support states preloaded uniformly in the operating range"},
@@ -131,6 +135,7 @@ def main(argv: list[str] | None = None) -> int:
         n_actions=args.n_actions,
         epsilon=args.epsilon,
         sweeps=args.sweeps,
+        value_noise_floor=args.value_noise_floor,
         value_points=args.value_points,
         background=args.background,
     )
