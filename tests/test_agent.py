@@ -283,15 +283,17 @@ def test_background_training_fault_is_reported_and_control_continues():
         assert a.shape == (1,) and np.isfinite(a).all()
         for tr in agent.trainers.values():
             tr.fit_fn = lambda m, s, lr: m.fit(steps=s, lr=lr)
+        rounds = {name: len(tr.history) for name, tr in agent.trainers.items()}
         agent.restart_training()
         deadline = time.time() + 30
         while time.time() < deadline and all(
-            tr.failed or not tr.history for tr in agent.trainers.values()
+            tr.failed or len(tr.history) == rounds[name] for name, tr in agent.trainers.items()
         ):
             run(agent, 2, seed=8)
     finally:
         agent.close()
-    assert any(tr.history for tr in agent.trainers.values())
+    # the restarted trainers complete new rounds
+    assert any(len(tr.history) > rounds[name] for name, tr in agent.trainers.items())
 
 
 def test_stop_training_applies_a_result_offered_as_the_thread_ended():
