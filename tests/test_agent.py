@@ -314,10 +314,15 @@ def test_stop_training_applies_a_result_offered_as_the_thread_ended():
 
 
 def test_value_noise_ratio_bounds_gp_v_and_is_saved(tmp_path):
+    free = pendulum_agent(3, value_points=20)
+    run(free, 30, seed=3)  # three synchronous training rounds
+    h = free.value.hyperparameters()
+    assert float(h.noise / h.outputscale) < 0.01  # the likelihood alone: far below the bound
     agent = pendulum_agent(3, value_points=20, value_noise_ratio=0.02)
-    run(agent, 30, seed=3)  # three synchronous training rounds
+    run(agent, 30, seed=3)
     h = agent.value.hyperparameters()
-    assert agent.trainers["value"].history and float(h.noise / h.outputscale) >= 0.02 * (1 - 1e-9)
+    assert agent.trainers["value"].history
+    assert float(h.noise / h.outputscale) == pytest.approx(0.02, rel=1e-6)  # held at the bound
     assert agent.trainers["dynamics"].min_noise_ratio == 0.0  # GP^d is not affected
     agent.save(tmp_path / "a.pt")
     assert OnlineValueIteration.load(tmp_path / "a.pt").config.value_noise_ratio == 0.02
