@@ -4,8 +4,11 @@ The dynamics support holds true pendulum transitions (eq. 10-11, no noise) from 
 torques drawn uniformly in the operating range; the value support holds uniform random states
 with targets from the reward; the hyperparameters are fixed at values typical of a learned run
 (so every size is timed with the same kernel widths), with a GP^v noise for which the backup is a
-contraction (spectral radius 0.97 at the paper's sizes), so repeated sweeps stay bounded. Both sets are capped at their size, so a
-step that adds a point evicts the oldest and the sizes stay put.
+contraction (spectral radius 0.97 at the paper's sizes), so repeated sweeps stay bounded. Both
+sets are capped at their size, so a step that adds a point evicts the oldest and the sizes stay
+put. The discount and ``nu_value`` are pinned to the values the figures in
+``docs/performance.md`` were measured with (0.99, 0.3), so later changes of the pendulum preset
+do not move the benchmark.
 """
 
 from __future__ import annotations
@@ -51,6 +54,8 @@ def scenario_agent(
         "capacity_value": n_value,
         "capacity_dynamics": n_dynamics,
         "train_every": 10**9,
+        "gamma": 0.99,
+        "nu_value": 0.3,
     }
     settings.update(overrides)
     agent = pendulum_agent(seed, device=device, dtype=dtype, **settings)
