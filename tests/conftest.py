@@ -9,17 +9,26 @@ import torch
 # between two threads turn millisecond ops into tens of milliseconds under load.
 torch.set_num_threads(1)
 
-DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+from torchgpvi.testing import DTYPES, devices, seeded
+
+DEVICES = devices()
 
 
 @pytest.fixture
 def gen() -> torch.Generator:
     """A seeded CPU generator; every test that draws numbers uses one."""
-    return torch.Generator().manual_seed(1234)
+    return seeded(1234)
 
 
 @pytest.fixture(params=DEVICES)
 def device(request: pytest.FixtureRequest) -> str:
+    """Each available device (CPU; CUDA when present)."""
+    return request.param
+
+
+@pytest.fixture(params=DTYPES, ids=lambda t: str(t).removeprefix("torch."))
+def dtype(request: pytest.FixtureRequest) -> torch.dtype:
+    """float32 and float64."""
     return request.param
 
 
