@@ -1,44 +1,90 @@
 """Ready-made agents for the paper's experiments, with the defaults chosen by measurement.
 
-The CLI, the benchmarks and the tests build their agents here, so a default changes in one place.
+Each preset is a frozen :class:`~torchgpvi.config.AgentConfig` (:data:`PENDULUM`,
+:data:`BLIMP`); :func:`pendulum_agent`, :func:`blimp_agent` and :func:`gpdp_agent` build agents
+from them. The CLI, the experiments, the benchmarks and the tests build their agents here, so a
+default changes in one place. ``docs/experiments.md`` has the measurements behind each value.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
 import torch
 
-from torchgpvi._validation import check_int, check_positive
+from torchgpvi._validation import check_int
 from torchgpvi.agent import OnlineValueIteration
-from torchgpvi.errors import InputValidationError
+from torchgpvi.config import (
+    ActionConfig,
+    AgentConfig,
+    DynamicsConfig,
+    TrainingConfig,
+    ValueConfig,
+)
 from torchgpvi.logging import Logger
 from torchgpvi.rewards import QuadraticReward
-from torchgpvi.training import pendulum_value_points
 
 __all__ = [
-    "PENDULUM_DEFAULTS",
-    "pendulum_agent",
-    "BLIMP_DEFAULTS",
+    "BLIMP",
+    "PENDULUM",
     "blimp_agent",
-    "blimp_value_points",
+    "blimp_config",
+    "gpdp_agent",
+    "pendulum_agent",
+    "pendulum_config",
 ]
 
-PENDULUM_DEFAULTS: dict[str, Any] = {
-    "gamma": 0.995,
-    "nu_dynamics": 0.2,
-    "nu_value": 0.2,
-    "value_noise_floor": 30.0,
-    "n_actions": 21,
-    "epsilon": 0.1,
-    "sweeps": 1,
-    "train_every": 10,
-    "hyper_steps": 50,
-    "value_points": 200,
-    "value_max_speed": 6.0,
-}
-"""Settings of :func:`pendulum_agent` (see ``docs/experiments.md`` for how they were chosen)."""
+PENDULUM = AgentConfig(
+    state_dim=2,
+    actions=ActionConfig(low=(-5.0,), high=(5.0,), grid_points=21),
+    periodic=(0,),
+    state_low=(-math.pi, -6.0),
+    state_high=(math.pi, 6.0),
+    gamma=0.995,
+    epsilon=0.1,
+    sweeps=1,
+    dynamics=DynamicsConfig(nu=0.2),
+    value=ValueConfig(nu=0.2, noise_floor=30.0, preload=200),
+    training=TrainingConfig(every=10, steps=50),
+)
+"""The agent for :class:`~torchgpvi.envs.PaperPendulum` (|a| <= 5 N m, reward ``-(phi^2 +
+omega^2)``): 200 value states preloaded in ``[-pi, pi) x [-6, 6] rad/s``, ``nu = 0.2`` for both
+support sets, GP^v's noise floor 30, ``gamma = 0.995`` (``docs/experiments.md``)."""
+
+BLIMP = AgentConfig(
+    state_dim=2,
+    actions=ActionConfig(low=(-1.0,), high=(1.0,), grid_points=41),
+    state_low=(-1.0, -0.5),
+    state_high=(2.0, 0.5),
+    gamma=0.9,
+    epsilon=0.1,
+    sweeps=3,
+    dynamics=DynamicsConfig(nu=0.04, projection="posterior"),
+    value=ValueConfig(nu=0.5, preload=100),
+    training=TrainingConfig(every=10, steps=50),
+)
+"""The agent for :class:`~torchgpvi.envs.Blimp` (thrust in ``[-1, 1]``, reward ``-d^2``; the
+state is ``(d, v)`` in m, m/s with ``d = h* - h``). From the paper (Sec. VII-B): 100 preloaded
+value states, ``nu_dynamics = 0.04``, 41 thrust commands, ``epsilon = 0.1``. Measured here:
+``gamma = 0.9`` and ``sweeps = 3`` (0.97 or one sweep per step learn more slowly and leave larger
+altitude offsets), value states uniform in ``d in [-1, 2] m`` and ``|v| <= 0.5 m/s`` (0.8 m/s left
+offsets of 0.2 m), ``nu_value = 0.5`` so that GP^v keeps (nearly) the paper's 100 points."""
+
+
+def pendulum_config(**overrides: Any) -> AgentConfig:
+    """:data:`PENDULUM` with ``overrides`` (see :meth:`AgentConfig.replace`; ``seed`` too).
+
+    Raises:
+        InputValidationError: naming a bad or unknown setting.
+    """
+    return PENDULUM.replace(**overrides) if overrides else PENDULUM
+
+
+def blimp_config(**overrides: Any) -> AgentConfig:
+    """:data:`BLIMP` with ``overrides`` (see :meth:`AgentConfig.replace`)."""
+    return BLIMP.replace(**overrides) if overrides else BLIMP
 
 
 def pendulum_agent(
@@ -47,78 +93,19 @@ def pendulum_agent(
     device: torch.device | str = "cpu",
     dtype: torch.dtype = torch.float64,
     logger: Logger | None = None,
-    action_selection: str = "grid",
     **overrides: Any,
 ) -> OnlineValueIteration:
-    """The agent for :class:`~torchgpvi.envs.PaperPendulum` (|a| <= 5 N m, reward -s^2).
+    """The agent for :class:`~torchgpvi.envs.PaperPendulum` (:data:`PENDULUM`).
 
     Args:
         seed: seeds the agent's generator and the preloaded value support states.
-        device, dtype, logger, action_selection: see :class:`OnlineValueIteration`.
-        **overrides: any key of :data:`PENDULUM_DEFAULTS` or :class:`~torchgpvi.agent.AgentConfig`.
+        device, dtype, logger: see :class:`~torchgpvi.OnlineValueIteration`.
+        **overrides: settings changed from the preset (``nu_dynamics=0.5``, ``value_points=0``,
+            ``action_selection="gradient"``...).
     """
-    cfg = {**PENDULUM_DEFAULTS, **overrides}
-    n_points = int(cfg.pop("value_points"))
-    vmax = float(cfg.pop("value_max_speed"))
-    rng = np.random.default_rng(seed)
-    points = pendulum_value_points(n_points, rng, vmax) if n_points > 0 else None
-    return OnlineValueIteration(
-        2,
-        [-5.0],
-        [5.0],
-        QuadraticReward([1.0, 1.0], periodic=[0], dtype=dtype),
-        periodic=[0],
-        value_points=points,
-        seed=seed,
-        device=device,
-        dtype=dtype,
-        logger=logger,
-        action_selection=action_selection,
-        **cfg,
-    )
-
-
-# ------------------------------------------------------------------------------------- blimp
-BLIMP_DEFAULTS: dict[str, Any] = {
-    "gamma": 0.9,
-    "nu_dynamics": 0.04,
-    "nu_value": 0.5,
-    "n_actions": 41,
-    "epsilon": 0.1,
-    "sweeps": 3,
-    "train_every": 10,
-    "hyper_steps": 50,
-    "value_points": 100,
-    "value_d_range": (-1.0, 2.0),
-    "value_max_speed": 0.5,
-    "projection": "posterior",
-}
-"""Settings of :func:`blimp_agent` (see ``docs/experiments.md``, "Blimp altitude control online").
-
-From the paper (Sec. VII-B): 100 preloaded value states, ``nu_dynamics = 0.04``, 41 thrust
-commands (0.05 grid on ``[-1, 1]``), ``epsilon = 0.1``, reward ``-d^2``. Measured here:
-``gamma = 0.9`` and ``sweeps = 3`` (0.97 or one sweep per step learn more slowly and leave
-larger altitude offsets), value states uniform in ``d in [-1, 2] m`` (altitude 0-3 m) and
-``|v| <= 0.5 m/s`` (a wider speed range, 0.8 m/s, left offsets of 0.2 m), ``nu_value = 0.5``
-so that GP^v keeps (nearly) the paper's 100 points. ``projection`` is the eq. 9 update of GP^d
-(``"posterior"``, ``"literal"`` or ``"none"``).
-"""
-
-
-def blimp_value_points(
-    n: int,
-    rng: np.random.Generator,
-    d_range: tuple[float, float] = (-1.0, 2.0),
-    max_speed: float = 0.5,
-) -> np.ndarray:
-    """``n x 2`` blimp states ``(d, v)`` uniform in ``d_range`` (m) x ``[-max_speed, max_speed]``
-    (m/s), drawn from ``rng``."""
-    n = check_int(n, "n", minimum=1)
-    lo, hi = (float(x) for x in d_range)
-    if not hi > lo:
-        raise InputValidationError(f"d_range: expected low < high, got {d_range!r}")
-    max_speed = check_positive(max_speed, "max_speed")
-    return np.stack([rng.uniform(lo, hi, n), rng.uniform(-max_speed, max_speed, n)], axis=-1)
+    config = pendulum_config(seed=check_int(seed, "seed", minimum=0), **overrides)
+    reward = QuadraticReward([1.0, 1.0], periodic=[0], dtype=dtype)
+    return OnlineValueIteration(reward, config, device=device, dtype=dtype, logger=logger)
 
 
 def blimp_agent(
@@ -129,45 +116,40 @@ def blimp_agent(
     logger: Logger | None = None,
     **overrides: Any,
 ) -> OnlineValueIteration:
-    """The agent for :class:`~torchgpvi.envs.Blimp` (thrust in ``[-1, 1]``, reward ``-d^2``).
-
-    The state is ``(d, v)`` (m, m/s) with ``d = h* - h``; the reward ``-d^2`` ignores ``v``.
+    """The agent for :class:`~torchgpvi.envs.Blimp` (:data:`BLIMP`; reward ``-d^2``).
 
     Args:
         seed: seeds the agent's generator and the preloaded value support states.
-        device, dtype, logger: see :class:`OnlineValueIteration`.
-        **overrides: any key of :data:`BLIMP_DEFAULTS` or :class:`~torchgpvi.agent.AgentConfig`.
-            ``value_points = 0`` starts with an empty GP^v; ``projection`` sets the eq. 9 update
-            of GP^d (``AgentConfig.dynamics_projection``, saved in checkpoints).
-
-    Raises:
-        InputValidationError: for a bad override (naming it).
+        device, dtype, logger: see :class:`~torchgpvi.OnlineValueIteration`.
+        **overrides: settings changed from the preset; ``projection="none"`` switches GP^d's
+            eq. 9 update off, ``value_points=0`` starts with an empty GP^v.
     """
-    cfg = {**BLIMP_DEFAULTS, **overrides}
-    seed = check_int(seed, "seed", minimum=0)
-    n_points = check_int(cfg.pop("value_points"), "value_points", minimum=0)
-    d_range = tuple(cfg.pop("value_d_range"))
-    vmax = float(check_positive(cfg.pop("value_max_speed"), "value_max_speed"))
-    projection = cfg.pop("projection")
-    if projection not in ("posterior", "literal", "none"):
-        raise InputValidationError(
-            f"projection: expected 'posterior', 'literal' or 'none', got {projection!r}"
-        )
-    if len(d_range) != 2:
-        raise InputValidationError(f"value_d_range: expected (low, high), got {d_range!r}")
-    rng = np.random.default_rng(seed)
-    points = blimp_value_points(n_points, rng, d_range, vmax) if n_points > 0 else None
-    agent = OnlineValueIteration(
-        2,
-        [-1.0],
-        [1.0],
-        QuadraticReward([1.0, 0.0], dtype=dtype),
-        value_points=points,
-        seed=seed,
-        device=device,
-        dtype=dtype,
-        logger=logger,
-        dynamics_projection=projection,
-        **cfg,
+    config = blimp_config(seed=check_int(seed, "seed", minimum=0), **overrides)
+    reward = QuadraticReward([1.0, 0.0], dtype=dtype)
+    return OnlineValueIteration(reward, config, device=device, dtype=dtype, logger=logger)
+
+
+def gpdp_agent(
+    points: np.ndarray,
+    *,
+    seed: int = 0,
+    device: torch.device | str = "cpu",
+    dtype: torch.dtype = torch.float64,
+    **overrides: Any,
+) -> OnlineValueIteration:
+    """The agent holding GPDP's models on the pendulum: the pendulum preset with every
+    transition kept (``nu_dynamics = 0``) and GP^v fixed on ``points`` (``nu_value`` huge).
+
+    Args:
+        points: ``n x 2`` sampled states, GP^v's support set (targets 0).
+        seed: the agent's generator seed.
+        device, dtype: see :class:`~torchgpvi.OnlineValueIteration`.
+        **overrides: settings changed from that (``gamma``, ``n_actions``...).
+    """
+    config = pendulum_config(
+        seed=check_int(seed, "seed", minimum=0), nu_dynamics=0.0, nu_value=1e9, value_points=0
     )
-    return agent
+    if overrides:
+        config = config.replace(**overrides)
+    reward = QuadraticReward([1.0, 1.0], periodic=[0], dtype=dtype)
+    return OnlineValueIteration(reward, config, value_states=points, device=device, dtype=dtype)

@@ -1,0 +1,116 @@
+"""Agent checkpoints: written atomically, read with ``weights_only=True``, device-neutral.
+
+A checkpoint is a plain dictionary of tensors, numbers, strings and lists (no pickled classes):
+
+* ``format`` (:data:`FORMAT`) and ``version`` (:data:`VERSION`);
+* ``config``: :meth:`~torchgpvi.config.AgentConfig.to_dict` of the agent's configuration;
+* ``dtype``, ``reward`` (the built-in reward classes by name and buffers; ``custom`` otherwise);
+* ``state_dict`` (support sets, hyperparameters, buffers; on the CPU), ``rng`` (the agent's
+  generator state), ``num_steps`` and ``guard`` (the value guard's counters).
+
+Version 1 (before the nested configuration) is refused with a :class:`CheckpointError` that
+names it.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from typing import Any
+
+import torch
+
+from torchgpvi.errors import CheckpointError
+from torchgpvi.rewards import QuadraticReward, Reward, SaturatingReward
+
+__all__ = ["FORMAT", "VERSION", "read", "reward_from_spec", "reward_spec", "to_cpu", "write"]
+
+FORMAT = "torchgpvi.OnlineValueIteration"
+VERSION = 2
+_REWARDS: dict[str, type[Reward]] = {
+    "QuadraticReward": QuadraticReward,
+    "SaturatingReward": SaturatingReward,
+}
+
+
+def to_cpu(obj: Any) -> Any:
+    """Tensors in nested dicts/lists/tuples detached and moved to the CPU."""
+    if isinstance(obj, torch.Tensor):
+        return obj.detach().cpu()
+    if isinstance(obj, dict):
+        return {k: to_cpu(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(to_cpu(v) for v in obj)
+    return obj
+
+
+def reward_spec(reward: Reward) -> dict[str, object]:
+    """Plain data that rebuilds a built-in reward (``{"type": "custom"}`` for other classes)."""
+    if type(reward) not in _REWARDS.values():
+        return {"type": "custom"}
+    return {
+        "type": type(reward).__name__,
+        "weights": reward.weights.detach().cpu().clone(),
+        "target": reward.target.detach().cpu().clone(),
+        "periodic": list(reward.periodic),
+    }
+
+
+def reward_from_spec(spec: dict[str, Any], dtype: torch.dtype) -> Reward:
+    """Inverse of :func:`reward_spec`.
+
+    Raises:
+        CheckpointError: for a custom reward (it cannot be rebuilt: pass ``reward=``).
+    """
+    if spec["type"] == "custom":
+        raise CheckpointError("reward: the agent was saved with a custom reward; pass reward=")
+    cls = _REWARDS[spec["type"]]
+    return cls(spec["weights"], spec["target"], periodic=spec["periodic"], dtype=dtype)
+
+
+def write(payload: dict[str, Any], path: str | os.PathLike[str]) -> None:
+    """Write ``payload`` (with ``format`` and ``version`` added) atomically to ``path``.
+
+    A temporary file in the same folder is written, flushed and fsynced, then renamed over
+    ``path``; on any failure it is removed and ``path`` is untouched.
+    """
+    payload = {"format": FORMAT, "version": VERSION, **payload}
+    path = os.fspath(path)
+    folder = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".pt", dir=folder)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(payload, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def read(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Read a checkpoint with ``torch.load(..., weights_only=True)`` onto the CPU.
+
+    Raises:
+        FileNotFoundError: if there is no such file.
+        CheckpointError: if it is corrupt, foreign or of another version (naming it).
+    """
+    try:
+        ck = torch.load(os.fspath(path), map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise
+    except Exception as exc:
+        raise CheckpointError(
+            f"path: {path} is not a readable torchgpvi checkpoint ({exc})"
+        ) from exc
+    if not isinstance(ck, dict) or ck.get("format") != FORMAT:
+        raise CheckpointError(f"path: {path} is not a torchgpvi agent checkpoint")
+    if ck.get("version") != VERSION:
+        raise CheckpointError(
+            f"path: checkpoint version {ck.get('version')} is not supported (this torchgpvi "
+            f"reads version {VERSION}; version 1 predates the nested AgentConfig: retrain, or "
+            "load it with torchgpvi 0.1)"
+        )
+    return ck
