@@ -14,7 +14,16 @@ from dataclasses import dataclass
 
 import torch
 
-__all__ = ["DTYPES", "Tolerance", "devices", "seeded", "tolerances"]
+__all__ = [
+    "DTYPES",
+    "DYNAMICS_HYPER",
+    "VALUE_HYPER",
+    "Tolerance",
+    "devices",
+    "scenario_agent",
+    "seeded",
+    "tolerances",
+]
 
 DTYPES: tuple[torch.dtype, ...] = (torch.float32, torch.float64)
 """The floating dtypes every GP, moment, reward and agent test runs in."""
@@ -54,3 +63,72 @@ def tolerances(dtype: torch.dtype, *, loose: bool = False) -> Tolerance:
 def seeded(seed: int = 1234, device: str | torch.device = "cpu") -> torch.Generator:
     """A generator on ``device`` seeded with ``seed``."""
     return torch.Generator(device=device).manual_seed(seed)
+
+
+# ------------------------------------------------------------------ scenario agents
+DYNAMICS_HYPER = {
+    "lengthscale": [[1.2, 4.0, 6.0], [1.0, 3.0, 4.0]],
+    "outputscale": [0.05, 2.0],
+    "noise": [1e-4, 1e-4],
+}
+"""GP^d hyperparameters of :func:`scenario_agent` (fitted to pendulum data once)."""
+
+VALUE_HYPER = {"lengthscale": [[1.0, 3.0]], "outputscale": [1e4], "noise": [100.0]}
+"""GP^v hyperparameters of :func:`scenario_agent` (a contracting backup)."""
+
+
+def scenario_agent(
+    n_value: int,
+    n_dynamics: int,
+    n_actions: int = 41,
+    *,
+    seed: int = 0,
+    device: str | torch.device = "cpu",
+    dtype: torch.dtype = torch.float64,
+    **overrides: object,
+):
+    """A pendulum agent with ``n_value`` value and ``n_dynamics`` dynamics support points, for
+    tests and benchmarks that need given sizes without learning first.
+
+    Both sets are capped at these sizes; hyperparameter rounds are off (``train_every`` huge);
+    GP^d holds ``n_dynamics`` true pendulum transitions from uniform states and actions, with
+    :data:`DYNAMICS_HYPER`; GP^v has :data:`VALUE_HYPER` and targets ``r(s) / (1 - gamma)``.
+
+    Returns:
+        ``(agent, states)``: the agent and the ``n_dynamics x 2`` states of its dynamics data.
+    """
+    import math
+
+    import numpy as np
+
+    from torchgpvi.config import uniform_states
+    from torchgpvi.envs.pendulum import PendulumParams, pendulum_step
+    from torchgpvi.presets import pendulum_agent
+    from torchgpvi.utils import wrap_periodic
+
+    rng = np.random.default_rng(seed)
+    settings: dict[str, object] = {
+        "n_actions": n_actions,
+        "value_points": n_value,
+        "capacity_value": n_value,
+        "capacity_dynamics": n_dynamics,
+        "train_every": 10**9,
+        "gamma": 0.99,
+        "nu_value": 0.3,
+    }
+    settings.update(overrides)
+    agent = pendulum_agent(seed, device=device, dtype=dtype, **settings)
+    s = uniform_states(n_dynamics, (-math.pi, -6.0), (math.pi, 6.0), rng)
+    a = rng.uniform(-5.0, 5.0, n_dynamics)
+    st = torch.as_tensor(s, dtype=dtype, device=device)
+    at = torch.as_tensor(a, dtype=dtype, device=device)
+    s1 = pendulum_step(st, at, PendulumParams())
+    delta = wrap_periodic(s1 - st, agent.config.periodic)  # what agent.state_change gives
+    agent.dynamics.add(torch.cat([st, at.unsqueeze(-1)], dim=-1), delta)
+    agent.dynamics.gp.set_hyperparameters(**DYNAMICS_HYPER)
+    agent.value.gp.set_hyperparameters(**VALUE_HYPER)
+    with torch.no_grad():
+        v = agent.reward(agent.value.inputs) / (1 - agent.config.gamma)
+    agent.value.set_targets(v.unsqueeze(-1))
+    agent.sweep()  # factors warm
+    return agent, s
