@@ -68,6 +68,8 @@ def as_tensor(
             raise InputValidationError(
                 f"{name}: expected real numbers, got an array of dtype {arr.dtype}"
             )
+        if not arr.flags.writeable:  # torch cannot share read-only memory
+            arr = arr.copy()
         t = torch.as_tensor(arr, dtype=dtype, device=device)
     if ndim is not None:
         allowed = (ndim,) if isinstance(ndim, int) else tuple(ndim)
