@@ -9,6 +9,7 @@ import torch
 
 from torchgpvi.errors import InputValidationError
 from torchgpvi.rewards import QuadraticReward, Reward, SaturatingReward
+from torchgpvi.testing import DTYPES, devices, tolerances
 from torchgpvi.utils import wrap_angle
 
 REWARDS = [QuadraticReward, SaturatingReward]
@@ -353,3 +354,22 @@ def test_global_validation_switch() -> None:
             reward.expected(nan, torch.ones(3, dtype=DT))
     with pytest.raises(InputValidationError, match="^mu"):
         reward.expected(nan, torch.ones(2, dtype=DT))
+
+
+@pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("dtype", DTYPES, ids=lambda t: str(t).removeprefix("torch."))
+@pytest.mark.parametrize("cls", REWARDS)
+@pytest.mark.parametrize("full_var", [False, True])
+def test_expected_matches_monte_carlo_in_every_dtype_and_device(
+    cls: type[Reward], full_var: bool, dtype: torch.dtype, device: str
+) -> None:
+    """The closed form computed in ``dtype`` on ``device`` against float64 Monte Carlo."""
+    gen = torch.Generator().manual_seed(77 + full_var)
+    weights, target, mu, var = _random_problem(3, False, full_var, (4,), gen)
+    mean, se = _mc(cls(weights, target), _samples(mu, var, full_var, N_MC, gen))
+    reward = cls(weights, target, periodic=()).to(dtype=dtype, device=device)
+    closed = reward.expected(mu.to(dtype=dtype, device=device), var.to(dtype=dtype, device=device))
+    assert closed.dtype == dtype and closed.device.type == device
+    tol = tolerances(dtype, loose=True)
+    err = (closed.double().cpu() - mean).abs()
+    assert torch.all(err <= 4 * se + tol.atol + tol.rtol * mean.abs()), (closed, mean, se)
