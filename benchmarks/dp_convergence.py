@@ -30,7 +30,8 @@ import torch
 
 from torchgpvi.baselines.dp import solve_dp
 from torchgpvi.envs import PaperPendulum, pendulum_step
-from torchgpvi.evaluation import evaluate_pendulum, rollout
+from torchgpvi.evaluation import evaluate_pendulum
+from torchgpvi.rollout import rollout
 
 
 @dataclass(frozen=True)
@@ -54,7 +55,8 @@ def run_dp(env: PaperPendulum, n: int, n_actions: int, vmax: float, gamma: float
     achieved = None
     if gamma is not None:
         # The discounted cost the policy actually achieves (400 noise-free steps, gamma^400 ~ 5e-6).
-        long = rollout(policy, PaperPendulum(noise_std=0.0, max_steps=400), 400, start_state=start)
+        env400 = PaperPendulum(noise_std=0.0, max_steps=400)
+        long = rollout(env400, policy, max_steps=400, options={"state": start})
         achieved = float(np.sum(gamma ** np.arange(400) * -long.rewards))
     return Row(
         grid=(n, n),

@@ -5,8 +5,8 @@
     python benchmarks/learning_curve.py --action-selection gradient --json out.json
 
 Per episode: median and quartiles of the evaluation error over seeds, the median's ratio to the
-optimum (112.353, finite-horizon DP), and the median support-set sizes. Seeds run in parallel
-processes (``--jobs``), one torch thread each. A thin wrapper over
+DP optimum (``torchgpvi.evaluation.PENDULUM_OPTIMUM``), and the median support-set sizes. Seeds
+run in parallel processes (``--jobs``), one torch thread each. A thin wrapper over
 :mod:`torchgpvi.experiments.pendulum` (``scripts/reproduce_pendulum.py`` runs several settings,
 GPDP and the figures).
 """
@@ -19,9 +19,10 @@ import sys
 
 import torch
 
+from torchgpvi.evaluation import PENDULUM_OPTIMUM
 from torchgpvi.experiments import pendulum as ex
 
-OPTIMUM = ex.OPTIMAL_ERROR
+OPTIMUM = PENDULUM_OPTIMUM
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -26,8 +26,10 @@ from typing import Any
 import torch
 
 from torchgpvi import plots
+from torchgpvi.baselines.gpdp import run_gpdp_seeds
 from torchgpvi.errors import InputValidationError
 from torchgpvi.experiments import pendulum as ex
+from torchgpvi.statistics import from_episode_median
 
 
 @dataclass(frozen=True)
@@ -49,8 +51,8 @@ class Args:
         default=(),
         metadata={
             "help": "KEY=VALUE (VALUE in JSON) agent setting for every run, repeatable, e.g. "
-            "--set gamma=0.98; GPDP's agent takes them too, except value_points, "
-            "value_max_speed and the nu thresholds"
+            "--set gamma=0.98; GPDP's agent takes them too, except value_points and the "
+            "nu thresholds"
         },
     )
     fig2_setting: float | None = field(
@@ -122,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     seeds = list(range(args.seeds))
     agent_settings = overrides(args)
     settings = ex.nu_settings(args.nu, **agent_settings)
-    skip = ("value_points", "value_max_speed", "nu_dynamics", "nu_value")
+    skip = ("value_points", "nu_dynamics", "nu_value")
     gpdp_settings = {k: v for k, v in agent_settings.items() if k not in skip}
 
     optimal = ex.optimal_run()
@@ -148,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
     gpdp_seconds = 0.0
     if args.gpdp_seeds:
         t0 = time.perf_counter()
-        gpdp = ex.run_gpdp_seeds(
+        gpdp = run_gpdp_seeds(
             list(range(args.gpdp_seeds)),
             jobs=args.jobs,
             n_states=args.gpdp_states,
@@ -174,11 +176,7 @@ def main(argv: list[str] | None = None) -> int:
             f"\npendulum learning curve: {s.n_seeds} seeds, {s.setting}, "
             f"{args.value_points} value points{extra}; optimum {optimum:.3f}; "
             f"median from episode 5: "
-            + (
-                f"{ex.from_episode_median(c.errors, 5) / optimum:.3f} x"
-                if c.episodes >= 5
-                else "n/a"
-            )
+            + (f"{from_episode_median(c.errors, 5) / optimum:.3f} x" if c.episodes >= 5 else "n/a")
         )
         print(ex.format_curve_table(s))
     if gpdp is not None:
@@ -191,10 +189,10 @@ def main(argv: list[str] | None = None) -> int:
     if plots.available():
         import matplotlib.pyplot as plt
 
-        fig = ex.learning_curve_figure(summaries, optimum=optimum, gpdp=gpdp)
+        fig = plots.learning_curve_figure(summaries, optimum=optimum, gpdp=gpdp)
         fig.savefig(os.path.join(args.out, "fig1_learning_curve.png"), dpi=120)
         plt.close(fig)
-        fig = ex.angle_figure(traces)
+        fig = plots.angle_figure(traces)
         fig.savefig(os.path.join(args.out, "fig2_angle.png"), dpi=120)
         plt.close(fig)
         written += ["fig1_learning_curve.png", "fig2_angle.png"]
@@ -211,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
                 "errors": c.errors.tolist(),
                 "episodes": s.rows(),
                 "median_from_episode_5": (
-                    ex.from_episode_median(c.errors, 5) if c.episodes >= 5 else None
+                    from_episode_median(c.errors, 5) if c.episodes >= 5 else None
                 ),
                 "seconds": [r.seconds for r in c.runs],
             }

@@ -28,7 +28,7 @@ import torch
 from torchgpvi import plots
 from torchgpvi.experiments import blimp as experiment
 from torchgpvi.logging import TensorBoardLogger
-from torchgpvi.presets import BLIMP_DEFAULTS
+from torchgpvi.presets import BLIMP, blimp_config
 
 
 @dataclass(frozen=True)
@@ -63,13 +63,11 @@ class Args:
     )
     change_time: float = field(default=40.0, metadata={"help": "time (s) of the mass change"})
     mass_change: float = field(default=0.010, metadata={"help": "added mass (kg)"})
-    gamma: float = field(default=BLIMP_DEFAULTS["gamma"], metadata={"help": "discount factor"})
+    gamma: float = field(default=BLIMP.gamma, metadata={"help": "discount factor"})
     sweeps: int = field(
-        default=BLIMP_DEFAULTS["sweeps"], metadata={"help": "value backups of all states per step"}
+        default=BLIMP.sweeps, metadata={"help": "value backups of all states per step"}
     )
-    epsilon: float = field(
-        default=BLIMP_DEFAULTS["epsilon"], metadata={"help": "exploration probability"}
-    )
+    epsilon: float = field(default=BLIMP.epsilon, metadata={"help": "exploration probability"})
 
 
 def parse(argv: list[str] | None = None) -> Args:
@@ -158,8 +156,8 @@ def main(argv: list[str] | None = None) -> int:
                 import matplotlib.pyplot as plt
 
                 for name, fig in (
-                    ("fig3_learning.png", experiment.fig3_figure(res3)),
-                    ("fig4_mass_change.png", experiment.fig4_figure(res4)),
+                    ("fig3_learning.png", plots.fig3_figure(res3)),
+                    ("fig4_mass_change.png", plots.fig4_figure(res4)),
                 ):
                     fig.savefig(os.path.join(args.out, name), dpi=120)
                     plt.close(fig)
@@ -190,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.results:
         out = {
             "seeds": seeds,
-            "settings": {**dataclasses.asdict(args), "agent": {**BLIMP_DEFAULTS, **overrides}},
+            "settings": {**dataclasses.asdict(args), "agent": blimp_config(**overrides).to_dict()},
             "online": {**m3, "per_seed": online},
             "adaptation": {**m4, "per_seed": adaptation},
         }

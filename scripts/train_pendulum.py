@@ -22,13 +22,10 @@ import torch
 
 from torchgpvi import plots
 from torchgpvi.envs import PaperPendulum
-from torchgpvi.evaluation import evaluate_pendulum
+from torchgpvi.evaluation import PENDULUM_OPTIMUM, pendulum_evaluator
 from torchgpvi.logging import TensorBoardLogger
-from torchgpvi.presets import PENDULUM_DEFAULTS, pendulum_agent
+from torchgpvi.presets import PENDULUM, pendulum_agent
 from torchgpvi.training import EpisodeRecord, train
-
-OPTIMAL_ERROR = 112.353
-"""Evaluation error of the optimal policy (finite-horizon DP; ``benchmarks/dp_convergence.py``)."""
 
 
 @dataclass(frozen=True)
@@ -56,31 +53,29 @@ class Args:
         },
     )
     device: str = field(default="cpu", metadata={"help": "torch device (cuda if you have one)"})
-    gamma: float = field(default=PENDULUM_DEFAULTS["gamma"], metadata={"help": "discount factor"})
+    gamma: float = field(default=PENDULUM.gamma, metadata={"help": "discount factor"})
     nu_dynamics: float = field(
-        default=PENDULUM_DEFAULTS["nu_dynamics"],
+        default=PENDULUM.dynamics.nu,
         metadata={"help": "distance threshold of the dynamics support set"},
     )
     nu_value: float = field(
-        default=PENDULUM_DEFAULTS["nu_value"],
+        default=PENDULUM.value.nu,
         metadata={"help": "distance threshold of the value support set"},
     )
     n_actions: int = field(
-        default=PENDULUM_DEFAULTS["n_actions"], metadata={"help": "size of the action grid"}
+        default=PENDULUM.actions.grid_points, metadata={"help": "size of the action grid"}
     )
-    epsilon: float = field(
-        default=PENDULUM_DEFAULTS["epsilon"], metadata={"help": "exploration probability"}
-    )
+    epsilon: float = field(default=PENDULUM.epsilon, metadata={"help": "exploration probability"})
     sweeps: int = field(
-        default=PENDULUM_DEFAULTS["sweeps"],
+        default=PENDULUM.sweeps,
         metadata={"help": "value backups of all support states per step"},
     )
     value_noise_floor: float = field(
-        default=PENDULUM_DEFAULTS["value_noise_floor"],
+        default=PENDULUM.value.noise_floor,
         metadata={"help": "lower bound of GP^v's noise variance (value units squared)"},
     )
     value_points: int = field(
-        default=PENDULUM_DEFAULTS["value_points"],
+        default=PENDULUM.value.preload,
         metadata={"help": "value support states preloaded uniformly in the operating range"},
     )
     background: bool = field(
@@ -142,10 +137,6 @@ def main(argv: list[str] | None = None) -> int:
     env = PaperPendulum()
     images = args.images and plots.available()
 
-    def evaluate(ag):
-        res = evaluate_pendulum(lambda s: ag.act(s, explore=False))
-        return res.error, res.states
-
     bar = None
     if args.progress:
         from tqdm import tqdm
@@ -179,7 +170,7 @@ def main(argv: list[str] | None = None) -> int:
             agent.save(args.checkpoint)
         line = (
             f"episode {rec.episode:3d}  eval error {rec.eval_error:8.1f} "
-            f"({rec.eval_error / OPTIMAL_ERROR:5.2f} x opt)  |D^d| {rec.n_dynamics:4d}  "
+            f"({rec.eval_error / PENDULUM_OPTIMUM:5.2f} x opt)  |D^d| {rec.n_dynamics:4d}  "
             f"|D^v| {rec.n_value:4d}  {rec.mean_step_ms:6.1f} ms/step"
         )
         if bar is not None:
@@ -192,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
             env,
             agent,
             args.episodes,
-            evaluate=evaluate,
+            evaluate=pendulum_evaluator,
             seed=args.seed,
             logger=logger,
             on_episode=on_episode,
@@ -204,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
         agent.close()
     if args.results:
         out = {
-            "optimal_error": OPTIMAL_ERROR,
+            "optimal_error": PENDULUM_OPTIMUM,
             "config": {k: v for k, v in dataclasses.asdict(args).items()},
             "episodes": [r.as_dict() for r in records],
         }

@@ -11,7 +11,13 @@ import pytest
 import torchgpvi.envs  # noqa: F401  (registers the ids)
 from torchgpvi.envs import Blimp, PaperPendulum, pendulum_step
 from torchgpvi.errors import InputValidationError
-from torchgpvi.evaluation import EvalResult, evaluate_blimp, evaluate_pendulum, rollout
+from torchgpvi.evaluation import (
+    PENDULUM_OPTIMUM,
+    EvalResult,
+    evaluate_blimp,
+    evaluate_pendulum,
+    pendulum_evaluator,
+)
 
 
 class CountingPolicy:
@@ -76,21 +82,6 @@ def test_result_arrays_are_read_only() -> None:
         res.states[0, 0] = 1.0
 
 
-def test_rollout_stops_at_truncation_and_uses_start_state() -> None:
-    env = PaperPendulum(noise_std=0.0, max_steps=10)
-    run = rollout(lambda obs: np.array([1.0]), env, 100, start_state=[0.5, 0.0])
-    assert len(run) == 10
-    np.testing.assert_array_equal(run.states[0], [0.5, 0.0])
-    assert run.true_states is None
-
-
-def test_rollout_with_noise_is_seeded() -> None:
-    env = PaperPendulum()
-    a = rollout(lambda obs: np.array([1.0]), env, 20, seed=4)
-    b = rollout(lambda obs: np.array([1.0]), env, 20, seed=4)
-    np.testing.assert_array_equal(a.states, b.states)
-
-
 def test_blimp_evaluation_with_a_pd_controller() -> None:
     def pd(obs: np.ndarray) -> np.ndarray:
         d, v = obs
@@ -123,3 +114,16 @@ def test_wrong_env_types_are_rejected() -> None:
         evaluate_blimp(lambda obs: np.zeros(1), PaperPendulum())
     with pytest.raises(InputValidationError, match="steps"):
         evaluate_pendulum(lambda obs: np.zeros(1), steps=0)
+
+
+def test_pendulum_evaluator_is_the_greedy_evaluation_run() -> None:
+    class Greedy:
+        def act(self, state: np.ndarray, explore: bool = True) -> np.ndarray:
+            assert not explore
+            return np.array([np.clip(-3.0 * state[1], -5.0, 5.0)])
+
+    err, states = pendulum_evaluator(Greedy())
+    ref = evaluate_pendulum(lambda s: Greedy().act(s, explore=False))
+    assert err == ref.error and states.shape == (50, 2)
+    np.testing.assert_array_equal(states, ref.states)
+    assert err > PENDULUM_OPTIMUM  # no policy beats the DP optimum

@@ -8,12 +8,14 @@
 
 A policy is any callable ``policy(observation (2,)) -> action (1,)``. If it has a ``reset()``
 method (e.g. the time-dependent :class:`~torchgpvi.baselines.dp.DPPolicy`), it is called before
-the first step of each roll-out.
+the first step of each roll-out. The runs are :func:`~torchgpvi.rollout.rollout` calls in a fresh,
+noise-free copy of the environment. :data:`PENDULUM_OPTIMUM` is the optimal pendulum error and
+:func:`pendulum_evaluator` the evaluation :func:`~torchgpvi.training.train` runs after each
+episode.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -24,40 +26,22 @@ from torchgpvi._validation import check_in_range, check_int
 from torchgpvi.envs.blimp import Blimp
 from torchgpvi.envs.pendulum import START_STATE, PaperPendulum
 from torchgpvi.errors import InputValidationError
+from torchgpvi.rollout import Actor, Policy, Trajectory, greedy, rollout
 
-__all__ = ["Policy", "Rollout", "EvalResult", "rollout", "evaluate_pendulum", "evaluate_blimp"]
+__all__ = [
+    "PENDULUM_OPTIMUM",
+    "EvalResult",
+    "Policy",
+    "evaluate_blimp",
+    "evaluate_pendulum",
+    "greedy",
+    "pendulum_evaluator",
+]
 
-Policy = Callable[[np.ndarray], np.ndarray]
-"""``policy(observation) -> action``; an optional ``reset()`` method is called per roll-out."""
-
-
-def _frozen(a: np.ndarray) -> np.ndarray:
-    a = np.array(a, dtype=np.float64)
-    a.flags.writeable = False
-    return a
-
-
-@dataclass(frozen=True)
-class Rollout:
-    """One roll-out (arrays are read-only).
-
-    Attributes:
-        states: ``T x obs_dim`` observations ``s_0 .. s_{T-1}`` the policy acted on.
-        actions: ``T x act_dim`` actions as passed to ``env.step``.
-        rewards: ``T`` rewards ``r_0 .. r_{T-1}``.
-        final_state: ``obs_dim`` observation ``s_T`` after the last step.
-        true_states: ``T x 2`` ``info["true_state"]`` before each step where the environment
-            reports one (the blimp's ``(h, v)``), else ``None``.
-    """
-
-    states: np.ndarray
-    actions: np.ndarray
-    rewards: np.ndarray
-    final_state: np.ndarray
-    true_states: np.ndarray | None = None
-
-    def __len__(self) -> int:
-        return int(self.rewards.shape[0])
+PENDULUM_OPTIMUM = 112.353
+"""Pendulum evaluation error of the optimal policy: finite-horizon DP on the true model, converged
+in the grid (``benchmarks/dp_convergence.py``; 112.3529 after trajectory optimisation). The paper
+prints 111.9."""
 
 
 @dataclass(frozen=True)
@@ -79,54 +63,20 @@ class EvalResult:
     final_state: np.ndarray
 
 
-def rollout(
-    policy: Policy,
-    env: gym.Env,
-    steps: int,
-    start_state: np.ndarray | None = None,
-    *,
-    seed: int | None = None,
-) -> Rollout:
-    """Run ``policy`` in ``env`` for up to ``steps`` steps (fewer if the episode ends).
+def _evaluate(
+    policy: Policy, env: gym.Env, steps: int, start: np.ndarray
+) -> tuple[Trajectory, np.ndarray]:
+    run = rollout(env, policy, max_steps=steps, options={"state": start})
+    return run, run.states[:-1]
 
-    Args:
-        policy: ``observation -> action``; its ``reset()`` (if any) is called first.
-        env: the environment, used as given (with its noise); it is reset here.
-        steps: maximum number of steps.
-        start_state: passed as ``options={"state": start_state}`` to ``env.reset``.
-        seed: passed to ``env.reset``.
 
-    Returns:
-        The :class:`Rollout`; it stops early at ``terminated`` or ``truncated``.
-    """
-    steps = check_int(steps, "steps", minimum=1)
-    options: dict[str, Any] | None = None
-    if start_state is not None:
-        options = {"state": np.asarray(start_state, dtype=np.float64)}
-    reset = getattr(policy, "reset", None)
-    if callable(reset):
-        reset()
-    obs, info = env.reset(seed=seed, options=options)
-    shape = env.action_space.shape
-    states, actions, rewards, true_states = [], [], [], []
-    for _ in range(steps):
-        action = np.asarray(policy(obs), dtype=np.float64)
-        if shape is not None:
-            action = action.reshape(shape)
-        states.append(np.asarray(obs, dtype=np.float64))
-        actions.append(action)
-        if "true_state" in info:
-            true_states.append(np.asarray(info["true_state"], dtype=np.float64))
-        obs, reward, terminated, truncated, info = env.step(action)
-        rewards.append(float(reward))
-        if terminated or truncated:
-            break
-    return Rollout(
-        states=_frozen(np.stack(states)),
-        actions=_frozen(np.stack(actions).reshape(len(actions), -1)),
-        rewards=_frozen(np.asarray(rewards)),
-        final_state=_frozen(obs),
-        true_states=_frozen(np.stack(true_states)) if len(true_states) == len(states) else None,
+def _result(error: float, run: Trajectory, states: np.ndarray) -> EvalResult:
+    return EvalResult(
+        error=error,
+        states=states,
+        actions=run.actions,
+        rewards=run.rewards,
+        final_state=run.states[-1],
     )
 
 
@@ -154,14 +104,8 @@ def evaluate_pendulum(policy: Policy, env: gym.Env | None = None, steps: int = 5
             f"env: expected a PaperPendulum, got {type(env.unwrapped).__name__}"
         )
     run_env = PaperPendulum(**{**config, "noise_std": 0.0, "max_steps": steps})
-    run = rollout(policy, run_env, steps, start_state=START_STATE)
-    return EvalResult(
-        error=float(np.sum(run.states[:, 0] ** 2)),
-        states=run.states,
-        actions=run.actions,
-        rewards=run.rewards,
-        final_state=run.final_state,
-    )
+    run, states = _evaluate(policy, run_env, steps, np.asarray(START_STATE, dtype=np.float64))
+    return _result(float(np.sum(states[:, 0] ** 2)), run, states)
 
 
 def evaluate_blimp(
@@ -195,12 +139,13 @@ def evaluate_blimp(
     run_env = Blimp(**{**config, **noise_free, "max_steps": steps})
     check_in_range(start_h, "start_h", 0.0, run_env.params.ceiling)
     start = np.array([run_env.params.goal_altitude - start_h, 0.0])
-    run = rollout(policy, run_env, steps, start_state=start)
-    tail = run.states[-((steps + 3) // 4) :, 0]
-    return EvalResult(
-        error=float(np.mean(np.abs(tail))),
-        states=run.states,
-        actions=run.actions,
-        rewards=run.rewards,
-        final_state=run.final_state,
-    )
+    run, states = _evaluate(policy, run_env, steps, start)
+    tail = states[-((steps + 3) // 4) :, 0]
+    return _result(float(np.mean(np.abs(tail))), run, states)
+
+
+def pendulum_evaluator(agent: Actor) -> tuple[float, np.ndarray]:
+    """The pendulum evaluation of ``agent``'s greedy policy, as :func:`~torchgpvi.training.train`
+    takes it: ``(error, states 50 x 2)`` of :func:`evaluate_pendulum`."""
+    res = evaluate_pendulum(greedy(agent))
+    return res.error, res.states

@@ -1,21 +1,41 @@
-"""Figures for dashboards and docs (matplotlib is optional: ``pip install torchgpvi[plot]``).
+"""Every figure of the package (matplotlib is optional: ``pip install torchgpvi[plot]``).
 
 Every function returns a matplotlib ``Figure``; :func:`available` tells whether matplotlib is
 installed, so callers can skip figures without it.
+
+* the agent: :func:`value_and_policy_figure`, :func:`trajectory_figure` (TensorBoard images);
+* the pendulum experiments: :func:`learning_curve_figure` (Fig. 1), :func:`angle_figure`
+  (Fig. 2);
+* the blimp experiments: :func:`fig3_figure` (learning online), :func:`fig4_figure` (the mass
+  change).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 
+from torchgpvi.evaluation import PENDULUM_OPTIMUM
+
 if TYPE_CHECKING:  # pragma: no cover
     from torchgpvi.agent import OnlineValueIteration
+    from torchgpvi.baselines.gpdp import GPDPSummary
+    from torchgpvi.experiments.blimp import AdaptationResult, OnlineLearningResult
+    from torchgpvi.experiments.pendulum import AngleTraces, CurveSummary
 
-__all__ = ["available", "value_and_policy_figure", "trajectory_figure"]
+__all__ = [
+    "available",
+    "value_and_policy_figure",
+    "trajectory_figure",
+    "learning_curve_figure",
+    "angle_figure",
+    "fig3_figure",
+    "fig4_figure",
+]
 
 
 def available() -> bool:
@@ -90,4 +110,133 @@ def trajectory_figure(
     ax.set_xlabel("time (s)")
     ax.legend(loc="upper right")
     ax.set_title(title)
+    return fig
+
+
+# ------------------------------------------------------------------ pendulum, Fig. 1 and 2
+def learning_curve_figure(
+    summaries: Sequence[CurveSummary],
+    *,
+    optimum: float = PENDULUM_OPTIMUM,
+    gpdp: GPDPSummary | None = None,
+    log_y: bool = True,
+) -> Any:
+    """Fig. 1: the median evaluation error per episode with its quartile band, per setting, and
+    the DP optimum and the GPDP median (with its quartiles, dotted) as horizontal lines.
+
+    Returns:
+        A matplotlib ``Figure`` (needs matplotlib).
+    """
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 4.2), constrained_layout=True)
+    for s in summaries:
+        (line,) = ax.plot(s.episodes, s.median, marker="o", ms=3, label=f"{s.setting} (median)")
+        ax.fill_between(s.episodes, s.q25, s.q75, color=line.get_color(), alpha=0.2, lw=0)
+    ax.axhline(optimum, color="k", ls="--", lw=1, label=f"DP optimum ({optimum:.1f})")
+    if gpdp is not None:
+        ax.axhline(gpdp.median, color="tab:red", lw=1, label=f"GPDP median, {len(gpdp.runs)} seeds")
+        for q in (gpdp.q25, gpdp.q75):
+            ax.axhline(q, color="tab:red", lw=0.7, ls=":")
+    if log_y:
+        ax.set_yscale("log")
+    ax.set_xlabel("episode")
+    ax.xaxis.get_major_locator().set_params(integer=True)
+    ax.set_ylabel("evaluation error  sum phi^2 (rad^2)")
+    n = summaries[0].n_seeds if summaries else 0
+    ax.set_title(f"pendulum swing-up: online value iteration, {n} seeds (quartile bands)")
+    ax.legend(fontsize=8)
+    return fig
+
+
+def _continuous(phi: np.ndarray) -> np.ndarray:
+    """The angle unwrapped (no jumps of 2 pi), shifted by a multiple of 2 pi so that its last
+    sample lies in ``[-pi, pi)``: a run that ends upright ends near 0 and starts at ``-pi`` or
+    ``+pi`` (hanging) depending on the side it swung up on."""
+    u = np.unwrap(np.asarray(phi, dtype=float))
+    return u - 2 * np.pi * np.round(u[-1] / (2 * np.pi))
+
+
+def angle_figure(traces: AngleTraces) -> Any:
+    """Fig. 2: the angle over time in the evaluation runs after each episode, and the DP optimum.
+
+    For display the angle is unwrapped (see :func:`_continuous`): 0 is upright, ``+-pi`` (and
+    ``+-3 pi``) hanging down, so that a swing-up is one continuous curve that ends near 0. The
+    CSV of :func:`write_angle_csv` holds the wrapped angle the error squares.
+
+    Returns:
+        A matplotlib ``Figure`` (needs matplotlib).
+    """
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 4.2), constrained_layout=True)
+    cmap = plt.get_cmap("viridis")
+    n = traces.phi.shape[0]
+    for e in range(n):
+        ax.plot(
+            traces.time,
+            _continuous(traces.phi[e]),
+            color=cmap(e / max(n - 1, 1)),
+            lw=1.2,
+            label=f"after episode {e + 1} ({traces.errors[e]:.0f})",
+        )
+    if traces.optimal_phi is not None:
+        ax.plot(traces.time, _continuous(traces.optimal_phi), "k--", lw=1.5, label="DP optimum")
+    ax.axhline(0.0, color="k", lw=0.5)
+    ax.set_xlabel("time (s)")
+    ticks = np.arange(-2, 3) * math.pi
+    ax.set_yticks(ticks, ["-2 pi", "-pi", "0", "pi", "2 pi"])
+    for y in (-math.pi, math.pi):
+        ax.axhline(y, color="k", lw=0.5, ls=":")
+    ax.set_ylabel("phi (rad, unwrapped; +-pi = hanging down)")
+    ax.set_title(f"evaluation runs during learning ({traces.setting}, seed {traces.seed})")
+    ax.legend(fontsize=7, ncol=2, loc="best")
+    return fig
+
+
+# --------------------------------------------------------------------- blimp, Fig. 3 and 4
+def fig3_figure(result: OnlineLearningResult) -> Any:
+    """Fig. 3 (matplotlib ``Figure``): altitude of the learning run and of the DP baseline, and
+    the error ``|h - h_DP|`` to the baseline."""
+    plt = _plt()
+    f, b = result.flight, result.baseline
+    fig, (ax0, ax1) = plt.subplots(2, 1, figsize=(7, 4.5), sharex=True, constrained_layout=True)
+    ax0.plot(f.time, f.altitude, label="learning online")
+    ax0.plot(b.time, b.altitude, "--", lw=1, label="DP baseline")
+    ax0.axhline(f.goal_altitude, color="k", lw=0.5)
+    ax0.set_ylabel("altitude (m)")
+    ax0.legend(loc="lower right")
+    ax0.set_title(
+        f"learning from scratch: steady-state error {result.steady_state_error_m:.3f} m, "
+        f"|D^d| = {result.n_dynamics}, |D^v| = {result.n_value}",
+        fontsize=9,
+    )
+    ax1.plot(f.time, np.abs(f.altitude - b.altitude), color="C3")
+    ax1.set_ylabel("|h - h_DP| (m)")
+    ax1.set_xlabel("time (s)")
+    return fig
+
+
+def fig4_figure(result: AdaptationResult) -> Any:
+    """Fig. 4 (matplotlib ``Figure``): altitude and thrust of each flight through the change."""
+    plt = _plt()
+    fig, (ax0, ax1) = plt.subplots(2, 1, figsize=(7, 4.5), sharex=True, constrained_layout=True)
+    labels = {
+        "projection": "re-learning with eq. 9",
+        "no_projection": "re-learning without eq. 9",
+        "frozen": "no learning",
+    }
+    styles = {"projection": "-", "no_projection": "--", "frozen": ":"}
+    for name, f in result.flights.items():
+        ax0.plot(f.time, f.altitude, styles[name], lw=1.2, label=labels[name])
+        ax1.plot(f.time, f.actions, styles[name], lw=0.8, label=labels[name])
+        goal = f.goal_altitude
+    ax0.axhline(goal, color="k", lw=0.5)
+    for ax in (ax0, ax1):
+        ax.axvline(result.change_time_s, color="gray", lw=0.8)
+    ax0.set_ylabel("altitude (m)")
+    ax0.legend(loc="lower left", fontsize=8)
+    ax0.set_title(
+        f"+{1e3 * result.mass_change_kg:.0f} g at {result.change_time_s:.0f} s", fontsize=9
+    )
+    ax1.set_ylabel("thrust command")
+    ax1.set_xlabel("time (s)")
     return fig

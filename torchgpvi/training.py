@@ -1,14 +1,14 @@
-"""Episode loops: run an agent online in a Gymnasium environment, evaluate it, log it.
+"""Algorithm 1 over episodes: learn online in a Gymnasium environment, evaluate, log.
 
-Works with any environment whose observation and action spaces are ``Box``es. Where the
-observation is not the state (e.g. Gymnasium's ``Pendulum-v1`` observes ``(cos, sin, omega)``),
-pass ``obs_to_state`` mapping an observation to the agent's state vector.
+Every episode is one :func:`~torchgpvi.rollout.rollout` with the agent as its learner. Works with
+any environment whose observation and action spaces are ``Box``es. Where the observation is not
+the state (e.g. Gymnasium's ``Pendulum-v1`` observes ``(cos, sin, omega)``), pass
+``obs_to_state`` mapping an observation to the agent's state vector.
 """
 
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -17,10 +17,10 @@ import numpy as np
 
 from torchgpvi.agent import OnlineValueIteration
 from torchgpvi.logging import Logger, NullLogger
+from torchgpvi.rollout import ObsToState, greedy, rollout
 
-__all__ = ["EpisodeRecord", "run_episode", "train", "pendulum_value_points"]
+__all__ = ["EpisodeRecord", "run_episode", "train"]
 
-ObsToState = Callable[[np.ndarray], np.ndarray]
 Evaluator = Callable[[OnlineValueIteration], tuple[float, np.ndarray]]
 
 
@@ -71,35 +71,22 @@ def run_episode(
     max_steps: int | None = None,
     on_step: Callable[[int], None] | None = None,
 ) -> tuple[float, list[float], np.ndarray]:
-    """Run one episode; with ``learn`` every transition goes through ``agent.observe``.
+    """One episode of the agent through :func:`~torchgpvi.rollout.rollout` (kept for callers of
+    the tuple form; new code calls ``rollout(env, agent.act, learner=agent)`` directly).
 
     Returns:
         ``(return, step times in ms, states T+1 x d)``.
     """
-    to_state = obs_to_state or (lambda o: np.asarray(o, dtype=np.float64))
-    obs, _ = env.reset(seed=seed)
-    s = to_state(obs)
-    states = [s]
-    total = 0.0
-    times = []
-    t = 0
-    while max_steps is None or t < max_steps:
-        t0 = time.perf_counter()
-        a = agent.act(s, explore=explore)
-        obs, r, terminated, truncated, _ = env.step(a)
-        s1 = to_state(obs)
-        if learn:
-            agent.observe(s, a, s1)
-        times.append(1e3 * (time.perf_counter() - t0))
-        total += float(r)
-        s = s1
-        states.append(s)
-        t += 1
-        if on_step is not None:
-            on_step(t)
-        if terminated or truncated:
-            break
-    return total, times, np.stack(states)
+    traj = rollout(
+        env,
+        agent.act if explore else greedy(agent),
+        learner=agent if learn else None,
+        max_steps=max_steps,
+        seed=seed,
+        obs_to_state=obs_to_state,
+        on_step=None if on_step is None else (lambda step: on_step(step.t + 1)),
+    )
+    return traj.episode_return, traj.step_ms.tolist(), np.array(traj.states)
 
 
 def train(
@@ -143,19 +130,25 @@ def train(
 def _train(env, agent, episodes, evaluate, obs_to_state, seed, logger, on_episode, on_step):
     records = []
     for ep in range(1, episodes + 1):
-        ret, times, _ = run_episode(
-            env, agent, obs_to_state=obs_to_state, seed=seed if ep == 1 else None, on_step=on_step
+        traj = rollout(
+            env,
+            agent.act,
+            learner=agent,
+            seed=seed if ep == 1 else None,
+            obs_to_state=obs_to_state,
+            on_step=None if on_step is None else (lambda step: on_step(step.t + 1)),
         )
+        ret, times = traj.episode_return, traj.step_ms
         err, states = evaluate(agent) if evaluate is not None else (math.nan, None)
         rec = EpisodeRecord(
             episode=ep,
-            steps=len(times),
+            steps=len(traj),
             episode_return=ret,
             eval_error=float(err),
             n_dynamics=len(agent.dynamics),
             n_value=len(agent.value),
-            mean_step_ms=float(np.mean(times)) if times else math.nan,
-            max_step_ms=float(np.max(times)) if times else math.nan,
+            mean_step_ms=float(np.mean(times)) if len(times) else math.nan,
+            max_step_ms=float(np.max(times)) if len(times) else math.nan,
             eval_states=states,
         )
         records.append(rec)
@@ -169,10 +162,3 @@ def _train(env, agent, episodes, evaluate, obs_to_state, seed, logger, on_episod
         if on_episode is not None:
             on_episode(rec)
     return records
-
-
-def pendulum_value_points(n: int, rng: np.random.Generator, max_speed: float = 6.0) -> np.ndarray:
-    """``n x 2`` states uniform in the pendulum's operating range ``[-pi, pi) x [-v, v]``."""
-    return np.stack(
-        [rng.uniform(-math.pi, math.pi, n), rng.uniform(-max_speed, max_speed, n)], axis=-1
-    )

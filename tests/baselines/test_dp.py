@@ -13,12 +13,7 @@ from torchgpvi.baselines import dp
 from torchgpvi.baselines.dp import DPPolicy, StateGrid, solve_dp
 from torchgpvi.envs import Blimp, PaperPendulum
 from torchgpvi.errors import InputValidationError
-from torchgpvi.evaluation import evaluate_blimp, evaluate_pendulum
-
-#: The pendulum's optimal evaluation error at +-5 N m, measured by grid convergence and a local
-#: trajectory optimisation (benchmarks/dp_convergence.py: 112.354 on 101^2 .. 401^2 grids,
-#: 112.353 after L-BFGS-B). The paper prints 111.9.
-PENDULUM_OPTIMUM = 112.353
+from torchgpvi.evaluation import PENDULUM_OPTIMUM, evaluate_blimp, evaluate_pendulum
 
 
 # --------------------------------------------------------------------------- grid interpolation

@@ -3,26 +3,18 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
-from torchgpvi.agent import OnlineValueIteration
-from torchgpvi.baselines import solve_gpdp
+from torchgpvi.baselines.gpdp import run_gpdp, run_gpdp_seeds, solve_gpdp
 from torchgpvi.envs import PaperPendulum, pendulum_step
-from torchgpvi.rewards import QuadraticReward
+from torchgpvi.errors import InputValidationError
+from torchgpvi.presets import gpdp_agent
+from torchgpvi.utils import wrap_angle
 
 
 def make(points):
-    return OnlineValueIteration(
-        2,
-        [-5.0],
-        [5.0],
-        QuadraticReward([1.0, 1.0], periodic=[0]),
-        periodic=[0],
-        value_points=points,
-        nu_dynamics=0.0,
-        nu_value=1e9,
-        hyper_steps=20,
-    )
+    return gpdp_agent(points, hyper_steps=20)
 
 
 def test_gpdp_fits_the_true_dynamics_and_iterates_on_the_sampled_states():
@@ -45,9 +37,8 @@ def test_gpdp_fits_the_true_dynamics_and_iterates_on_the_sampled_states():
     s = np.stack([g.uniform(-2.5, 2.5, 200), g.uniform(-4, 4, 200)], -1)
     a = g.uniform(-5, 5, 200)
     true = pendulum_step(s, a, env.params)
-    d_true = np.stack(
-        [(true[:, 0] - s[:, 0] + np.pi) % (2 * np.pi) - np.pi, true[:, 1] - s[:, 1]], -1
-    )
+    dphi = wrap_angle(torch.as_tensor(true[:, 0] - s[:, 0])).numpy()
+    d_true = np.stack([dphi, true[:, 1] - s[:, 1]], -1)
     x = torch.as_tensor(np.concatenate([s, a[:, None]], -1))
     with torch.no_grad():
         d_pred = agent.dynamics.predict(x)[0].numpy()
@@ -56,3 +47,17 @@ def test_gpdp_fits_the_true_dynamics_and_iterates_on_the_sampled_states():
     assert torch.isfinite(agent.value.targets).all()
     action = res(np.array([-np.pi, 0.0]))
     assert action.shape == (1,) and -5.0 <= action[0] <= 5.0
+
+
+def test_gpdp_tiny_run_is_seeded_and_evaluated():
+    kw = {"n_states": 40, "max_sweeps": 3, "dynamics_steps": 30, "hyper_steps": 10}
+    a, b = run_gpdp(0, **kw), run_gpdp(0, **kw)
+    c = run_gpdp(1, **kw)
+    assert a.sweeps == 3 and not a.converged and a.eval_states.shape == (50, 2)
+    assert a.eval_error == b.eval_error and a.eval_error != c.eval_error
+    assert a.eval_error == pytest.approx(float(np.sum(a.eval_states[:, 0] ** 2)))
+    s = run_gpdp_seeds([0, 1], **kw)
+    assert [r.seed for r in s.runs] == [0, 1]
+    np.testing.assert_array_equal(s.errors, [a.eval_error, c.eval_error])
+    with pytest.raises(InputValidationError, match="n_states"):
+        run_gpdp(0, n_states=1)

@@ -9,10 +9,11 @@ import math
 import numpy as np
 import pytest
 
+from torchgpvi import statistics as S
 from torchgpvi.envs import Blimp
 from torchgpvi.errors import InputValidationError
 from torchgpvi.experiments import blimp as B
-from torchgpvi.presets import BLIMP_DEFAULTS, blimp_agent, blimp_value_points
+from torchgpvi.presets import BLIMP, blimp_agent
 
 T = np.arange(0, 100, 0.5)  # 200 samples, dt = 0.5 s
 
@@ -21,58 +22,57 @@ T = np.arange(0, 100, 0.5)  # 200 samples, dt = 0.5 s
 def test_recovery_time_of_a_known_excursion() -> None:
     # In band, then out from 40 s to 55 s, then in band until the end: back at 55.5 s.
     d = np.where((T >= 40) & (T <= 55), 0.3, 0.01)
-    assert B.recovery_time(T, d, after=40.0, band=0.1, hold=10.0) == pytest.approx(15.5)
+    assert S.recovery_time(T, d, after=40.0, band=0.1, hold=10.0) == pytest.approx(15.5)
 
 
 def test_recovery_time_needs_the_full_hold_and_ignores_short_returns() -> None:
     d = np.full_like(T, 0.3)
     d[(T >= 50) & (T < 55)] = 0.0  # 5 s inside: too short for a 10-s hold
     d[T >= 70] = 0.0
-    assert B.recovery_time(T, d, after=40.0, hold=10.0) == pytest.approx(30.0)
-    assert B.recovery_time(T, d, after=40.0, hold=4.0) == pytest.approx(10.0)
+    assert S.recovery_time(T, d, after=40.0, hold=10.0) == pytest.approx(30.0)
+    assert S.recovery_time(T, d, after=40.0, hold=4.0) == pytest.approx(10.0)
     # never back for long enough before the record ends
     d[T >= 95] = 0.3
-    assert math.isnan(B.recovery_time(T, d, after=40.0, hold=30.0))
+    assert math.isnan(S.recovery_time(T, d, after=40.0, hold=30.0))
 
 
 def test_recovery_time_is_zero_when_the_blimp_never_leaves_the_band() -> None:
-    assert B.recovery_time(T, 0.05 * np.sin(T), after=40.0, band=0.1) == 0.0
-    assert math.isnan(B.recovery_time(T, np.full_like(T, 0.2), after=40.0, band=0.1))
+    assert S.recovery_time(T, 0.05 * np.sin(T), after=40.0, band=0.1) == 0.0
+    assert math.isnan(S.recovery_time(T, np.full_like(T, 0.2), after=40.0, band=0.1))
 
 
 def test_settling_time_of_an_exponential_approach() -> None:
     d = 1.4 * np.exp(-T / 5.0)  # 20-s windows from t average 1.4 * 5/20 e^{-t/5} (1 - e^-4)
     t_star = -5.0 * math.log(0.1 * 20 / (1.4 * 5.0 * (1 - math.exp(-4))))
-    got = B.settling_time(T, d, band=0.1, window=20.0)
+    got = S.settling_time(T, d, band=0.1, window=20.0)
     assert t_star <= got <= t_star + 0.6  # the first sample after the analytic crossing
     # a late excursion that lifts a window mean above the band moves the settling time
     d2 = d.copy()
     d2[(T >= 70) & (T < 72)] = 10.0  # any window holding one of these samples averages > 0.25
-    assert B.settling_time(T, d2, band=0.1, window=20.0) == pytest.approx(72.0)
-    assert math.isnan(B.settling_time(T, np.ones_like(T), band=0.1))
+    assert S.settling_time(T, d2, band=0.1, window=20.0) == pytest.approx(72.0)
+    assert math.isnan(S.settling_time(T, np.ones_like(T), band=0.1))
 
 
 def test_steady_state_and_integrated_error() -> None:
     d = np.where(T < 50, -1.0, 0.2)
-    assert B.steady_state_error(T, d, window=40.0) == pytest.approx(0.2)
-    assert B.integrated_error(T, d, start=50.0) == pytest.approx(0.2 * 50.0)
-    assert B.integrated_error(T, d) == pytest.approx(50.0 + 10.0)
+    assert S.steady_state_error(T, d, window=40.0) == pytest.approx(0.2)
+    assert S.integrated_error(T, d, start=50.0) == pytest.approx(0.2 * 50.0)
+    assert S.integrated_error(T, d) == pytest.approx(50.0 + 10.0)
 
 
 @pytest.mark.parametrize(
     ("call", "name"),
     [
-        (lambda: B.recovery_time(T, T[:-1], after=1.0), "d"),
-        (lambda: B.recovery_time(T[::-1], T, after=1.0), "time_s"),
-        (lambda: B.recovery_time(T, T, after=1.0, band=0.0), "band"),
-        (lambda: B.settling_time(T, T, window=-1.0), "window"),
-        (lambda: B.steady_state_error([], [], window=1.0), "time_s"),
+        (lambda: S.recovery_time(T, T[:-1], after=1.0), "d"),
+        (lambda: S.recovery_time(T[::-1], T, after=1.0), "time_s"),
+        (lambda: S.recovery_time(T, T, after=1.0, band=0.0), "band"),
+        (lambda: S.settling_time(T, T, window=-1.0), "window"),
+        (lambda: S.steady_state_error([], [], window=1.0), "time_s"),
         (lambda: B.write_csv("/tmp/x.csv", {"a": [1, 2], "b": [1]}), "columns"),
         (lambda: B.fly(Blimp(), 0, policy=lambda o: np.zeros(1)), "steps"),
         (lambda: B.fly(Blimp(), 3), "agent/policy"),
         (lambda: blimp_agent(0, projection="sometimes"), "projection"),
         (lambda: blimp_agent(0, value_points=-1), "value_points"),
-        (lambda: blimp_value_points(5, np.random.default_rng(0), (1.0, 0.0)), "d_range"),
         (lambda: B.run_adaptation("x.pt", flights=("projection", "wild")), "flights"),
     ],
 )
@@ -84,10 +84,10 @@ def test_bad_arguments_name_themselves(call, name) -> None:
 # --------------------------------------------------------------------------------- preset
 def test_blimp_agent_follows_the_paper() -> None:
     agent = blimp_agent(3)
-    assert len(agent.value) == BLIMP_DEFAULTS["value_points"] == 100
+    assert len(agent.value) == BLIMP.value.preload == 100
     assert agent.action_grid.shape == (41, 1)
     assert np.allclose(np.diff(agent.action_grid[:, 0].numpy()), 0.05)
-    assert agent.config.nu_dynamics == 0.04
+    assert agent.config.dynamics.nu == 0.04
     assert agent.dynamics.projection == "posterior"
     pts = agent.value.inputs.numpy()
     assert pts[:, 0].min() >= -1.0 and pts[:, 0].max() <= 2.0 and np.abs(pts[:, 1]).max() <= 0.5

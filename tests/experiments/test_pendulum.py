@@ -8,10 +8,13 @@ import math
 import numpy as np
 import pytest
 
+from torchgpvi import plots
+from torchgpvi.baselines.gpdp import GPDPRun, summarize_gpdp
 from torchgpvi.errors import InputValidationError
-from torchgpvi.evaluation import EvalResult
+from torchgpvi.evaluation import PENDULUM_OPTIMUM, EvalResult
 from torchgpvi.experiments import pendulum as ex
 from torchgpvi.plots import available
+from torchgpvi.statistics import episode_quartiles, from_episode_median
 from torchgpvi.training import EpisodeRecord
 
 TINY = {"value_points": 20, "hyper_steps": 10}  # a 1-episode run takes ~1-2 s
@@ -41,16 +44,16 @@ def fake_curve(errors: np.ndarray, name: str = "fake", seed0: int = 0) -> ex.Lea
 
 
 def test_episode_quartiles_match_numpy_and_a_hand_computed_case():
-    q25, med, q75 = ex.episode_quartiles(np.array([[1.0, 10.0], [2, 20], [3, 30], [4, 40]]))
+    q25, med, q75 = episode_quartiles(np.array([[1.0, 10.0], [2, 20], [3, 30], [4, 40]]))
     np.testing.assert_allclose(med, [2.5, 25.0])
     np.testing.assert_allclose(q25, [1.75, 17.5])
     np.testing.assert_allclose(q75, [3.25, 32.5])
     v = np.random.default_rng(0).gamma(2.0, 50.0, size=(7, 5))
-    got = np.stack(ex.episode_quartiles(v))
+    got = np.stack(episode_quartiles(v))
     np.testing.assert_allclose(got, np.percentile(v, [25, 50, 75], axis=0))
     for bad in (np.ones(3), np.ones((0, 2)), np.array([[1.0, np.nan]])):
         with pytest.raises(InputValidationError, match="values"):
-            ex.episode_quartiles(bad)
+            episode_quartiles(bad)
 
 
 def test_summarize_ratios_balanced_counts_and_support_medians():
@@ -73,22 +76,22 @@ def test_summarize_ratios_balanced_counts_and_support_medians():
 
 def test_from_episode_median_pools_seeds_and_later_episodes():
     err = np.arange(1.0, 13.0).reshape(2, 6)  # episodes 5..6: 5, 6, 11, 12
-    assert ex.from_episode_median(err, 5) == pytest.approx(8.5)
-    assert ex.from_episode_median(err, 1) == pytest.approx(6.5)
+    assert from_episode_median(err, 5) == pytest.approx(8.5)
+    assert from_episode_median(err, 1) == pytest.approx(6.5)
     with pytest.raises(InputValidationError, match="first"):
-        ex.from_episode_median(err, 7)
+        from_episode_median(err, 7)
 
 
 def test_gpdp_summary_matches_numpy_percentiles():
     errs = [334.0, 205.5, 180.0, 400.0, 150.0]
-    runs = [ex.GPDPRun(i, e, 150, 0.5, False, 1.0, np.zeros((50, 2))) for i, e in enumerate(errs)]
-    s = ex.summarize_gpdp(runs)
+    runs = [GPDPRun(i, e, 150, 0.5, False, 1.0, np.zeros((50, 2))) for i, e in enumerate(errs)]
+    s = summarize_gpdp(runs)
     np.testing.assert_allclose([s.q25, s.median, s.q75], np.percentile(errs, [25, 50, 75]))
     np.testing.assert_array_equal(s.errors, errs)
     text = ex.format_gpdp_table(s, 112.0)
     assert "median 205.5" in text and len(text.splitlines()) == 7
     with pytest.raises(InputValidationError, match="runs"):
-        ex.summarize_gpdp([])
+        summarize_gpdp([])
 
 
 def test_settings_validate_their_overrides_by_name():
@@ -138,20 +141,6 @@ def test_seeded_tiny_runs_are_deterministic_and_parallel_runs_agree(tmp_path):
         one.eval_states(1)
 
 
-def test_gpdp_tiny_run_is_seeded_and_evaluated():
-    kw = {"n_states": 40, "max_sweeps": 3, "dynamics_steps": 30, "hyper_steps": 10}
-    a, b = ex.run_gpdp(0, **kw), ex.run_gpdp(0, **kw)
-    c = ex.run_gpdp(1, **kw)
-    assert a.sweeps == 3 and not a.converged and a.eval_states.shape == (50, 2)
-    assert a.eval_error == b.eval_error and a.eval_error != c.eval_error
-    assert a.eval_error == pytest.approx(float(np.sum(a.eval_states[:, 0] ** 2)))
-    s = ex.run_gpdp_seeds([0, 1], **kw)
-    assert [r.seed for r in s.runs] == [0, 1]
-    np.testing.assert_array_equal(s.errors, [a.eval_error, c.eval_error])
-    with pytest.raises(InputValidationError, match="n_states"):
-        ex.run_gpdp(0, n_states=1)
-
-
 def _optimal(T: int = 60) -> EvalResult:
     phi = np.linspace(-math.pi, 0.0, T)
     st = np.stack([phi, np.zeros(T)], -1)
@@ -193,13 +182,13 @@ def test_curve_csv_has_one_row_per_setting_and_episode(tmp_path):
         ("nu_d=0.5", "2"),
     ]
     assert float(rows[3]["median"]) == pytest.approx(120.0)
-    assert float(rows[3]["ratio"]) == pytest.approx(120.0 / ex.OPTIMAL_ERROR)
+    assert float(rows[3]["ratio"]) == pytest.approx(120.0 / PENDULUM_OPTIMUM)
     assert float(rows[0]["q25"]) == pytest.approx(312.5) and rows[0]["n_seeds"] == "2"
 
 
 def test_displayed_angle_is_continuous_and_ends_in_the_principal_range():
     phi = np.array([-3.0, -2.8, -3.1, 3.0, 2.0, 1.0, 0.1])  # -3.1 -> 3.0 crosses -pi == pi
-    u = ex._continuous(phi)
+    u = plots._continuous(phi)
     assert np.all(np.abs(np.diff(u)) <= 1.0 + 1e-12) and -math.pi <= u[-1] < math.pi
     np.testing.assert_allclose(u[-1], 0.1)
     np.testing.assert_allclose(np.cos(u), np.cos(phi), atol=1e-12)  # same angles mod 2 pi
@@ -214,8 +203,8 @@ def test_figures_have_a_band_per_setting_and_reference_lines(tmp_path):
         ex.summarize(fake_curve(np.array([[300.0, 120.0], [350.0, 150.0]]), "a")),
         ex.summarize(fake_curve(np.array([[200.0, 110.0], [250.0, 130.0]]), "b")),
     ]
-    g = ex.summarize_gpdp([ex.GPDPRun(0, 300.0, 1, 1.0, False, 1.0, np.zeros((50, 2)))])
-    fig = ex.learning_curve_figure(s, gpdp=g)
+    g = summarize_gpdp([GPDPRun(0, 300.0, 1, 1.0, False, 1.0, np.zeros((50, 2)))])
+    fig = plots.learning_curve_figure(s, gpdp=g)
     ax = fig.axes[0]
     assert ax.get_yscale() == "log" and len(ax.collections) == 2  # two quartile bands
     labels = [line.get_label() for line in ax.lines]
@@ -223,7 +212,7 @@ def test_figures_have_a_band_per_setting_and_reference_lines(tmp_path):
     fig.savefig(tmp_path / "f1.png")
     plt.close(fig)
     curve = fake_curve(np.array([[300.0, 200.0, 120.0]]))
-    fig = ex.angle_figure(ex.angle_traces(curve, 0, _optimal()))
+    fig = plots.angle_figure(ex.angle_traces(curve, 0, _optimal()))
     assert len(fig.axes[0].lines) == 3 + 1 + 3  # episodes, DP, the lines at 0 and +-pi
     fig.savefig(tmp_path / "f2.png")
     plt.close(fig)

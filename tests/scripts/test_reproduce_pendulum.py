@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from torchgpvi.evaluation import PENDULUM_OPTIMUM
 from torchgpvi.experiments.pendulum import CURVE_COLUMNS
 from torchgpvi.plots import available
 
@@ -43,7 +44,7 @@ def test_cli_writes_csv_json_figures_and_logs(tmp_path):
     assert [(r["setting"], r["episode"]) for r in rows] == [("nu_d=0.2", "1"), ("nu_d=0.5", "1")]
     summary = json.loads((out / "summary.json").read_text())
     assert {"args", "optimum", "settings", "gpdp", "fig2", "seconds", "files"} <= summary.keys()
-    assert summary["optimum"] == pytest.approx(112.35, abs=0.01)
+    assert summary["optimum"] == pytest.approx(PENDULUM_OPTIMUM, abs=0.01)
     for name, row in zip(["nu_d=0.2", "nu_d=0.5"], rows):
         s = summary["settings"][name]
         assert s["seeds"] == [0] and s["median_from_episode_5"] is None

@@ -5,20 +5,41 @@ transition observed from each under a uniformly random action (resetting the env
 arbitrary states: GPDP's advantage over an online learner), the GP models fitted offline, value
 iteration to convergence on those states with the *same* backup as the online agent (eq. 8), and
 the greedy policy evaluated.
+
+:func:`solve_gpdp` is the method for any environment; :func:`run_gpdp` is Fig. 1's GPDP on the
+paper's pendulum (the agent of :func:`~torchgpvi.presets.gpdp_agent`, evaluated by
+:func:`~torchgpvi.evaluation.evaluate_pendulum`), :func:`run_gpdp_seeds` runs it over seeds and
+:func:`summarize_gpdp` gives the median and quartiles.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
+from torchgpvi._parallel import check_seeds, parallel_map
+from torchgpvi._validation import check_int, check_positive
 from torchgpvi.agent import OnlineValueIteration
+from torchgpvi.config import uniform_states
+from torchgpvi.errors import InputValidationError
 from torchgpvi.gp.trainer import HyperparameterTrainer
+from torchgpvi.statistics import episode_quartiles
 
-__all__ = ["GPDPResult", "solve_gpdp"]
+__all__ = [
+    "GPDPResult",
+    "GPDPRun",
+    "GPDPSummary",
+    "run_gpdp",
+    "run_gpdp_seeds",
+    "solve_gpdp",
+    "summarize_gpdp",
+]
 
 
 @dataclass
@@ -66,7 +87,7 @@ def solve_gpdp(
     """
     rng = np.random.default_rng(seed)
     low, high = np.asarray(state_low, float), np.asarray(state_high, float)
-    states = rng.uniform(low, high, size=(n_states, low.shape[0]))
+    states = uniform_states(n_states, low, high, rng)
     agent = make_agent(states)
     a_low = agent.action_low.cpu().numpy()
     a_high = agent.action_high.cpu().numpy()
@@ -76,9 +97,9 @@ def solve_gpdp(
         a = rng.uniform(a_low, a_high)
         s1, *_ = env.step(a)
         agent.dynamics.observe(np.concatenate([s, a]), agent.state_change(s, s1))
-    HyperparameterTrainer(agent.dynamics, steps=dynamics_steps, lr=agent.config.hyper_lr).step()
+    HyperparameterTrainer(agent.dynamics, steps=dynamics_steps, lr=agent.config.training.lr).step()
     value_trainer = HyperparameterTrainer(
-        agent.value, steps=agent.config.hyper_steps, lr=agent.config.hyper_lr
+        agent.value, steps=agent.config.training.steps, lr=agent.config.training.lr
     )
     change = np.inf
     sweeps = 0
@@ -92,3 +113,145 @@ def solve_gpdp(
         elif change < tol:
             break
     return GPDPResult(agent, sweeps, change)
+
+
+# ------------------------------------------------------------- Fig. 1: GPDP on the pendulum
+@dataclass(frozen=True)
+class GPDPRun:
+    """One GPDP solve and its evaluation run.
+
+    Attributes:
+        seed: seeds the sampled states and the random actions.
+        eval_error: the evaluation error of its greedy policy (rad^2).
+        sweeps: value-iteration sweeps performed.
+        last_change: largest relative target change of the last sweep.
+        converged: whether ``last_change`` fell below the tolerance.
+        seconds: wall time of the solve and the evaluation (s).
+        eval_states: ``50 x 2`` evaluation trajectory.
+    """
+
+    seed: int
+    eval_error: float
+    sweeps: int
+    last_change: float
+    converged: bool
+    seconds: float
+    eval_states: np.ndarray = field(repr=False)
+
+
+def run_gpdp(
+    seed: int,
+    *,
+    n_states: int = 400,
+    max_sweeps: int = 150,
+    tol: float = 1e-3,
+    dynamics_steps: int = 200,
+    max_speed: float = 6.0,
+    **overrides: Any,
+) -> GPDPRun:
+    """GPDP as in the paper's Fig. 1 (:func:`~torchgpvi.baselines.solve_gpdp`), evaluated.
+
+    Args:
+        seed: seeds the sampling and the random actions (>= 0).
+        n_states: states sampled uniformly in ``[-pi, pi) x [-max_speed, max_speed]`` (paper:
+            400).
+        max_sweeps: value-iteration limit.
+        tol: convergence tolerance (relative target change per sweep).
+        dynamics_steps: Adam steps of the offline GP^d fit.
+        max_speed: velocity extent of the sampled states (rad/s).
+        **overrides: passed to :func:`~torchgpvi.presets.gpdp_agent` (agent settings).
+
+    Returns:
+        The :class:`GPDPRun`.
+    """
+    from torchgpvi.envs import PaperPendulum
+    from torchgpvi.evaluation import evaluate_pendulum
+    from torchgpvi.presets import gpdp_agent
+
+    seed = check_int(seed, "seed", minimum=0)
+    n_states = check_int(n_states, "n_states", minimum=2)
+    max_sweeps = check_int(max_sweeps, "max_sweeps", minimum=1)
+    tol = check_positive(tol, "tol")
+    max_speed = check_positive(max_speed, "max_speed")
+    t0 = time.perf_counter()
+    res = solve_gpdp(
+        PaperPendulum(),
+        lambda pts: gpdp_agent(pts, seed=seed, **overrides),
+        state_low=np.array([-math.pi, -max_speed]),
+        state_high=np.array([math.pi, max_speed]),
+        n_states=n_states,
+        seed=seed,
+        max_sweeps=max_sweeps,
+        tol=tol,
+        dynamics_steps=dynamics_steps,
+    )
+    ev = evaluate_pendulum(res)
+    res.agent.close()
+    return GPDPRun(
+        seed=seed,
+        eval_error=ev.error,
+        sweeps=res.sweeps,
+        last_change=res.last_change,
+        converged=res.last_change < tol,
+        seconds=time.perf_counter() - t0,
+        eval_states=np.array(ev.states),
+    )
+
+
+@dataclass(frozen=True)
+class GPDPSummary:
+    """GPDP over seeds.
+
+    Attributes:
+        runs: one :class:`GPDPRun` per seed.
+        q25, median, q75: quartiles of the evaluation errors over seeds (rad^2).
+    """
+
+    runs: tuple[GPDPRun, ...]
+    q25: float
+    median: float
+    q75: float
+
+    @property
+    def errors(self) -> np.ndarray:
+        """``S`` evaluation errors."""
+        return np.array([r.eval_error for r in self.runs])
+
+
+def summarize_gpdp(runs: Sequence[GPDPRun]) -> GPDPSummary:
+    """Median and quartiles of the GPDP evaluation errors (``numpy.percentile``, linear).
+
+    Raises:
+        InputValidationError: naming ``runs``.
+    """
+    runs = tuple(runs)
+    if not runs or not all(isinstance(r, GPDPRun) for r in runs):
+        raise InputValidationError("runs: expected a non-empty sequence of GPDPRun")
+    q25, med, q75 = (
+        float(q[0]) for q in episode_quartiles(np.array([[r.eval_error] for r in runs]))
+    )
+    return GPDPSummary(runs, q25, med, q75)
+
+
+def run_gpdp_seeds(
+    seeds: Sequence[int],
+    *,
+    jobs: int = 1,
+    on_run: Callable[[GPDPRun], None] | None = None,
+    **kwargs: Any,
+) -> GPDPSummary:
+    """:func:`run_gpdp` for every seed, summarised.
+
+    Args:
+        seeds: distinct seeds (>= 0).
+        jobs: worker processes (1: this process).
+        on_run: called with each finished :class:`GPDPRun` (in seed order).
+        **kwargs: passed to :func:`run_gpdp` (``n_states``, ``max_sweeps``, ...).
+
+    Raises:
+        InputValidationError: naming ``seeds`` or ``jobs``.
+    """
+    seeds = check_seeds(seeds, "seeds")
+    jobs = check_int(jobs, "jobs", minimum=1)
+    runs = parallel_map(run_gpdp, [((s,), kwargs) for s in seeds], jobs, on_run)
+    return summarize_gpdp(runs)

@@ -12,14 +12,12 @@
   with the eq. 9 projection of GP^d (the paper), learning without it (observations that are not
   added to the support set are dropped), and the frozen policy (no learning).
 
-Measures, all on the true (noise-free) state, ``d = h* - h``:
-
-* :func:`steady_state_error`: mean ``|d|`` over the last ``window`` seconds.
-* :func:`settling_time`: the first time from which the mean ``|d|`` over every later window of
-  ``window`` seconds stays within ``band`` (robust to single exploration kicks).
-* :func:`recovery_time`: seconds after ``after`` until the first time ``t`` with ``|d| <= band``
-  throughout ``[t, t + hold]``.
-* :func:`integrated_error`: ``sum |d_t| dt`` over ``[start, end)`` (m s).
+A flight (:func:`fly`) is one continuous :func:`~torchgpvi.rollout.rollout`. The measures, all
+on the true (noise-free) state ``d = h* - h``, are in :mod:`torchgpvi.statistics`
+(:func:`~torchgpvi.statistics.steady_state_error`, :func:`~torchgpvi.statistics.settling_time`,
+:func:`~torchgpvi.statistics.recovery_time`, :func:`~torchgpvi.statistics.integrated_error`;
+re-exported here), the figures in :mod:`torchgpvi.plots` (:func:`~torchgpvi.plots.fig3_figure`,
+:func:`~torchgpvi.plots.fig4_figure`).
 """
 
 from __future__ import annotations
@@ -44,7 +42,15 @@ from torchgpvi.envs.blimp import Blimp, BlimpParams
 from torchgpvi.errors import InputValidationError
 from torchgpvi.evaluation import evaluate_blimp
 from torchgpvi.logging import Logger, NullLogger
+from torchgpvi.plots import fig3_figure, fig4_figure
 from torchgpvi.presets import blimp_agent
+from torchgpvi.rollout import Step, greedy, rollout
+from torchgpvi.statistics import (
+    integrated_error,
+    recovery_time,
+    settling_time,
+    steady_state_error,
+)
 
 __all__ = [
     "Flight",
@@ -159,149 +165,45 @@ def fly(
     if start_h is not None:
         options = {"h": check_in_range(start_h, "start_h", 0.0, base.params.ceiling)}
     lg = logger if logger is not None else NullLogger()
-    reset = getattr(policy, "reset", None)
-    if callable(reset):
-        reset()
-    obs, info = env.reset(seed=seed, options=options)
-    cols: dict[str, list[Any]] = {k: [] for k in ("t", "h", "v", "o", "a", "m", "nd", "nv", "ms")}
-    for k in range(steps):
-        t0 = time.perf_counter()
+    goal = float(base.params.goal_altitude)
+    sizes: list[tuple[int, int]] = []
+
+    def on_step(step: Step) -> None:
+        h = float(step.info["true_state"][0])
+        sizes.append((len(agent.dynamics), len(agent.value)) if agent is not None else (0, 0))
+        lg.record(f"{tag}/altitude_m", h)
+        lg.record(f"{tag}/abs_d_m", abs(goal - h))
+        lg.record(f"{tag}/action", float(step.action[0]))
         if agent is not None:
-            a = np.asarray(agent.act(obs, explore=explore), dtype=np.float64).reshape(1)
-        else:
-            a = np.asarray(policy(obs), dtype=np.float64).reshape(1)  # type: ignore[misc]
-        obs1, _, _, _, info1 = env.step(a)
-        if agent is not None and learn:
-            agent.observe(obs, a, obs1)
-        cols["ms"].append(1e3 * (time.perf_counter() - t0))
-        cols["t"].append(info["time"])
-        cols["h"].append(info["true_state"][0])
-        cols["v"].append(info["true_state"][1])
-        cols["o"].append(np.asarray(obs, dtype=np.float64))
-        cols["a"].append(float(a[0]))
-        cols["m"].append(info1["extra_mass"])
-        cols["nd"].append(len(agent.dynamics) if agent is not None else 0)
-        cols["nv"].append(len(agent.value) if agent is not None else 0)
-        lg.record(f"{tag}/altitude_m", float(info["true_state"][0]))
-        lg.record(f"{tag}/abs_d_m", abs(base.params.goal_altitude - float(info["true_state"][0])))
-        lg.record(f"{tag}/action", float(a[0]))
-        if agent is not None:
-            lg.record("support/dynamics", len(agent.dynamics))
-            lg.record("support/value", len(agent.value))
-        lg.dump(k)
-        obs, info = obs1, info1
-    return Flight(
-        time=_frozen(cols["t"]),
-        altitude=_frozen(cols["h"]),
-        velocity=_frozen(cols["v"]),
-        observations=_frozen(np.stack(cols["o"])),
-        actions=_frozen(cols["a"]),
-        extra_mass=_frozen(cols["m"]),
-        n_dynamics=_frozen(cols["nd"], np.int64),
-        n_value=_frozen(cols["nv"], np.int64),
-        step_ms=_frozen(cols["ms"]),
-        goal_altitude=float(base.params.goal_altitude),
+            lg.record("support/dynamics", sizes[-1][0])
+            lg.record("support/value", sizes[-1][1])
+        lg.dump(step.t)
+
+    if agent is not None:
+        policy = agent.act if explore else greedy(agent)
+    run = rollout(
+        env,
+        policy,  # type: ignore[arg-type]
+        learner=agent if agent is not None and learn else None,
+        max_steps=steps,
+        seed=seed,
+        options=options,
+        continuous=True,
+        on_step=on_step,
     )
-
-
-# ----------------------------------------------------------------------------------- measures
-def _series(time_s: object, d: object) -> tuple[np.ndarray, np.ndarray]:
-    t = np.asarray(time_s, dtype=np.float64)
-    x = np.asarray(d, dtype=np.float64)
-    if t.ndim != 1 or t.size < 1:
-        raise InputValidationError(f"time_s: expected a non-empty 1-D array, got shape {t.shape}")
-    if x.shape != t.shape:
-        raise InputValidationError(f"d: expected shape {t.shape} like time_s, got {x.shape}")
-    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(x))):
-        raise InputValidationError("time_s/d: must be finite")
-    if t.size > 1 and not np.all(np.diff(t) > 0):
-        raise InputValidationError("time_s: must be strictly increasing")
-    return t, x
-
-
-def steady_state_error(time_s: object, d: object, window: float = 60.0) -> float:
-    """Mean ``|d|`` (m) over the samples with ``time_s > time_s[-1] - window``.
-
-    Args:
-        time_s: ``T`` increasing sample times (s).
-        d: ``T`` distances to the goal (m).
-        window: length (s) of the final stretch averaged.
-    """
-    t, x = _series(time_s, d)
-    window = check_positive(window, "window")
-    return float(np.mean(np.abs(x[t > t[-1] - window])))
-
-
-def settling_time(time_s: object, d: object, band: float = 0.1, window: float = 20.0) -> float:
-    """First sample time from which every window of ``window`` s has mean ``|d|`` <= ``band``.
-
-    The windows start at each sample ``t_k`` and hold the samples in ``[t_k, t_k + window)``;
-    only windows that end within the record count. Returns ``nan`` if the last complete window
-    is outside the band (or the record is shorter than one window).
-
-    Args:
-        time_s: ``T`` increasing sample times (s), evenly spaced.
-        d: ``T`` distances to the goal (m).
-        band: tolerance (m) of the windowed mean ``|d|``.
-        window: averaging window (s).
-    """
-    t, x = _series(time_s, d)
-    band = check_positive(band, "band")
-    window = check_positive(window, "window")
-    dt = float(t[1] - t[0]) if t.size > 1 else window
-    n = int(round(window / dt))
-    if n < 1 or n > t.size:
-        return math.nan
-    c = np.concatenate([[0.0], np.cumsum(np.abs(x))])
-    means = (c[n:] - c[:-n]) / n  # windows starting at samples 0 .. T-n
-    bad = np.flatnonzero(means > band)
-    if bad.size == 0:
-        return float(t[0])
-    k = int(bad[-1]) + 1
-    return float(t[k]) if k < means.size else math.nan
-
-
-def recovery_time(
-    time_s: object, d: object, after: float, band: float = 0.1, hold: float = 10.0
-) -> float:
-    """Seconds after ``after`` until ``|d|`` stays within ``band`` for at least ``hold`` s.
-
-    The answer is ``t - after`` for the first sample time ``t >= after`` such that every sample
-    in ``[t, t + hold]`` has ``|d| <= band`` and ``t + hold <= time_s[-1]``; 0 if the blimp
-    never leaves the band; ``nan`` if no such ``t`` exists in the record.
-
-    Args:
-        time_s: ``T`` increasing sample times (s).
-        d: ``T`` distances to the goal (m).
-        after: the event (s), e.g. the mass change.
-        band: tolerance (m).
-        hold: how long (s) ``|d|`` must stay within ``band``.
-    """
-    t, x = _series(time_s, d)
-    after = check_nonnegative(after, "after")
-    band = check_positive(band, "band")
-    hold = check_nonnegative(hold, "hold")
-    inside = np.abs(x) <= band
-    eps = 1e-9 * max(1.0, abs(float(t[-1])))
-    for k in np.flatnonzero((t >= after - eps) & inside):
-        end = t[k] + hold
-        if end > t[-1] + eps:
-            break
-        seg = (t >= t[k] - eps) & (t <= end + eps)
-        if inside[seg].all():
-            return max(0.0, float(t[k]) - after)
-    return math.nan
-
-
-def integrated_error(time_s: object, d: object, start: float = 0.0, end: float = math.inf) -> float:
-    """``sum |d_k| dt_k`` (m s) over the samples with ``start <= time_s < end`` (rectangle rule,
-    ``dt_k`` the spacing to the next sample; the last sample gets the previous spacing)."""
-    t, x = _series(time_s, d)
-    if t.size < 2:
-        raise InputValidationError("time_s: need at least 2 samples")
-    dt = np.diff(t, append=2 * t[-1] - t[-2])
-    sel = (t >= start) & (t < end)
-    return float(np.sum(np.abs(x[sel]) * dt[sel]))
+    before, after = run.infos[:-1], run.infos[1:]
+    return Flight(
+        time=_frozen([i["time"] for i in before]),
+        altitude=_frozen([i["true_state"][0] for i in before]),
+        velocity=_frozen([i["true_state"][1] for i in before]),
+        observations=run.states[:-1],
+        actions=run.actions[:, 0],
+        extra_mass=_frozen([i["extra_mass"] for i in after]),
+        n_dynamics=_frozen([n for n, _ in sizes], np.int64),
+        n_value=_frozen([n for _, n in sizes], np.int64),
+        step_ms=run.step_ms,
+        goal_altitude=goal,
+    )
 
 
 def value_update_seconds(agent: OnlineValueIteration, repeats: int = 10) -> float:
@@ -679,61 +581,3 @@ def fig4_columns(result: AdaptationResult) -> dict[str, np.ndarray]:
         cols[f"action_{name}"] = f.actions
         cols[f"n_dynamics_{name}"] = f.n_dynamics
     return cols
-
-
-def _plt() -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def fig3_figure(result: OnlineLearningResult) -> Any:
-    """Fig. 3 (matplotlib ``Figure``): altitude of the learning run and of the DP baseline, and
-    the error ``|h - h_DP|`` to the baseline."""
-    plt = _plt()
-    f, b = result.flight, result.baseline
-    fig, (ax0, ax1) = plt.subplots(2, 1, figsize=(7, 4.5), sharex=True, constrained_layout=True)
-    ax0.plot(f.time, f.altitude, label="learning online")
-    ax0.plot(b.time, b.altitude, "--", lw=1, label="DP baseline")
-    ax0.axhline(f.goal_altitude, color="k", lw=0.5)
-    ax0.set_ylabel("altitude (m)")
-    ax0.legend(loc="lower right")
-    ax0.set_title(
-        f"learning from scratch: steady-state error {result.steady_state_error_m:.3f} m, "
-        f"|D^d| = {result.n_dynamics}, |D^v| = {result.n_value}",
-        fontsize=9,
-    )
-    ax1.plot(f.time, np.abs(f.altitude - b.altitude), color="C3")
-    ax1.set_ylabel("|h - h_DP| (m)")
-    ax1.set_xlabel("time (s)")
-    return fig
-
-
-def fig4_figure(result: AdaptationResult) -> Any:
-    """Fig. 4 (matplotlib ``Figure``): altitude and thrust of each flight through the change."""
-    plt = _plt()
-    fig, (ax0, ax1) = plt.subplots(2, 1, figsize=(7, 4.5), sharex=True, constrained_layout=True)
-    labels = {
-        "projection": "re-learning with eq. 9",
-        "no_projection": "re-learning without eq. 9",
-        "frozen": "no learning",
-    }
-    styles = {"projection": "-", "no_projection": "--", "frozen": ":"}
-    for name, f in result.flights.items():
-        ax0.plot(f.time, f.altitude, styles[name], lw=1.2, label=labels[name])
-        ax1.plot(f.time, f.actions, styles[name], lw=0.8, label=labels[name])
-        goal = f.goal_altitude
-    ax0.axhline(goal, color="k", lw=0.5)
-    for ax in (ax0, ax1):
-        ax.axvline(result.change_time_s, color="gray", lw=0.8)
-    ax0.set_ylabel("altitude (m)")
-    ax0.legend(loc="lower left", fontsize=8)
-    ax0.set_title(
-        f"+{1e3 * result.mass_change_kg:.0f} g at {result.change_time_s:.0f} s", fontsize=9
-    )
-    ax1.set_ylabel("thrust command")
-    ax1.set_xlabel("time (s)")
-    return fig
