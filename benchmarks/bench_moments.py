@@ -23,17 +23,12 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
 from dataclasses import dataclass
-from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from _timing import Timing, fmt_ms, header, machine, measure, table, write_json  # noqa: E402
-
-from torchgpvi.gp import GaussianProcess  # noqa: E402
+from torchgpvi._bench import Timing, fmt_ms, header, machine, measure, table, write_json
+from torchgpvi.gp import GaussianProcess
 
 N_SUPPORT = 110
 N_ACTIONS = 41

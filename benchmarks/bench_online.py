@@ -31,13 +31,10 @@ import sys
 import threading
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from _timing import (  # noqa: E402
+from torchgpvi._bench import (
     Timing,
     fmt_ms,
     header,
@@ -48,8 +45,7 @@ from _timing import (  # noqa: E402
     table,
     write_json,
 )
-
-from torchgpvi.gp import HyperparameterTrainer, OnlineGP  # noqa: E402
+from torchgpvi.gp import HyperparameterTrainer, OnlineGP
 
 D_IN, D_OUT = 3, 2
 NU = 0.05

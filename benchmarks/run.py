@@ -29,20 +29,16 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from _scenario import scenario_agent  # noqa: E402
-from _timing import fmt_ms, header, machine, table, write_json  # noqa: E402
-
-from torchgpvi.envs import PaperPendulum  # noqa: E402
+from torchgpvi._bench import fmt_ms, header, machine, table, write_json
+from torchgpvi.envs import PaperPendulum
+from torchgpvi.rollout import rollout
+from torchgpvi.testing import scenario_agent
 
 PAPER_UPDATE_S = 0.25  # the paper's time of one update of all 100 value points (2009 laptop)
 
@@ -97,25 +93,32 @@ def time_steps(agent, steps: int, seed: int) -> dict[str, Stats | float]:
         that added a GP^d and a GP^v point.
     """
     env = PaperPendulum()
-    obs, _ = env.reset(seed=seed)
+    env.reset(seed=seed)
     rng = np.random.default_rng(seed)
     dev = agent.device
+
+    def clock() -> float:
+        _sync(dev)
+        return time.perf_counter()
+
     times, added_d, added_v = [], [], []
-    for t in range(steps + 5):
-        if t % 50 == 0:  # episodes of the paper's length, from random states
-            start = [rng.uniform(-math.pi, math.pi), rng.uniform(-3.0, 3.0)]
-            obs, _ = env.reset(options={"state": start})
-        _sync(dev)
-        t0 = time.perf_counter()
-        a = agent.act(obs)
-        nxt, _, _, _, _ = env.step(a)
-        info = agent.observe(obs, a, nxt)
-        _sync(dev)
-        if t >= 5:  # warm-up
-            times.append(time.perf_counter() - t0)
-            added_d.append(info.added_dynamics)
-            added_v.append(info.added_value)
-        obs = nxt
+    done = 0
+    while done < steps + 5:  # episodes of the paper's length, from random states
+        start = [rng.uniform(-math.pi, math.pi), rng.uniform(-3.0, 3.0)]
+        run = rollout(
+            env,
+            agent.act,
+            learner=agent,
+            max_steps=min(50, steps + 5 - done),
+            options={"state": start},
+            timer=clock,
+        )
+        for ms, info in zip(run.step_ms.tolist(), run.learned):
+            if done >= 5:  # warm-up
+                times.append(1e-3 * ms)
+                added_d.append(info.added_dynamics)
+                added_v.append(info.added_value)
+            done += 1
     any_added = [d or v for d, v in zip(added_d, added_v)]
     proj = [t for t, a in zip(times, any_added) if not a]
     add = [t for t, a in zip(times, any_added) if a]

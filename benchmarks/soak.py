@@ -18,21 +18,17 @@ from __future__ import annotations
 import argparse
 import math
 import resource
-import sys
 import time
 import warnings
-from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from _timing import header, machine, table, write_json  # noqa: E402
-
-from torchgpvi.envs import PaperPendulum  # noqa: E402
-from torchgpvi.errors import TorchGPVIWarning  # noqa: E402
-from torchgpvi.presets import pendulum_agent  # noqa: E402
+from torchgpvi._bench import header, machine, table, write_json
+from torchgpvi.envs import PaperPendulum
+from torchgpvi.errors import TorchGPVIWarning
+from torchgpvi.presets import pendulum_agent
+from torchgpvi.rollout import Step, rollout
 
 
 def rss_mb() -> float:
@@ -72,51 +68,62 @@ def soak(
         value_points=min(200, capacity_value),
     )
     env = PaperPendulum()
-    obs, _ = env.reset(seed=seed)
     times: list[float] = []
     windows: list[dict[str, float]] = []
     counts = {"exceptions": 0, "non_finite_actions": 0, "warnings": 0}
     first_exc: str | None = None
     rss0 = rss_mb()
     t_start = time.perf_counter()
+    t = 0
+
+    def tick() -> None:  # after each step (a failed one included): the window statistics
+        if t % window == 0:
+            w = np.asarray(times[-window:]) * 1e3
+            windows.append(
+                {
+                    "end_step": t,
+                    "step_ms_median": float(np.median(w)),
+                    "step_ms_p99": float(np.percentile(w, 99)),
+                    "rss_mb": rss_mb(),
+                    "n_dynamics": len(agent.dynamics),
+                    "n_value": len(agent.value),
+                }
+            )
+            if progress:
+                ww = windows[-1]
+                print(
+                    f"step {t:6d}: {ww['step_ms_median']:.1f} ms median, "
+                    f"{ww['step_ms_p99']:.1f} ms p99, RSS {ww['rss_mb']:.0f} MiB, "
+                    f"|D^d| {ww['n_dynamics']}, |D^v| {ww['n_value']}",
+                    flush=True,
+                )
+
+    def on_step(step: Step) -> None:
+        nonlocal t
+        t += 1
+        times.append(1e-3 * step.ms)
+        counts["non_finite_actions"] += int(not np.isfinite(step.action).all())
+        tick()
+
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", TorchGPVIWarning)
-        for t in range(1, steps + 1):
-            t0 = time.perf_counter()
+        first = True
+        while t < steps:  # 50-step episodes; an exception ends one (counted, the run goes on)
             try:
-                a = agent.act(obs)
-                nxt, _, term, trunc, _ = env.step(a)
-                agent.observe(obs, a, nxt)
-            except Exception as exc:  # counted and reported, the run goes on
-                counts["exceptions"] += 1
-                first_exc = first_exc or f"step {t}: {type(exc).__name__}: {exc}"
-                nxt, term, trunc = obs, False, True
-                a = np.zeros(1)
-            times.append(time.perf_counter() - t0)
-            counts["non_finite_actions"] += int(not np.isfinite(a).all())
-            obs = nxt
-            if term or trunc:
-                obs, _ = env.reset()
-            if t % window == 0:
-                w = np.asarray(times[-window:]) * 1e3
-                windows.append(
-                    {
-                        "end_step": t,
-                        "step_ms_median": float(np.median(w)),
-                        "step_ms_p99": float(np.percentile(w, 99)),
-                        "rss_mb": rss_mb(),
-                        "n_dynamics": len(agent.dynamics),
-                        "n_value": len(agent.value),
-                    }
+                rollout(
+                    env,
+                    agent.act,
+                    learner=agent,
+                    max_steps=steps - t,
+                    seed=seed if first else None,
+                    on_step=on_step,
                 )
-                if progress:
-                    ww = windows[-1]
-                    print(
-                        f"step {t:6d}: {ww['step_ms_median']:.1f} ms median, "
-                        f"{ww['step_ms_p99']:.1f} ms p99, RSS {ww['rss_mb']:.0f} MiB, "
-                        f"|D^d| {ww['n_dynamics']}, |D^v| {ww['n_value']}",
-                        flush=True,
-                    )
+            except Exception as exc:
+                counts["exceptions"] += 1
+                first_exc = first_exc or f"step {t + 1}: {type(exc).__name__}: {exc}"
+                t += 1
+                tick()
+            first = False
         counts["warnings"] = len(caught)
     agent.stop_training()
     targets_finite = bool(torch.isfinite(agent.value.targets).all()) and bool(

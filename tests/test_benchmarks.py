@@ -4,12 +4,8 @@ from __future__ import annotations
 
 import json
 import math
-import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
-
-import run  # noqa: E402
+from benchmarks import run
 
 KEYS = ("sweep_ms_paper", "step_ms", "step_ms_p99", "sweep_ms_300", "speedup_vs_loop")
 

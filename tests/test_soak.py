@@ -2,14 +2,9 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
-
-from soak import soak  # noqa: E402
+from benchmarks.soak import soak
 
 
 def _healthy(s: dict[str, object]) -> None:

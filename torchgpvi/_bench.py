@@ -1,4 +1,8 @@
-"""Timing helpers shared by the benchmark scripts (not part of the library).
+"""Timing helpers of the scripts in ``benchmarks/`` (private: not part of the library's API).
+
+They live in the package so that a benchmark runs the same as a script
+(``python benchmarks/run.py``), as a module (``python -m benchmarks.run``) and imported by a test
+(``from benchmarks import run``), without editing ``sys.path``.
 
 Every figure is a wall-clock time from :func:`time.perf_counter`, after warm-up calls, with CUDA
 synchronised around each repetition; the summary is the median and the 90th percentile.
