@@ -75,7 +75,7 @@ def time_sweeps(agent, reps: int, *, cold: bool = False) -> Stats:
         if cold:
             gp.refresh()  # a new factor, as after new hyperparameters or an eviction
         else:  # what a projection does: new targets, same factor
-            gp.set_targets(gp.train_y * (1.0 + 1e-9))
+            gp.set_targets(gp.targets * (1.0 + 1e-9))
         _sync(dev)
         t0 = time.perf_counter()
         agent.sweep()
@@ -149,9 +149,9 @@ def loop_reference(agent, pairs: int, seed: int) -> tuple[float, float]:
     model.eval()
     lik.eval()
     val = agent.value.gp
-    vc = val._state()
-    Xv, beta = vc.X[0], vc.alpha[0]  # n x d, n
-    ell2, sf2 = vc.ell[0].square(), vc.sf2[0]
+    vf = val.factor()
+    Xv, beta = val.inputs, vf.alpha[0]  # n x d, n
+    ell2, sf2 = vf.lengthscale[0].square(), vf.outputscale[0]
     per = agent.config.periodic
     if len(per) > 1:  # pragma: no cover - the pendulum has one angle
         raise NotImplementedError("the loop reference handles one periodic coordinate")
@@ -161,7 +161,8 @@ def loop_reference(agent, pairs: int, seed: int) -> tuple[float, float]:
     def q_one(i: int) -> torch.Tensor:
         s, a = S[i // p], A[i % p]
         x = torch.cat([s, a]).view(1, -1)
-        post = lik(model(dyn._batched_x(x)))  # GPyTorch's own predictive distribution
+        xb = x.unsqueeze(0).expand(dyn.num_outputs, *x.shape)  # one batch per output
+        post = lik(model(xb))  # GPyTorch's own predictive distribution
         mean, var = post.mean[:, 0], post.variance[:, 0]  # d each
         mu = wrap_periodic(s + mean, per)
         ir = agent.reward.expected(mu.view(1, -1), var.view(1, -1))[0]

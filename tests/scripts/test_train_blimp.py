@@ -41,7 +41,10 @@ def test_train_blimp_cli_writes_results_figures_and_logs(tmp_path):
     assert run.stdout.count("seed 3: steady-state error") == 1
     data = json.loads(results.read_text())
     assert data["seeds"] == [3]
-    assert data["settings"]["duration"] == 6.0 and data["settings"]["agent"]["n_actions"] == 41
+    assert (
+        data["settings"]["duration"] == 6.0
+        and data["settings"]["agent"]["actions"]["grid_points"] == 41
+    )
     online, adapt = data["online"], data["adaptation"]
     for key in ("steady_state_error_m", "settling_time_s", "n_dynamics", "n_value"):
         assert key in online
