@@ -453,6 +453,7 @@ class OnlineValueIteration(nn.Module):
         reward: Reward | None = None,
         device: torch.device | str = "cpu",
         logger: Logger | None = None,
+        **overrides: Any,
     ) -> OnlineValueIteration:
         """Load a checkpoint written by :meth:`save` (``weights_only=True``: never runs code).
 
@@ -461,6 +462,9 @@ class OnlineValueIteration(nn.Module):
             reward: required if the agent was saved with a custom reward class.
             device: where to put the models.
             logger: logger of the loaded agent.
+            **overrides: settings to change on the loaded agent (e.g. ``projection="none"``;
+                see :meth:`~torchgpvi.config.AgentConfig.replace`). The support sets and
+                hyperparameters are loaded as saved.
 
         Raises:
             CheckpointError: if the file is corrupt, foreign or of another version.
@@ -468,6 +472,8 @@ class OnlineValueIteration(nn.Module):
         ck = checkpoint.read(path)
         try:
             config = AgentConfig.from_dict(ck["config"])
+            if overrides:
+                config = config.replace(**overrides)
             dtype = getattr(torch, ck["dtype"])
             if reward is None:
                 reward = checkpoint.reward_from_spec(ck["reward"], dtype)
@@ -476,7 +482,7 @@ class OnlineValueIteration(nn.Module):
             agent.generator.set_state(ck["rng"])
             agent.num_steps = int(ck["num_steps"])
             agent.guard.load_state_dict(ck["guard"])
-        except CheckpointError:
+        except (CheckpointError, InputValidationError):
             raise
         except Exception as exc:
             raise CheckpointError(f"path: {path} holds an inconsistent checkpoint ({exc})") from exc

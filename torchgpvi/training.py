@@ -17,9 +17,9 @@ import numpy as np
 
 from torchgpvi.agent import OnlineValueIteration
 from torchgpvi.logging import Logger, NullLogger
-from torchgpvi.rollout import ObsToState, greedy, rollout
+from torchgpvi.rollout import ObsToState, rollout
 
-__all__ = ["EpisodeRecord", "run_episode", "train"]
+__all__ = ["EpisodeRecord", "train"]
 
 Evaluator = Callable[[OnlineValueIteration], tuple[float, np.ndarray]]
 
@@ -58,35 +58,6 @@ class EpisodeRecord:
             "mean_step_ms": self.mean_step_ms,
             "max_step_ms": self.max_step_ms,
         }
-
-
-def run_episode(
-    env: gym.Env,
-    agent: OnlineValueIteration,
-    *,
-    learn: bool = True,
-    explore: bool = True,
-    obs_to_state: ObsToState | None = None,
-    seed: int | None = None,
-    max_steps: int | None = None,
-    on_step: Callable[[int], None] | None = None,
-) -> tuple[float, list[float], np.ndarray]:
-    """One episode of the agent through :func:`~torchgpvi.rollout.rollout` (kept for callers of
-    the tuple form; new code calls ``rollout(env, agent.act, learner=agent)`` directly).
-
-    Returns:
-        ``(return, step times in ms, states T+1 x d)``.
-    """
-    traj = rollout(
-        env,
-        agent.act if explore else greedy(agent),
-        learner=agent if learn else None,
-        max_steps=max_steps,
-        seed=seed,
-        obs_to_state=obs_to_state,
-        on_step=None if on_step is None else (lambda step: on_step(step.t + 1)),
-    )
-    return traj.episode_return, traj.step_ms.tolist(), np.array(traj.states)
 
 
 def train(

@@ -228,9 +228,7 @@ def run_online_learning(
 
 
 def _load(checkpoint: str | os.PathLike[str], projection: str = "posterior"):
-    agent = OnlineValueIteration.load(checkpoint)
-    agent.dynamics.projection = projection  # type: ignore[assignment]
-    return agent
+    return OnlineValueIteration.load(checkpoint, projection=projection)
 
 
 @dataclass(frozen=True)
