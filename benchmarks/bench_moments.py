@@ -102,7 +102,7 @@ def workload(cfg: Config, outputs: int, periodic: bool):
     span = torch.tensor([2 * math.pi, 16.0], **kw)
     X = torch.rand(N_SUPPORT, 2, generator=g, **kw) * span + lo
     Y = torch.stack([torch.cos(X[:, 0]) - 0.01 * X[:, 1] ** 2, torch.sin(X[:, 0]) * X[:, 1]], -1)
-    Y = Y[:, 0] if outputs == 1 else Y
+    Y = Y[:, :outputs]  # n x k
     gp = GaussianProcess(X, Y, periodic=(0,) if periodic else (), device=cfg.device)
     ls = torch.tensor([[1.0, 3.0], [0.8, 2.5]], **kw)[:outputs]
     gp.set_hyperparameters(lengthscale=ls, outputscale=1.0, noise=1e-3)
@@ -156,12 +156,10 @@ def bench_case(cfg: Config, outputs: int, periodic: bool) -> list[Row]:
         model = gp.model
         xb = mu.unsqueeze(0).expand(outputs, -1, -1)
         gm = model(xb).mean.transpose(0, 1)
-        gm = gm[:, 0] if outputs == 1 else gm
         t_b = measure(lambda: model(xb).mean, cfg.gpytorch_reps, warmup=1, device=cfg.device)
         t_l, gl = loop_timing(
             cfg, lambda i: model(mu[i : i + 1].unsqueeze(0).expand(outputs, 1, 2)).mean[:, 0], q
         )
-        gl = gl[:, 0] if outputs == 1 else gl
         diff = float(torch.maximum((gm - pm).abs().max(), (gl - pm[:P]).abs().max()))
         rows.append(
             Row(

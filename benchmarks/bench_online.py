@@ -261,7 +261,7 @@ def bench_updates(cfg: Config, n: int, g: torch.Generator) -> list[UpdateRow]:
         )
 
         # ---- reference: the O(n^2) eviction the library does not use (Python column sweep)
-        L = gp.gp._state().L
+        L = gp.gp.factor().L
         ref = torch.linalg.cholesky(L[:, 1:] @ L[:, 1:].transpose(-1, -2))
         assert torch.allclose(rank1_drop_first(L), ref, atol=1e-8)
         t_r1 = measure(lambda: rank1_drop_first(L), max(3, cfg.reps // 5))

@@ -93,7 +93,7 @@ def test_stop_training_applies_a_result_offered_as_the_thread_ended():
     try:
         run(agent, 10, seed=6)
         gp = agent.value.gp
-        trained = gp.spawn(gp.train_x[:0], gp.train_y[:0])
+        trained = gp.spawn(gp.inputs[:0], gp.targets[:0])
         trained.set_hyperparameters(lengthscale=torch.tensor([[0.7, 2.5]], dtype=torch.float64))
         agent.value.offer_hyperparameters(trained.state_dict())  # as a round ending does
         agent.stop_training()

@@ -57,19 +57,43 @@ def test_grid_rebuilds_its_cache_for_other_queries():
     assert np.isfinite(mu.numpy()).all()
 
 
-def test_variance_scale_scales_the_next_state_variance():
-    a1 = pendulum_agent(0, value_points=10, n_actions=5)
-    a0 = pendulum_agent(0, value_points=10, n_actions=5, variance_scale=0.0)
-    for ag in (a1, a0):
-        ag.dynamics.add(
-            torch.zeros(3, 3, dtype=torch.float64) + torch.arange(3.0).view(3, 1),
-            torch.zeros(3, 2, dtype=torch.float64),
-        )
-    S, A = a1.value.inputs, a1.action_grid
-    mu1, var1 = a1.next_state.grid(S, A)
-    mu0, var0 = a0.next_state.grid(S, A)
-    assert torch.equal(mu0, mu1) and bool((var1 > 0).all()) and bool((var0 == 0).all())
-    _, v0 = a0.next_state(S.unsqueeze(1), A.unsqueeze(0))
-    assert bool((v0 == 0).all())
-    with pytest.raises(ValueError, match="variance_scale"):
-        pendulum_agent(0, value_points=0, variance_scale=-1.0)
+def test_grid_follows_the_value_gps_events_and_not_a_copy_of_its_states():
+    """Tracked (``states`` is ``value.inputs``): evictions and appends of the value support set
+    reuse the plan however many there were; a copy of the states is not tracked."""
+    agent = pendulum_agent(0, value_points=12, n_actions=5, capacity_value=14)
+    ns, value, A = agent.next_state, agent.value, agent.action_grid
+    with torch.no_grad():
+        ns.grid(value.inputs, A, support=value)
+        plan = ns._plan
+        g = torch.Generator().manual_seed(0)
+        for _ in range(9):  # beyond the old limit of 4 dropped states per call
+            value.add(torch.rand(1, 2, generator=g, dtype=torch.float64), torch.zeros(1, 1))
+        mu, var = ns.grid(value.inputs, A, support=value)
+        assert ns._plan is plan and plan.num_queries == 14 * A.shape[0]
+        mu2, var2 = ns(value.inputs.unsqueeze(1), A.unsqueeze(0))
+        assert torch.allclose(mu, mu2, atol=1e-10) and torch.allclose(var, var2, atol=1e-10)
+        # a copy of the support states: not followed (same states: the plan is rebuilt once)
+        ns.grid(value.inputs.clone(), A, support=value)
+        assert ns._plan is not plan
+        plan = ns._plan
+        ns.grid(value.inputs.clone(), A, support=value)
+        assert ns._plan is plan  # equal states, no support: reused
+        # replaced wholesale: rebuilt
+        ns.grid(value.inputs, A, support=value)
+        plan = ns._plan
+        value.load_state_dict(value.state_dict())
+        ns.grid(value.inputs, A, support=value)
+        assert ns._plan is not plan
+
+
+def test_q_function_uses_the_value_gps_one_output():
+    agent = pendulum_agent(0, value_points=10, n_actions=5)
+    agent.value.set_targets(torch.linspace(-1, 1, 10, dtype=torch.float64).unsqueeze(-1))
+    S, A = agent.value.inputs, agent.action_grid
+    with torch.no_grad():
+        res = agent.q_function.backup(S, A)
+        mu, var = agent.next_state.grid(S, A)
+        ev = agent.value.expected_mean(mu, var)  # m x p x 1
+    assert res.q.shape == (10, 5) and res.values.shape == (10,)
+    assert torch.allclose(res.q, res.expected_reward + agent.q_function.gamma * ev[..., 0])
+    assert not hasattr(agent.q_function, "value_low")

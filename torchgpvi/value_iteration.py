@@ -16,13 +16,13 @@ the action (:func:`refine_actions`), projected onto the action bounds.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
 
-from torchgpvi.gp.exact import FixedQueries
+from torchgpvi.gp.events import Change
+from torchgpvi.gp.fixed_queries import FixedQueries
 from torchgpvi.gp.online import OnlineGP
 from torchgpvi.rewards import Reward
 from torchgpvi.utils import wrap_periodic
@@ -47,9 +47,6 @@ class BackupResult:
     expected_reward: torch.Tensor
 
 
-_MAX_DROPPED = 4  # evicted value points per call that NextStateModel.grid follows
-
-
 def _pairs(states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
     """``m x d`` and ``p x da`` -> ``(m p) x (d + da)``, state-major."""
     m, p = states.shape[0], actions.shape[0]
@@ -62,6 +59,17 @@ def _pairs(states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
     ).reshape(m * p, -1)
 
 
+def _same_tensor(a: torch.Tensor, b: torch.Tensor) -> bool:
+    """Whether ``a`` and ``b`` are views of the same memory with the same layout."""
+    return (
+        a.shape == b.shape
+        and a.dtype == b.dtype
+        and a.device == b.device
+        and a.stride() == b.stride()
+        and a.data_ptr() == b.data_ptr()
+    )
+
+
 class NextStateModel:
     """Gaussian next-state predictions from a dynamics GP on inputs ``(s, a)``.
 
@@ -69,27 +77,30 @@ class NextStateModel:
     per state coordinate.
 
     Args:
-        dynamics: ``OnlineGP`` with ``input_dim = d + da`` and ``output_dim = d``.
+        dynamics: ``OnlineGP`` with ``input_dim = d + da`` and ``num_outputs = d``.
         periodic: angle coordinates of the state.
         include_noise: add the learned noise variance (the next *observed* state's spread).
-        variance_scale: multiplies the predicted variance (1: the paper's uncertain next state;
-            0: certainty equivalence, ``s'`` at the predicted mean).
     """
 
-    def __init__(
-        self,
-        dynamics: OnlineGP,
-        periodic: Sequence[int],
-        include_noise: bool = True,
-        variance_scale: float = 1.0,
-    ):
+    def __init__(self, dynamics: OnlineGP, periodic: Sequence[int], include_noise: bool = True):
         self.dynamics = dynamics
         self.periodic = tuple(periodic)
         self.include_noise = include_noise
-        self.variance_scale = float(variance_scale)
         self._plan: FixedQueries | None = None
-        self._plan_states: torch.Tensor | None = None
+        self._plan_states: torch.Tensor | None = None  # untracked plans: a copy of the states
         self._plan_actions: torch.Tensor | None = None
+        self._support: OnlineGP | None = None  # tracked plans: whose support the states are
+        self._evicted = 0  # the support's changes since the last call
+        self._appended = 0
+        self._stale = False
+
+    def _on_support_change(self, change: Change) -> None:
+        if change.kind == "evict":
+            self._evicted += change.count
+        elif change.kind == "append":
+            self._appended += change.count
+        elif change.kind == "reset":
+            self._stale = True
 
     def __call__(
         self, states: torch.Tensor, actions: torch.Tensor
@@ -102,54 +113,79 @@ class NextStateModel:
             torch.cat([s, a], dim=-1), include_noise=self.include_noise
         )
         mu = wrap_periodic(s + delta, self.periodic)
-        return mu, (var * self.variance_scale if self.variance_scale != 1.0 else var)
+        return mu, var
 
     def grid(
-        self, states: torch.Tensor, actions: torch.Tensor
+        self, states: torch.Tensor, actions: torch.Tensor, *, support: OnlineGP | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Next-state moments for every ``(state, action)`` pair, reusing work across calls.
 
         Same result as ``self(states.unsqueeze(1), actions.unsqueeze(0))`` (no gradients). The
-        query-side kernel quantities are kept in a :class:`~torchgpvi.gp.FixedQueries`: when the
-        next call has the same actions and the same states, or the same states with the first
-        few dropped and new ones appended (a value support set growing or evicting its oldest
-        points), only the new pairs are computed, and a GP^d that only projected (eq. 9) or
-        appended points since costs one matrix product. Anything else recomputes.
+        query-side kernel quantities are kept in a :class:`~torchgpvi.gp.FixedQueries`, which
+        follows GP^d's change events (a GP^d that only projected, eq. 9, or appended points
+        since costs one matrix product). The queries themselves are reused when the actions are
+        the same and
+
+        * ``states`` is ``support.inputs`` (the support states of a value GP, not a copy): the
+          states then follow ``support``'s change events, its oldest states evicted and new
+          ones appended, and only the new pairs are computed;
+        * or, without a ``support``, ``states`` equals the previous call's.
+
+        Anything else builds new queries.
 
         Args:
             states: ``m x d``; actions: ``p x da``.
+            support: the OnlineGP whose support inputs ``states`` are.
 
         Returns:
             ``(mu, var)``, each ``m x p x d``.
         """
         m, p = states.shape[0], actions.shape[0]
-        plan = self._plan
-        if plan is not None and plan.gp is self.dynamics.gp and self._plan_states is not None:
-            old, old_a = self._plan_states, self._plan_actions
-            if old_a is None or old_a.shape != actions.shape or not torch.equal(old_a, actions):
-                plan = None
-            else:
-                m0 = old.shape[0]
-                for r in range(min(m0, _MAX_DROPPED) + 1):
-                    keep = m0 - r
-                    if keep <= m and torch.equal(states[:keep], old[r:]):
-                        plan.drop_queries(r * p)
-                        if m > keep:
-                            plan.append_queries(_pairs(states[keep:], actions))
-                        break
-                else:
-                    plan = None
-        else:
-            plan = None
-        if plan is None:
+        tracked = support is not None and _same_tensor(states, support.inputs)
+        plan, old_a = self._plan, self._plan_actions
+        reuse = False
+        if (
+            plan is not None
+            and plan.gp is self.dynamics.gp
+            and old_a is not None
+            and old_a.shape == actions.shape
+            and torch.equal(old_a, actions)
+        ):
+            if tracked and self._support is support and not self._stale:
+                m0 = plan.num_queries // p if p else 0
+                keep = m0 - self._evicted
+                if keep >= 0 and keep + self._appended == m:
+                    plan.drop_queries(self._evicted * p)
+                    if m > keep:
+                        plan.append_queries(_pairs(states[keep:], actions))
+                    reuse = True
+            elif not tracked and self._support is None and self._plan_states is not None:
+                reuse = self._plan_states.shape == states.shape and torch.equal(
+                    self._plan_states, states
+                )
+        if not reuse:
             plan = self._plan = FixedQueries(self.dynamics.gp, _pairs(states, actions))
-        self._plan_states, self._plan_actions = states.detach().clone(), actions.detach().clone()
-        self.dynamics._sync()
+        self._follow(support if tracked else None)
+        self._plan_states = None if tracked else states.detach().clone()
+        self._plan_actions = actions.detach().clone()
+        self.dynamics.apply_offered()
+        assert plan is not None
         delta, var = plan.predict(include_noise=self.include_noise)
         d = states.shape[-1]
         delta, var = delta.reshape(m, p, d), var.reshape(m, p, d)
         mu = wrap_periodic(states.unsqueeze(1) + delta, self.periodic)
-        return mu, (var * self.variance_scale if self.variance_scale != 1.0 else var)
+        return mu, var
+
+    def _follow(self, support: OnlineGP | None) -> None:
+        """Listen to ``support``'s changes from now on (``None``: to nobody)."""
+        if support is not self._support:
+            if self._support is not None:
+                self._support.remove_listener(self._on_support_change)
+            if support is not None:
+                support.add_listener(self._on_support_change)
+            self._support = support
+        self._evicted = self._appended = 0
+        self._stale = False
 
 
 class QFunction:
@@ -167,10 +203,6 @@ class QFunction:
         self.value = value
         self.reward = reward
         self.gamma = gamma
-        # Known bounds of the true value function; the GP mean can overshoot its targets, so the
-        # expected value is projected onto them too (a no-op where the GP behaves).
-        self.value_low = -math.inf
-        self.value_high = math.inf
 
     def __call__(
         self, states: torch.Tensor, actions: torch.Tensor
@@ -185,9 +217,7 @@ class QFunction:
         ir = self.reward.expected(mu, var)
         if len(self.value) == 0:
             return ir, ir
-        ev = self.value.expected_mean(mu, var)
-        if math.isfinite(self.value_low) or math.isfinite(self.value_high):
-            ev = ev.clamp(self.value_low, self.value_high)
+        ev = self.value.expected_mean(mu, var)[..., 0]  # the value GP's one output
         return ir + self.gamma * ev, ir
 
     def backup(self, states: torch.Tensor, actions: torch.Tensor) -> BackupResult:
@@ -198,7 +228,8 @@ class QFunction:
             actions: ``p x da`` candidate actions.
 
         Without grad mode the dynamics' query side is reused across calls
-        (:meth:`NextStateModel.grid`).
+        (:meth:`NextStateModel.grid`; it follows the value GP's changes when ``states`` is
+        ``value.inputs``).
 
         Returns:
             :class:`BackupResult`.
@@ -206,7 +237,7 @@ class QFunction:
         if torch.is_grad_enabled():
             q, ir = self(states.unsqueeze(1), actions.unsqueeze(0))  # m x p
         else:
-            mu, var = self.next_state.grid(states, actions)  # m x p x d
+            mu, var = self.next_state.grid(states, actions, support=self.value)  # m x p x d
             q, ir = self.q_from_moments(mu, var)
         values, idx = q.max(dim=1)
         return BackupResult(values, actions[idx], q, ir)

@@ -1,4 +1,4 @@
-"""GaussianProcess: predictions, fitting, caching, incremental factors, validation."""
+"""GaussianProcess: predictions, fitting, caching, incremental factors, events, validation."""
 
 from __future__ import annotations
 
@@ -7,32 +7,59 @@ import math
 import pytest
 import torch
 
-from tests.gp.test_moments import naive_posterior, random_gp
 from torchgpvi import settings
 from torchgpvi.errors import NumericalWarning
-from torchgpvi.gp import GaussianProcess
+from torchgpvi.gp import Change, GaussianProcess
+from torchgpvi.gp.testing import naive_posterior, random_gp
+from torchgpvi.testing import DTYPES, devices, tolerances
 
 
-def test_predict_matches_gpytorch_posterior(gen):
-    gp = random_gp(gen, 3, 2, n=40)
-    xq = torch.randn(9, 3, generator=gen, dtype=torch.float64)
+@pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_predict_matches_gpytorch_posterior(gen, dtype, device):
+    gp = random_gp(gen, 3, 2, n=40, dtype=dtype, device=device)
+    xq = torch.randn(9, 3, generator=gen, dtype=dtype).to(device)
     with torch.no_grad():
         m, v = gp.predict(xq)
         post = gp.model(xq.expand(2, 9, 3))
         _, vn = gp.predict(xq, include_noise=True)
-    assert torch.allclose(m, post.mean.T, atol=1e-10)
-    assert torch.allclose(v, post.variance.T, atol=1e-10)
-    assert torch.allclose(vn - v, gp.likelihood.noise.reshape(1, 2).expand(9, 2), atol=1e-14)
+    assert m.dtype == dtype and m.device.type == device
+    tol = tolerances(dtype, loose=True).as_kwargs()
+    torch.testing.assert_close(m, post.mean.T, **tol)
+    torch.testing.assert_close(v, post.variance.T, **tol)
+    torch.testing.assert_close(vn - v, gp.likelihood.noise.reshape(1, 2).expand(9, 2), **tol)
 
 
-def test_single_output_shapes(gen):
-    gp = random_gp(gen, 2, 1, n=10)
-    m, v = gp.predict(torch.zeros(4, 3, 2, dtype=torch.float64))
-    assert m.shape == v.shape == (4, 3)
-    e = gp.expected_mean(
-        torch.zeros(5, 2, dtype=torch.float64), torch.ones(5, 2, dtype=torch.float64)
-    )
-    assert e.shape == (5,)
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_one_output_keeps_the_output_dimension(gen, dtype):
+    gp = random_gp(gen, 2, 1, n=10, dtype=dtype)
+    assert gp.targets.shape == (10, 1)
+    m, v = gp.predict(torch.zeros(4, 3, 2, dtype=dtype))
+    assert m.shape == v.shape == (4, 3, 1)
+    e = gp.expected_mean(torch.zeros(5, 2, dtype=dtype), torch.ones(5, 2, dtype=dtype))
+    assert e.shape == (5, 1)
+    # an n vector is accepted as one output's targets
+    gp.set_targets(torch.ones(10, dtype=dtype))
+    assert gp.targets.shape == (10, 1) and torch.all(gp.targets == 1)
+    other = GaussianProcess(torch.zeros(3, 2, dtype=dtype), torch.zeros(3, dtype=dtype))
+    assert other.num_outputs == 1 and other.targets.shape == (3, 1)
+
+
+@pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_expected_kernel_and_solve_give_the_expected_mean(gen, dtype, device):
+    """``W (K + sn2 I)^-1 y`` with the public ``expected_kernel`` and ``solve`` is the expected
+    mean: what a spectral-radius diagnostic of the backup is built from."""
+    gp = random_gp(gen, 2, 2, n=25, periodic=(0,), dtype=dtype, device=device)
+    mu = torch.randn(6, 2, generator=gen, dtype=dtype).to(device)
+    var = (0.1 * torch.rand(6, 2, generator=gen, dtype=dtype)).to(device)
+    with torch.no_grad():
+        W = gp.expected_kernel(mu, var)  # k x q x n
+        assert W.shape == (2, 6, 25)
+        alpha = gp.solve(gp.targets.T.unsqueeze(-1))  # k x n x 1
+        em = torch.matmul(W, alpha).squeeze(-1).T  # q x k
+        torch.testing.assert_close(em, gp.expected_mean(mu, var), **tolerances(dtype).as_kwargs())
+        assert gp.expected_kernel(mu.reshape(2, 3, 2), var.reshape(2, 3, 2)).shape == (2, 2, 3, 25)
 
 
 def test_fit_recovers_known_hyperparameters():
@@ -71,41 +98,46 @@ def test_cache_follows_hyperparameter_changes_and_data(gen):
         gp.set_hyperparameters(lengthscale=0.3)
         m2, _ = gp.predict(xq)
         assert not torch.allclose(m1, m2)
-        assert torch.allclose(m2, naive_posterior(gp, xq)[0][:, 0], atol=1e-10)
+        assert torch.allclose(m2, naive_posterior(gp, xq)[0], atol=1e-10)
         # load_state_dict of the old values brings the old predictions back
         sd = {k: v.clone() for k, v in gp.state_dict().items()}
         gp.set_hyperparameters(lengthscale=2.0)
         gp.load_state_dict(sd)
         assert torch.allclose(gp.predict(xq)[0], m2, atol=1e-12)
-        y = gp.train_y.clone() + 1.0
-        gp.set_train_data(gp.train_x, y)
-        assert torch.allclose(gp.predict(xq)[0], naive_posterior(gp, xq)[0][:, 0], atol=1e-10)
+        y = gp.targets.clone() + 1.0
+        gp.set_train_data(gp.inputs, y)
+        assert torch.allclose(gp.predict(xq)[0], naive_posterior(gp, xq)[0], atol=1e-10)
 
 
-def test_append_and_set_targets_equal_full_recomputation(gen):
-    gp = random_gp(gen, 2, 2, n=30, periodic=(0,))
-    xq = torch.randn(7, 2, generator=gen, dtype=torch.float64)
-    gp.predict(xq)  # build the cache
+@pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_append_and_set_targets_equal_full_recomputation(gen, dtype, device):
+    gp = random_gp(gen, 2, 2, n=30, periodic=(0,), dtype=dtype, device=device)
+    kw = {"generator": gen, "dtype": dtype}
+    xq = torch.randn(7, 2, **kw).to(device)
+    with torch.no_grad():  # (in grad mode with trainable hyperparameters nothing is cached)
+        generation = gp.factor().generation  # build the cache
     for _ in range(5):
-        xn = torch.randn(3, 2, generator=gen, dtype=torch.float64)
-        yn = torch.randn(3, 2, generator=gen, dtype=torch.float64)
-        gp.append_data(xn, yn)
-    gp.set_targets(gp.train_y + 0.1 * torch.randn(45, 2, generator=gen, dtype=torch.float64))
+        gp.append_data(torch.randn(3, 2, **kw).to(device), torch.randn(3, 2, **kw).to(device))
+    gp.set_targets(gp.targets + 0.1 * torch.randn(45, 2, **kw).to(device))
+    tol = tolerances(dtype, loose=True).as_kwargs()
     with torch.no_grad():
-        L_inc = gp._state().L.clone()
+        assert gp.factor().generation == generation  # extended, never refactorised
+        L_inc = gp.factor().L.clone()
         m_inc, v_inc = gp.predict(xq)
         gp.refresh()
-        L_full = gp._state().L
+        L_full = gp.factor().L
         m_full, v_full = gp.predict(xq)
-    assert gp.num_data == 45
-    assert torch.allclose(L_inc, L_full, atol=1e-8)
-    assert torch.allclose(m_inc, m_full, atol=1e-8) and torch.allclose(v_inc, v_full, atol=1e-8)
-    assert torch.allclose(m_full, naive_posterior(gp, xq)[0], atol=1e-8)
+    assert gp.num_data == 45 and gp.factor().generation != generation
+    torch.testing.assert_close(L_inc, L_full, **tol)
+    torch.testing.assert_close(m_inc, m_full, **tol)
+    torch.testing.assert_close(v_inc, v_full, **tol)
+    torch.testing.assert_close(m_full, naive_posterior(gp, xq)[0], **tol)
 
 
 def test_jitter_escalation_warns_instead_of_crashing():
     x = torch.zeros(5, 1, dtype=torch.float64)  # five identical inputs
-    gp = GaussianProcess(x, torch.zeros(5), noise_floor=1e-12)
+    gp = GaussianProcess(x, torch.zeros(5, 1), noise_floor=1e-12)
     gp.set_hyperparameters(noise=1e-12 * (1 + 1e-6))
     # make the matrix exactly singular in float64: outputscale large against the noise
     gp.set_hyperparameters(outputscale=1e6)
@@ -126,7 +158,7 @@ def test_empty_gp_predicts_the_prior():
         torch.ones(4, 2, dtype=torch.float64), torch.ones(4, 2, dtype=torch.float64)
     )
     assert torch.all(em == 0)
-    with pytest.raises(ValueError, match="train_x"):
+    with pytest.raises(ValueError, match="inputs"):
         gp.fit(steps=1)
     gp.append_data(torch.ones(1, 2, dtype=torch.float64), torch.ones(1, 2, dtype=torch.float64))
     assert gp.num_data == 1 and torch.isfinite(gp.predict(torch.ones(1, 2))[0]).all()
@@ -147,10 +179,10 @@ def test_periodic_kernel_is_periodic(gen):
 @pytest.mark.parametrize(
     "kwargs,match",
     [
-        ({"train_x": torch.zeros(3), "train_y": torch.zeros(3)}, "train_x"),
-        ({"train_x": torch.zeros(3, 2), "train_y": torch.zeros(4)}, "train_y"),
-        ({"train_x": torch.tensor([[float("nan"), 0.0]]), "train_y": torch.zeros(1)}, "train_x"),
-        ({"train_x": torch.zeros(1, 2), "train_y": torch.tensor([float("inf")])}, "train_y"),
+        ({"inputs": torch.zeros(3), "targets": torch.zeros(3)}, "inputs"),
+        ({"inputs": torch.zeros(3, 2), "targets": torch.zeros(4)}, "targets"),
+        ({"inputs": torch.tensor([[float("nan"), 0.0]]), "targets": torch.zeros(1)}, "inputs"),
+        ({"inputs": torch.zeros(1, 2), "targets": torch.tensor([float("inf")])}, "targets"),
     ],
 )
 def test_bad_construction_is_rejected(kwargs, match):
@@ -161,7 +193,7 @@ def test_bad_construction_is_rejected(kwargs, match):
 def test_bad_queries_are_rejected_and_leave_the_model_unchanged(gen):
     gp = random_gp(gen, 2, 1, n=10)
     before = {k: v.clone() for k, v in gp.state_dict().items()}
-    x0 = gp.train_x.clone()
+    x0 = gp.inputs.clone()
     for bad, name in [
         (torch.zeros(3, 3, dtype=torch.float64), "x"),
         (torch.tensor([[0.0, float("nan")]], dtype=torch.float64), "x"),
@@ -172,9 +204,9 @@ def test_bad_queries_are_rejected_and_leave_the_model_unchanged(gen):
         gp.expected_mean(torch.zeros(2, 2), -torch.ones(2, 2))
     with pytest.raises(ValueError, match="var"):
         gp.expected_mean(torch.zeros(2, 2), torch.ones(3, 2))
-    with pytest.raises(ValueError, match="y_new"):
+    with pytest.raises(ValueError, match="targets"):
         gp.append_data(torch.zeros(1, 2), torch.zeros(2))
-    assert gp.num_data == 10 and torch.equal(gp.train_x, x0)
+    assert gp.num_data == 10 and torch.equal(gp.inputs, x0)
     for k, v in gp.state_dict().items():
         assert torch.equal(v, before[k])
 
@@ -189,8 +221,8 @@ def test_fit_does_not_leave_stale_predictions(gen):
     with torch.no_grad():
         after = gp.predict(xq)[0]
         assert not torch.allclose(before, after)
-        assert torch.allclose(after, naive_posterior(gp, xq)[0][:, 0], atol=1e-10)
-        assert (after - torch.sin(xq[:, 0])).abs().max() < 0.05
+        assert torch.allclose(after, naive_posterior(gp, xq)[0], atol=1e-10)
+        assert (after[:, 0] - torch.sin(xq[:, 0])).abs().max() < 0.05
 
 
 def test_batched_outputs_equal_independent_gps(gen):
@@ -211,7 +243,7 @@ def test_batched_outputs_equal_independent_gps(gen):
         one = GaussianProcess(X, Y[:, j])
         one.set_hyperparameters(h.lengthscale[j], h.outputscale[j], h.noise[j])
         total += float(one.mll())
-        assert torch.allclose(one.predict(xq)[0], both.predict(xq)[0][:, j], atol=1e-12)
+        assert torch.allclose(one.predict(xq)[0][:, 0], both.predict(xq)[0][:, j], atol=1e-12)
     assert abs(float(both.mll()) - total) < 1e-10
 
 
@@ -221,9 +253,11 @@ def test_drop_first_equals_a_fresh_factorisation(gen, periodic):
     xq = torch.rand(20, 3, generator=gen, dtype=torch.float64) * 4 - 2
     with torch.no_grad():
         gp.predict(xq)  # cache warm
-    key_before = gp._cache.generation
+    with torch.no_grad():
+        generation = gp.factor().generation
     gp.drop_first(5)
-    assert gp.num_data == 35 and gp._cache is not None and gp._cache.generation != key_before
+    with torch.no_grad():
+        assert gp.num_data == 35 and gp.factor().generation == generation  # from L alone
     with torch.no_grad():
         m, v = gp.predict(xq)
     m_ref, v_ref = naive_posterior(gp, xq)
@@ -238,3 +272,69 @@ def test_drop_first_equals_a_fresh_factorisation(gen, periodic):
         gp.drop_first(36)
     gp.drop_first(35)
     assert gp.num_data == 0 and torch.all(gp.predict(xq)[0] == 0)
+
+
+def test_every_change_is_announced_to_listeners(gen):
+    gp = random_gp(gen, 2, 2, n=10)
+    seen: list[Change] = []
+    gp.add_listener(seen.append)
+    x, y = torch.zeros(3, 2, dtype=torch.float64), torch.zeros(3, 2, dtype=torch.float64)
+    gp.append_data(x, y)
+    gp.drop_first(2)
+    gp.drop_first(0)  # nothing changed, nothing said
+    gp.set_targets(gp.targets + 1)
+    gp.set_hyperparameters(lengthscale=0.5)
+    gp.load_state_dict(gp.state_dict())
+    gp.fit(steps=1)
+    gp.set_train_data(x, y)
+    gp.to(torch.float64)
+    assert [(c.kind, c.count) for c in seen] == [
+        ("append", 3),
+        ("evict", 2),
+        ("targets", 0),
+        ("hyperparameters", 0),
+        ("hyperparameters", 0),
+        ("hyperparameters", 0),
+        ("reset", 0),
+        ("reset", 0),
+    ]
+    gp.remove_listener(seen.append)
+    gp.append_data(x, y)
+    assert len(seen) == 8
+
+
+def test_bound_method_listeners_are_held_weakly(gen):
+    gp = random_gp(gen, 2, 1, n=5)
+
+    class Cache:
+        n = 0
+
+        def on_change(self, change: Change) -> None:
+            Cache.n += 1
+
+    cache = Cache()
+    gp.add_listener(cache.on_change)
+    gp.set_targets(gp.targets)
+    assert Cache.n == 1 and len(gp._listeners()) == 1
+    del cache
+    gp.set_targets(gp.targets)
+    assert Cache.n == 1 and len(gp._listeners()) == 0
+
+
+def test_config_and_from_config_rebuild_the_same_gp(gen):
+    gp = GaussianProcess(
+        torch.zeros(0, 3, dtype=torch.float64),
+        torch.zeros(0, 2, dtype=torch.float64),
+        periodic=(1,),
+        noise_floor=1e-5,
+        lengthscale_bounds=(1e-3, 10.0),
+    )
+    X = torch.rand(8, 3, generator=gen, dtype=torch.float64)
+    Y = torch.rand(8, 2, generator=gen, dtype=torch.float64)
+    other = GaussianProcess.from_config(X, Y, gp.config)
+    assert other.config == gp.config and other.periodic == (1,) and other.noise_floor == 1e-5
+    twin = gp.spawn(X, Y)  # config and hyperparameters
+    for a, b in zip(
+        twin.hyperparameters().__dict__.values(), gp.hyperparameters().__dict__.values()
+    ):
+        assert torch.equal(a, b)

@@ -1,7 +1,10 @@
 """Uncertain-input moments (eq. 7-8) against Monte Carlo and finite differences.
 
 The Monte-Carlo truth is computed from a *naive* posterior (GPyTorch's kernel matrix and a dense
-``torch.linalg.solve``), independent of the cached factors and closed forms under test.
+``torch.linalg.solve``, :func:`torchgpvi.gp.testing.naive_posterior`), independent of the cached
+factors and closed forms under test. The Monte-Carlo and gradient checks run in float64 (their
+tolerances are statistical or finite-difference ones); the shape, batching and reduction checks
+run in every dtype on every device.
 """
 
 from __future__ import annotations
@@ -12,44 +15,10 @@ import pytest
 import torch
 
 from torchgpvi.gp import GaussianProcess
+from torchgpvi.gp.testing import naive_posterior, random_gp
+from torchgpvi.testing import DTYPES, devices, tolerances
 
 N_MC = 100_000
-
-
-def naive_posterior(gp: GaussianProcess, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Mean and latent variance ``q x k`` from dense algebra on GPyTorch's kernel."""
-    X, Y = gp.train_x, gp.model.train_targets  # n x d, k x n
-    k = gp.num_outputs
-    with torch.no_grad():
-        kern = gp.kernel
-        Kxx = kern(X.expand(k, *X.shape), X.expand(k, *X.shape)).to_dense()
-        noise = gp.likelihood.noise.reshape(k, 1, 1)
-        A = Kxx + noise * torch.eye(X.shape[0], dtype=X.dtype)
-        Ks = kern(x.expand(k, *x.shape), X.expand(k, *X.shape)).to_dense()  # k x q x n
-        kss = kern(x.expand(k, *x.shape), x.expand(k, *x.shape), diag=True)  # k x q
-        sol = torch.linalg.solve(A, Ks.transpose(-1, -2))  # k x n x q
-        mean = (Ks @ torch.linalg.solve(A, Y.unsqueeze(-1))).squeeze(-1)
-        var = kss - (Ks.transpose(-1, -2) * sol).sum(-2)
-    return mean.T, var.T
-
-
-def random_gp(gen: torch.Generator, d: int, k: int, n: int, periodic=(), dtype=torch.float64):
-    X = torch.rand(n, d, generator=gen, dtype=dtype) * 4 - 2
-    if periodic:
-        X[:, list(periodic)] = (
-            torch.rand(n, len(periodic), generator=gen, dtype=dtype) * 2 * math.pi - math.pi
-        )
-    Y = torch.randn(n, k, generator=gen, dtype=dtype)
-    gp = GaussianProcess(X, Y if k > 1 else Y[:, 0], periodic=periodic)
-    ell = 0.3 + 1.5 * torch.rand(k, d, generator=gen, dtype=dtype)
-    for p in periodic:
-        ell[:, p] = ell[:, p].clamp_max(1.5)
-    gp.set_hyperparameters(
-        lengthscale=ell,
-        outputscale=0.2 + 2 * torch.rand(k, generator=gen, dtype=dtype),
-        noise=1e-3 + 0.1 * torch.rand(k, generator=gen, dtype=dtype),
-    )
-    return gp
 
 
 def mc_moments(gp, mu, var, gen):
@@ -94,35 +63,50 @@ def test_expected_mean_and_moments_match_monte_carlo(gen, d, k, periodic, vscale
     assert torch.all((mo_v - mc_v).abs() <= 4 * se_v + 1e-10), (mo_v, mc_v, se_v)
 
 
-def test_batched_queries_match_one_by_one(gen):
-    gp = random_gp(gen, 2, 2, n=30)
-    mu = torch.randn(4, 5, 2, generator=gen, dtype=torch.float64)
-    var = torch.rand(4, 5, 2, generator=gen, dtype=torch.float64)
+@pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_batched_queries_match_one_by_one(gen, dtype, device):
+    gp = random_gp(gen, 2, 2, n=30, dtype=dtype, device=device)
+    kw = {"dtype": dtype}
+    mu = torch.randn(4, 5, 2, generator=gen, **kw).to(device)
+    var = torch.rand(4, 5, 2, generator=gen, **kw).to(device)
+    tol = tolerances(dtype, loose=True)  # a reduction over n support points
     with torch.no_grad():
         batched = gp.expected_mean(mu, var)
-        assert batched.shape == (4, 5, 2)
+        assert batched.shape == (4, 5, 2) and batched.dtype == dtype
         single = torch.stack(
             [gp.expected_mean(mu[i, j], var[i, j]) for i in range(4) for j in range(5)]
         ).reshape(4, 5, 2)
         bm, bv = gp.expected_moments(mu, var)
-    assert torch.allclose(batched, single, atol=1e-12)
+    torch.testing.assert_close(batched, single, **tol.as_kwargs())
     assert bm.shape == bv.shape == (4, 5, 2)
+    torch.testing.assert_close(bm, batched, **tol.as_kwargs())
 
 
+@pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("dtype", DTYPES)
 @pytest.mark.parametrize("periodic", [(), (0,)])
-def test_zero_variance_reduces_to_predict(gen, periodic):
-    gp = random_gp(gen, 2, 2, n=20, periodic=periodic)
-    mu = torch.rand(6, 2, generator=gen, dtype=torch.float64) * 2 - 1
+def test_zero_variance_reduces_to_predict(gen, periodic, dtype, device):
+    gp = random_gp(gen, 2, 2, n=20, periodic=periodic, dtype=dtype, device=device)
+    mu = (torch.rand(6, 2, generator=gen, dtype=dtype) * 2 - 1).to(device)
+    tol = tolerances(dtype, loose=True).as_kwargs()
+    # expected_moments' variance is E[m^2] - E[m]^2 + k(x, x) - tr(K^-1 Q): in float32 the
+    # cancellation costs up to 1e-2 of sigma_f^2 (measured 1.1e-3, periodic 9.7e-3), so there
+    # it is only checked to be a variance; float64 agrees to the loose tolerance
     with torch.no_grad():
         m, v = gp.predict(mu)
         nm, nv = naive_posterior(gp, mu)
-        assert torch.allclose(m, nm, atol=1e-10) and torch.allclose(v, nv, atol=1e-10)
+        torch.testing.assert_close(m, nm, **tol)
+        torch.testing.assert_close(v, nv, **tol)
         for eps in (0.0, 1e-12):
             em = gp.expected_mean(mu, torch.full_like(mu, eps))
             mm, mv = gp.expected_moments(mu, torch.full_like(mu, eps))
-            assert torch.allclose(em, m, atol=1e-8)
-            assert torch.allclose(mm, m, atol=1e-8)
-            assert torch.allclose(mv, v, atol=1e-7)
+            torch.testing.assert_close(em, m, **tol)
+            torch.testing.assert_close(mm, m, **tol)
+            if dtype == torch.float64:
+                torch.testing.assert_close(mv, v, **tol)
+            else:
+                assert bool((mv >= 0).all()) and bool(((mv - v).abs() < 2e-2).all())
 
 
 def test_gradcheck_wrt_mu_and_var(gen):
@@ -157,7 +141,7 @@ def test_gradient_wrt_hyperparameters_matches_finite_differences(gen):
 
 def test_float32_agrees_with_float64(gen):
     gp64 = random_gp(gen, 2, 2, n=40)
-    gp32 = GaussianProcess(gp64.train_x.float(), gp64.train_y.float())
+    gp32 = GaussianProcess(gp64.inputs.float(), gp64.targets.float())
     h = gp64.hyperparameters()
     gp32.set_hyperparameters(h.lengthscale.float(), h.outputscale.float(), h.noise.float())
     mu = torch.randn(10, 2, generator=gen, dtype=torch.float64)

@@ -7,9 +7,10 @@ import math
 import pytest
 import torch
 
-from tests.gp.test_moments import naive_posterior
 from torchgpvi.errors import NumericalError
-from torchgpvi.gp import OnlineGP
+from torchgpvi.gp import Change, OnlineGP
+from torchgpvi.gp.testing import naive_posterior
+from torchgpvi.testing import DTYPES, devices, tolerances
 
 
 def stream(gen, n, f, low=-3.0, high=3.0, noise=0.01):
@@ -70,25 +71,30 @@ def test_capacity_bounds_a_long_stream_and_drops_the_oldest(gen):
     assert not torch.any((gp.inputs - first).norm(dim=-1) < 1e-12)
 
 
-def test_incremental_factors_equal_full_recomputation(gen):
-    gp = OnlineGP(2, output_dim=2, nu=0.3, capacity=60)
+@pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_incremental_factors_equal_full_recomputation(gen, dtype, device):
+    gp = OnlineGP(2, num_outputs=2, nu=0.3, capacity=60, dtype=dtype, device=device)
     gp.gp.set_hyperparameters(lengthscale=0.7, outputscale=1.0, noise=1e-2)
-    xq = torch.randn(10, 2, generator=gen, dtype=torch.float64)
+    xq = torch.randn(10, 2, generator=gen, dtype=dtype).to(device)
     f = lambda x: torch.stack([x.sin().sum(), x.cos().prod()])
     for _ in range(300):
-        x = torch.rand(2, generator=gen, dtype=torch.float64) * 6 - 3
+        x = (torch.rand(2, generator=gen, dtype=dtype) * 6 - 3).to(device)
         gp.observe(x, f(x))
         gp.predict(xq)  # keeps the cache warm so every step is incremental
     with torch.no_grad():
-        L_inc = gp.gp._state().L.clone()
+        L_inc = gp.gp.factor().L.clone()
         m_inc, v_inc = gp.predict(xq)
         gp.gp.refresh()
         m_full, v_full = gp.predict(xq)
         naive_m, naive_v = naive_posterior(gp.gp, xq)
     assert gp.n_projected > 0 and gp.n_evicted > 0
-    assert torch.allclose(L_inc, gp.gp._state().L, atol=1e-8)
-    assert torch.allclose(m_inc, m_full, atol=1e-8) and torch.allclose(v_inc, v_full, atol=1e-8)
-    assert torch.allclose(m_full, naive_m, atol=1e-8) and torch.allclose(v_full, naive_v, atol=1e-8)
+    tol = tolerances(dtype, loose=True).as_kwargs()
+    torch.testing.assert_close(L_inc, gp.gp.factor().L, **tol)
+    torch.testing.assert_close(m_inc, m_full, **tol)
+    torch.testing.assert_close(v_inc, v_full, **tol)
+    torch.testing.assert_close(m_full, naive_m, **tol)
+    torch.testing.assert_close(v_full, naive_v, **tol)
 
 
 def test_repeated_observation_converges_monotonically_without_overshoot(gen):
@@ -135,7 +141,7 @@ def test_tracking_a_changed_function(gen, projection, expect_tracks):
     reached = None
     for i, (x, y) in enumerate(stream(gen, 300, shifted, low=-2.8, high=2.8)):
         gp.observe(x, y)
-        err = (gp.predict(xq)[0] - shifted(xq[:, 0])).abs().max()
+        err = (gp.predict(xq)[0][:, 0] - shifted(xq[:, 0])).abs().max()
         if reached is None and err < 0.05:
             reached = i + 1
     assert len(gp) == n0, "the switch must be tracked without new support points"
@@ -146,7 +152,7 @@ def test_tracking_a_changed_function(gen, projection, expect_tracks):
 
 
 def test_bad_observations_change_nothing(gen):
-    gp = OnlineGP(2, output_dim=2, nu=0.1)
+    gp = OnlineGP(2, num_outputs=2, nu=0.1)
     for _ in range(20):
         x = torch.rand(2, generator=gen, dtype=torch.float64)
         gp.observe(x, x * 2)
@@ -172,12 +178,12 @@ def test_bad_observations_change_nothing(gen):
 
 
 def test_state_dict_round_trip(gen):
-    gp = OnlineGP(2, output_dim=2, nu=0.1, periodic=[0])
+    gp = OnlineGP(2, num_outputs=2, nu=0.1, periodic=[0])
     for _ in range(30):
         x = torch.rand(2, generator=gen, dtype=torch.float64)
         gp.observe(x, x)
     gp.gp.set_hyperparameters(lengthscale=0.4)
-    other = OnlineGP(2, output_dim=2, nu=0.1, periodic=[0])
+    other = OnlineGP(2, num_outputs=2, nu=0.1, periodic=[0])
     other.load_state_dict(gp.state_dict())
     xq = torch.rand(5, 2, generator=gen, dtype=torch.float64)
     assert len(other) == len(gp)
@@ -190,3 +196,52 @@ def test_wrapping_uses_the_gps_period():
     assert not gp.observe([-0.45], 0.0)  # 0.1 apart across the cut of a period-1 coordinate
     gp.observe([2.3], 0.0)  # stored wrapped into [-0.5, 0.5)
     assert torch.all(gp.inputs.abs() <= 0.5)
+
+
+def test_one_output_keeps_the_output_dimension():
+    gp = OnlineGP(1, nu=0.1)
+    gp.observe([0.0], 1.0)  # a scalar target for one output
+    gp.add(torch.tensor([[1.0], [2.0]], dtype=torch.float64), torch.tensor([2.0, 3.0]))
+    assert gp.targets.shape == (3, 1) and gp.num_outputs == 1
+    m, v = gp.predict(torch.zeros(4, 1, dtype=torch.float64))
+    assert m.shape == v.shape == (4, 1)
+    assert gp.expected_mean(torch.zeros(4, 1), torch.ones(4, 1)).shape == (4, 1)
+    gp.set_targets(torch.zeros(3, 1))
+    gp.set_targets(torch.zeros(3))  # an n vector is accepted for one output
+    with pytest.raises(ValueError, match="targets"):
+        gp.set_targets(torch.zeros(3, 2))
+
+
+def test_snapshot_is_a_consistent_copy(gen):
+    gp = OnlineGP(2, num_outputs=2, nu=0.1)
+    for _ in range(10):
+        x = torch.rand(2, generator=gen, dtype=torch.float64)
+        gp.observe(x, x)
+    snap = gp.snapshot()
+    assert snap.inputs.shape == (len(gp), 2) and snap.targets.shape == (len(gp), 2)
+    assert snap.version == gp.data_version and snap.n_trained == 0
+    assert torch.equal(snap.hyperparameters.lengthscale, gp.hyperparameters().lengthscale)
+    snap.targets.add_(1.0)  # a copy
+    assert not torch.equal(snap.targets, gp.targets)
+
+
+def test_observe_announces_appends_evictions_projections_and_new_hyperparameters(gen):
+    gp = OnlineGP(1, nu=0.5, capacity=2)
+    seen: list[Change] = []
+    gp.add_listener(seen.append)
+    gp.observe([0.0], 0.0)  # added
+    gp.observe([1.0], 0.0)  # added
+    gp.observe([0.1], 1.0)  # projected: new targets
+    gp.observe([2.0], 0.0)  # full: the oldest evicted, then added
+    state = {k: v.clone() for k, v in gp.gp.state_dict().items()}
+    gp.offer_hyperparameters(state)
+    assert gp.apply_offered() and not gp.apply_offered()
+    assert [(c.kind, c.count) for c in seen] == [
+        ("append", 1),
+        ("append", 1),
+        ("targets", 0),
+        ("evict", 1),
+        ("append", 1),
+        ("hyperparameters", 0),
+    ]
+    assert gp.n_trained == 1

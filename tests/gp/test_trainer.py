@@ -1,14 +1,15 @@
-"""HyperparameterTrainer: synchronous rounds, thread stress, failure reporting, restart."""
+"""HyperparameterTrainer: synchronous rounds, thread stress, the one failure path, restart."""
 
 from __future__ import annotations
 
 import threading
 import time
+import warnings
 
 import pytest
 import torch
 
-from torchgpvi.errors import TorchGPVIWarning, TrainerError
+from torchgpvi.errors import TrainerError
 from torchgpvi.gp import GaussianProcess, HyperparameterTrainer, OnlineGP
 
 
@@ -84,7 +85,16 @@ def test_thread_stress_predictions_see_old_or_new_hyperparameters(gen):
     assert float(dist.max()) < 1e-10
 
 
-def test_injected_failure_reaches_the_owner_and_training_restarts(gen):
+def _wait_failed(tr: HyperparameterTrainer) -> None:
+    deadline = time.time() + 10
+    while not tr.failed and time.time() < deadline:
+        time.sleep(0.01)
+    deadline = time.time() + 10
+    while tr.running and time.time() < deadline:  # the thread ends right after storing it
+        time.sleep(0.01)
+
+
+def test_injected_failure_is_raised_once_and_stays_until_restart(gen):
     gp = sine_gp(gen, n=100)
     good = gp.hyperparameters()
     calls = {"n": 0}
@@ -97,20 +107,30 @@ def test_injected_failure_reaches_the_owner_and_training_restarts(gen):
 
     tr = HyperparameterTrainer(gp, steps=20, fit_fn=faulty_fit)
     tr.start()
-    deadline = time.time() + 10
-    while not tr.failed and time.time() < deadline:
-        time.sleep(0.01)
+    _wait_failed(tr)
     assert tr.failed and not tr.running
-    # the owner's model keeps working with the last good hyperparameters, and is told
-    with pytest.warns(TorchGPVIWarning, match="injected fault"):
+    # the owner's model keeps working with the last good hyperparameters and says nothing:
+    # reporting is the trainer's (poll), warning the trainer's owner's
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
         m, _ = gp.predict(torch.zeros(1, 1, dtype=torch.float64))
+        gp.observe([0.123], 0.5)
     assert torch.isfinite(m).all()
     assert torch.equal(gp.hyperparameters().lengthscale, good.lengthscale)
     with pytest.raises(TrainerError, match="injected fault") as info:
         tr.poll()
     assert isinstance(info.value.__cause__, RuntimeError)
     tr.poll()  # raised once
+    assert tr.failed, "failed stays True until restart()"
+    # no silent restart: start() and step() on a failed trainer raise, and start nothing
+    with pytest.raises(TrainerError, match="restart"):
+        tr.start()
+    with pytest.raises(TrainerError, match="restart"):
+        tr.step()
+    assert tr.failed and not tr.running and calls["n"] == 1
+    tr.poll()  # still not raised again
     tr.restart()
+    assert not tr.failed
     deadline = time.time() + 20
     while not tr.history and time.time() < deadline:
         time.sleep(0.01)
@@ -118,6 +138,41 @@ def test_injected_failure_reaches_the_owner_and_training_restarts(gen):
     assert tr.history, "restarted trainer never completed a round"
     gp.predict(torch.zeros(1, 1, dtype=torch.float64))
     assert not torch.equal(gp.hyperparameters().lengthscale, good.lengthscale)
+    assert len(tr.errors) == 1
+
+
+def test_restart_without_background_only_clears_the_failure(gen):
+    gp = sine_gp(gen, n=40)
+
+    def boom(model, steps, lr):
+        raise ValueError("boom")
+
+    tr = HyperparameterTrainer(gp, steps=5, fit_fn=boom)
+    tr.start()
+    _wait_failed(tr)
+    assert tr.failed
+    tr.restart(background=False)
+    assert not tr.failed and not tr.running
+    tr.fit_fn = lambda model, steps, lr: model.fit(steps=steps, lr=lr)
+    assert tr.step() is not None
+
+
+def test_a_failed_synchronous_step_raises_and_leaves_the_trainer_usable(gen):
+    gp = sine_gp(gen, n=40)
+    calls = {"n": 0}
+
+    def once(model, steps, lr):
+        calls["n"] += 1
+        if calls["n"] == 1:
+            raise RuntimeError("first round fails")
+        return model.fit(steps=steps, lr=lr)
+
+    tr = HyperparameterTrainer(gp, steps=5, fit_fn=once)
+    with pytest.raises(TrainerError, match="first round fails"):
+        tr.step()
+    assert not tr.failed and len(tr.errors) == 1
+    tr.poll()  # a synchronous failure was raised by step(); poll has nothing to add
+    assert tr.step() is not None
 
 
 def test_synchronous_failure_raises_and_keeps_hyperparameters(gen):
@@ -142,10 +197,10 @@ def test_context_manager_reraises_a_failure_on_exit(gen):
 
     with pytest.raises(TrainerError, match="boom"):
         with HyperparameterTrainer(gp, fit_fn=boom) as tr:
-            deadline = time.time() + 10
-            while not tr.failed and time.time() < deadline:
-                time.sleep(0.01)
-    with pytest.warns(TorchGPVIWarning):
+            _wait_failed(tr)
+    assert tr.failed
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the model does not warn: one failure path
         gp.predict(torch.zeros(1, 1, dtype=torch.float64))
 
 
@@ -164,7 +219,7 @@ def test_per_output_noise_floors_survive_standardisation(gen):
     """Outputs of very different scale: each keeps its own noise, none is lifted to a floor
     inflated by the other's scale."""
     x = torch.rand(150, 1, generator=gen, dtype=torch.float64) * 6 - 3
-    gp = OnlineGP(1, output_dim=2, nu=0.0, noise_floor=1e-6)
+    gp = OnlineGP(1, num_outputs=2, nu=0.0, noise_floor=1e-6)
     for xi in x:
         y = torch.stack([0.01 * torch.sin(xi[0]), 10 * torch.sin(xi[0])])
         gp.observe(xi, y + 1e-2 * torch.randn(2, generator=gen, dtype=torch.float64))
@@ -175,20 +230,7 @@ def test_per_output_noise_floors_survive_standardisation(gen):
     assert noise[1] < 1e-2, noise  # true noise variance 1e-4; the inflated floor was 1.0
 
 
-def test_min_noise_ratio_bounds_the_published_noise_to_signal_ratio(gen):
-    """Two outputs 1e3 apart in scale, nearly noise-free: the likelihood alone drives the noise
-    far below 1 % of the signal; with the bound every output's ratio is exactly at it."""
-    x = torch.rand(120, 1, generator=gen, dtype=torch.float64) * 6 - 3
-    gp = OnlineGP(1, output_dim=2, nu=0.0, noise_floor=1e-9)
-    for xi in x:
-        gp.observe(xi, torch.stack([torch.sin(xi[0]), 1e3 * torch.sin(xi[0])]))
-    tr = HyperparameterTrainer(gp, steps=100, lr=0.05)
-    tr.step()
-    h = gp.hyperparameters()
-    assert ((h.noise / h.outputscale) < 1e-3).all(), h  # unconstrained: far below the bound
-    tr_bound = HyperparameterTrainer(gp, steps=100, lr=0.05, min_noise_ratio=0.01)
-    tr_bound.step()
-    h = gp.hyperparameters()
-    torch.testing.assert_close(h.noise / h.outputscale, torch.full((2,), 0.01, dtype=h.noise.dtype))
-    with pytest.raises(ValueError, match="min_noise_ratio"):
-        HyperparameterTrainer(gp, min_noise_ratio=-0.1)
+def test_min_noise_ratio_is_gone(gen):
+    """Measured to lose (docs/experiments.md history): the setting was deleted."""
+    with pytest.raises(TypeError, match="min_noise_ratio"):
+        HyperparameterTrainer(sine_gp(gen, n=5), min_noise_ratio=0.01)  # type: ignore[call-arg]

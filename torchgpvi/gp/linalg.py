@@ -1,15 +1,16 @@
-"""Cholesky factorisations with jitter escalation, and their O(n^2) block extension."""
+"""Cholesky factorisations with jitter escalation, their O(n^2) block extension, blocked maps."""
 
 from __future__ import annotations
 
 import warnings
+from collections.abc import Callable
 
 import torch
 
 from torchgpvi import settings
 from torchgpvi.errors import NumericalError, NumericalWarning
 
-__all__ = ["cholesky_with_jitter", "cholesky_append", "cho_solve"]
+__all__ = ["cholesky_with_jitter", "cholesky_append", "cho_solve", "chunked"]
 
 
 def cholesky_with_jitter(A: torch.Tensor) -> tuple[torch.Tensor, float]:
@@ -82,3 +83,27 @@ def cholesky_append(
 def cho_solve(L: torch.Tensor, Y: torch.Tensor) -> torch.Tensor:
     """Solve ``(L L^T) X = Y``: ``b x n x n``, ``b x n x r`` -> ``b x n x r``."""
     return torch.cholesky_solve(Y, L, upper=False)
+
+
+def chunked(
+    fn: Callable[..., tuple[torch.Tensor, ...]], *tensors: torch.Tensor
+) -> tuple[torch.Tensor, ...]:
+    """Apply ``fn`` to row blocks of ``settings.query_chunk_size`` and concatenate.
+
+    Many queries against many support points make ``q x n`` temporaries; in blocks they stay
+    small enough for the allocator to reuse (one large temporary per operation is page-faulted in
+    anew each time: measured 3x slower at 12,300 x 300).
+
+    Args:
+        fn: maps ``b x ...`` row blocks of every tensor to a tuple of ``b x ...`` results.
+        tensors: ``q x ...`` each.
+
+    Returns:
+        ``fn``'s results for all ``q`` rows.
+    """
+    size = settings.query_chunk_size.value()
+    q = tensors[0].shape[0]
+    if q <= size:
+        return fn(*tensors)
+    parts = [fn(*(t[i : i + size] for t in tensors)) for i in range(0, q, size)]
+    return tuple(torch.cat(cols, dim=0) for cols in zip(*parts))

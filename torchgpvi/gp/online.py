@@ -25,29 +25,55 @@ only where the data are new:
   sizes: see ``benchmarks/bench_online.py``).
 * **Threads.** Hyperparameters may be trained by a
   :class:`~torchgpvi.gp.trainer.HyperparameterTrainer` in another thread, which works on a
-  snapshot and *offers* new hyperparameters; they are swapped in at the start of this object's
-  next call, in the caller's thread, so a prediction sees one set or the other, never a mix.
+  :meth:`~OnlineGP.snapshot` and *offers* new hyperparameters; they are swapped in at the start
+  of this object's next call (or by :meth:`~OnlineGP.apply_offered`), in the caller's thread, so
+  a prediction sees one set or the other, never a mix. Trainer failures are the trainer's to
+  report (:meth:`~torchgpvi.gp.trainer.HyperparameterTrainer.poll`); this object says nothing.
+* **Change events.** Every change of the support set goes through the GP, which tells its
+  listeners (:meth:`~OnlineGP.add_listener`): ``m`` points appended, the ``r`` oldest evicted,
+  new targets, new hyperparameters (:mod:`~torchgpvi.gp.events`).
+
+Shapes: targets and predictions always keep the output dimension (``n x k``, ``... x k``).
 """
 
 from __future__ import annotations
 
 import threading
-import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Literal
 
 import torch
 from torch import nn
 
 from torchgpvi import _validation as V
-from torchgpvi.errors import InputValidationError, NumericalError, TorchGPVIWarning
+from torchgpvi.errors import InputValidationError, NumericalError
+from torchgpvi.gp.events import Change
 from torchgpvi.gp.exact import GaussianProcess, Hyperparameters
 from torchgpvi.utils import wrap_periodic
 
-__all__ = ["OnlineGP"]
+__all__ = ["OnlineGP", "Snapshot"]
 
 Distance = Literal["euclidean", "lengthscale"]
 Projection = Literal["posterior", "literal", "none"]
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """A consistent copy of an :class:`OnlineGP`'s state, taken under its lock.
+
+    Attributes:
+        inputs: ``n x d`` support inputs; targets: ``n x k`` support targets (copies).
+        hyperparameters: the hyperparameters in use (detached copies).
+        version: :attr:`OnlineGP.data_version` at the time.
+        n_trained: hyperparameter sets applied from a trainer so far.
+    """
+
+    inputs: torch.Tensor
+    targets: torch.Tensor
+    hyperparameters: Hyperparameters
+    version: int
+    n_trained: int
 
 
 class OnlineGP(nn.Module):
@@ -55,7 +81,7 @@ class OnlineGP(nn.Module):
 
     Args:
         input_dim: ``d``.
-        output_dim: ``k`` independent outputs (one hyperparameter set each).
+        num_outputs: ``k`` independent outputs (one hyperparameter set each).
         nu: distance threshold (>= 0); a point is added when farther than ``nu`` from every
             support point.
         capacity: maximum number of support points (``None``: unbounded); when full, the
@@ -69,14 +95,13 @@ class OnlineGP(nn.Module):
         dtype, device: of the model and the support data.
         **gp_kwargs: further arguments of :class:`~torchgpvi.gp.GaussianProcess`.
 
-    The support data are :attr:`inputs` (``n x d``) and :attr:`targets` (``n x k``, or ``n``
-    when ``output_dim == 1``).
+    The support data are :attr:`inputs` (``n x d``) and :attr:`targets` (``n x k``).
     """
 
     def __init__(
         self,
         input_dim: int,
-        output_dim: int = 1,
+        num_outputs: int = 1,
         *,
         nu: float = 0.5,
         capacity: int | None = None,
@@ -91,7 +116,7 @@ class OnlineGP(nn.Module):
     ) -> None:
         super().__init__()
         self.input_dim = V.check_int(input_dim, "input_dim", minimum=1)
-        self.output_dim = V.check_int(output_dim, "output_dim", minimum=1)
+        self.num_outputs = V.check_int(num_outputs, "num_outputs", minimum=1)
         self.nu = V.check_nonnegative(nu, "nu")
         self.capacity = None if capacity is None else V.check_int(capacity, "capacity", minimum=1)
         if distance not in ("euclidean", "lengthscale"):
@@ -113,15 +138,9 @@ class OnlineGP(nn.Module):
             if bool((sc <= 0).any()):
                 raise InputValidationError("scales: must be > 0")
         self.register_buffer("scales", sc)
-        k = self.output_dim
-        y0 = (
-            torch.zeros(0, dtype=dtype, device=device)
-            if k == 1
-            else torch.zeros(0, k, dtype=dtype, device=device)
-        )
         self.gp = GaussianProcess(
             torch.zeros(0, self.input_dim, dtype=dtype, device=device),
-            y0,
+            torch.zeros(0, self.num_outputs, dtype=dtype, device=device),
             periodic=self.periodic,
             noise_floor=noise_floor,
             **gp_kwargs,
@@ -138,18 +157,17 @@ class OnlineGP(nn.Module):
         self._lock = threading.Lock()  # guards the support data against snapshot readers
         self._pending: dict[str, torch.Tensor] | None = None
         self._pending_lock = threading.Lock()
-        self._trainer_failure: BaseException | None = None
 
     # ------------------------------------------------------------------ data
     @property
     def inputs(self) -> torch.Tensor:
-        """``n x d`` support inputs."""
-        return self.gp.train_x
+        """``n x d`` support inputs (a read-only view)."""
+        return self.gp.inputs
 
     @property
     def targets(self) -> torch.Tensor:
-        """``n x k`` support targets (``n`` for one output)."""
-        return self.gp.train_y
+        """``n x k`` support targets (a read-only view)."""
+        return self.gp.targets
 
     def __len__(self) -> int:
         return self.gp.num_data
@@ -168,44 +186,57 @@ class OnlineGP(nn.Module):
         return self._version
 
     def hyperparameters(self) -> Hyperparameters:
-        self._sync()
+        """The hyperparameters in use (offered ones are applied first)."""
+        self.apply_offered()
         return self.gp.hyperparameters()
 
-    # ------------------------------------------------------------ threading
-    def snapshot(self) -> tuple[torch.Tensor, torch.Tensor, int]:
-        """A consistent copy of the support data: ``(n x d, n x k or n, version)``.
+    def add_listener(self, listener: Callable[[Change], None]) -> None:
+        """Call ``listener(change)`` after every change of the support set or hyperparameters.
 
-        Safe to call from another thread.
+        See :mod:`torchgpvi.gp.events`; bound methods are held weakly.
         """
+        self.gp.add_listener(listener)
+
+    def remove_listener(self, listener: Callable[[Change], None]) -> None:
+        """Stop calling ``listener``."""
+        self.gp.remove_listener(listener)
+
+    # ------------------------------------------------------------ threading
+    def snapshot(self) -> Snapshot:
+        """A consistent copy of the support data and hyperparameters (safe from any thread)."""
         with self._lock:
-            return self.gp.train_x.clone(), self.gp.train_y.clone(), self._version
+            return Snapshot(
+                self.gp.inputs.clone(),
+                self.gp.targets.clone(),
+                self.gp.hyperparameters(),
+                self._version,
+                self.n_trained,
+            )
 
     def offer_hyperparameters(self, state: dict[str, torch.Tensor]) -> None:
         """Offer a GP ``state_dict`` (from any thread); it is applied at the next call."""
         with self._pending_lock:
             self._pending = state
 
-    def report_trainer_failure(self, exc: BaseException) -> None:
-        """Called by a trainer thread that died; warned about once at the next call."""
-        self._trainer_failure = exc
+    def apply_offered(self) -> bool:
+        """Apply offered hyperparameters now, in the caller's thread.
 
-    def _sync(self) -> None:
-        """Apply offered hyperparameters (in the caller's thread) and report trainer failures."""
-        if self._pending is not None:
-            with self._pending_lock:
-                state, self._pending = self._pending, None
-            if state is not None:
-                with self._lock:
-                    self.gp.load_state_dict(state)
-                    self.n_trained += 1
-        if self._trainer_failure is not None:
-            exc, self._trainer_failure = self._trainer_failure, None
-            warnings.warn(
-                f"background hyperparameter training failed ({type(exc).__name__}: {exc}); "
-                "keeping the last good hyperparameters",
-                TorchGPVIWarning,
-                stacklevel=3,
-            )
+        Every public method calls this first; call it directly to make sure a result a trainer
+        offered just before it stopped is in use.
+
+        Returns:
+            True if a set was applied.
+        """
+        if self._pending is None:
+            return False
+        with self._pending_lock:
+            state, self._pending = self._pending, None
+        if state is None:
+            return False
+        with self._lock:
+            self.gp.load_state_dict(state)
+            self.n_trained += 1
+        return True
 
     # ------------------------------------------------------------ criterion
     def _validate(self, x: object, y: object) -> tuple[torch.Tensor, torch.Tensor]:
@@ -215,17 +246,17 @@ class OnlineGP(nn.Module):
                 f"x: expected shape ({self.input_dim},), got {tuple(xt.shape)}"
             )
         yt = V.as_tensor(y, "y", dtype=self.dtype, device=self.device)
-        if self.output_dim == 1 and yt.ndim == 0:
+        if self.num_outputs == 1 and yt.ndim == 0:
             yt = yt.reshape(1)
-        if yt.shape != (self.output_dim,):
+        if yt.shape != (self.num_outputs,):
             raise InputValidationError(
-                f"y: expected shape ({self.output_dim},), got {tuple(yt.shape)}"
+                f"y: expected shape ({self.num_outputs},), got {tuple(yt.shape)}"
             )
         return xt, yt
 
     def distances(self, x: torch.Tensor) -> torch.Tensor:
         """Distances of ``x`` (``... x d``) to every support point: ``... x n``."""
-        diff = x.unsqueeze(-2) - self.gp.train_x  # ... x n x d
+        diff = x.unsqueeze(-2) - self.gp.inputs  # ... x n x d
         diff = wrap_periodic(diff, self.periodic, self.gp.period)
         if self.distance == "lengthscale":
             scale = self.gp.hyperparameters().lengthscale.min(dim=0).values
@@ -254,7 +285,7 @@ class OnlineGP(nn.Module):
             InputValidationError: for a bad ``x`` or ``y``; nothing is changed then.
         """
         xt, yt = self._validate(x, y)
-        self._sync()
+        self.apply_offered()
         if self.periodic:
             xt = wrap_periodic(xt, self.periodic, self.gp.period)
         if self.is_new(xt):
@@ -268,26 +299,22 @@ class OnlineGP(nn.Module):
         """Add points unconditionally (e.g. preloaded support states).
 
         Args:
-            x: ``m x d``; y: ``m x k`` (``m`` for one output).
+            x: ``m x d``; y: ``m x k`` (an ``m`` vector for one output).
         """
         xt = V.as_tensor(
             x, "x", dtype=self.dtype, device=self.device, ndim=2, last_dim=self.input_dim
         )
         yt = V.as_tensor(y, "y", dtype=self.dtype, device=self.device)
-        if self.output_dim == 1 and yt.ndim == 1:
+        if self.num_outputs == 1 and yt.ndim == 1:
             yt = yt.unsqueeze(-1)
-        if yt.shape != (xt.shape[0], self.output_dim):
+        if yt.shape != (xt.shape[0], self.num_outputs):
             raise InputValidationError(
-                f"y: expected shape ({xt.shape[0]}, {self.output_dim}), got {tuple(yt.shape)}"
+                f"y: expected shape ({xt.shape[0]}, {self.num_outputs}), got {tuple(yt.shape)}"
             )
         if self.capacity is not None and xt.shape[0] > self.capacity:
             raise InputValidationError(f"x: {xt.shape[0]} points exceed capacity={self.capacity}")
-        self._sync()
+        self.apply_offered()
         self._append(wrap_periodic(xt, self.periodic, self.gp.period), yt)
-
-    def _fmt(self, Y: torch.Tensor) -> torch.Tensor:
-        """``m x k`` -> the GP's target layout."""
-        return Y[:, 0] if self.output_dim == 1 else Y
 
     def _add(self, xt: torch.Tensor, yt: torch.Tensor) -> None:
         self._append(xt.unsqueeze(0), yt.unsqueeze(0))
@@ -300,7 +327,7 @@ class OnlineGP(nn.Module):
             if drop:
                 self.gp.drop_first(drop)
                 self.n_evicted += drop
-            self.gp.append_data(X_new, self._fmt(Y_new))
+            self.gp.append_data(X_new, Y_new)
             self.n_added += m
             self._version += 1
 
@@ -310,47 +337,61 @@ class OnlineGP(nn.Module):
         ``"posterior"``: ``k(X_D, x) / (k(x, x) + sigma_n^2)``; ``"literal"``:
         ``k(X_D, x) / sigma_n^2``.
         """
-        c = self.gp._state()
-        kx = self.gp._cross_reduced(x.unsqueeze(0), c)[:, 0, :]  # k x n
+        c = self.gp.factor()
+        kx = c.cross_kernel(x.unsqueeze(0))[:, 0, :]  # k x n
         if self.projection == "literal":
             return kx / c.noise.view(-1, 1)
-        return kx / (c.kxx + c.noise).view(-1, 1)
+        return kx / (c.prior_var + c.noise).view(-1, 1)
 
     def _project(self, xt: torch.Tensor, yt: torch.Tensor) -> None:
         with torch.no_grad():
             mean, _ = self.gp.predict(xt.unsqueeze(0))
-            resid = yt - mean.reshape(self.output_dim)  # k
+            resid = yt - mean.reshape(self.num_outputs)  # k
             g = self.projection_gain(xt)  # k x n
-            Y = self.gp.model.train_targets + g * resid.view(-1, 1)  # k x n
+            Y = self.gp.targets.transpose(0, 1) + g * resid.view(-1, 1)  # k x n
             if not bool(torch.isfinite(Y).all()):
                 raise NumericalError(
                     f"eq. 9 projection ({self.projection!r}) diverged: targets became non-finite; "
                     "they were left unchanged (use projection='posterior')"
                 )
         with self._lock:
-            self.gp.set_targets(self._fmt(Y.transpose(0, 1)))
+            self.gp.set_targets(Y.transpose(0, 1))
             self.n_projected += 1
             self._version += 1
 
     # ---------------------------------------------------------- predictions
-    def predict(self, x: torch.Tensor, *, include_noise: bool = False):
-        """See :meth:`GaussianProcess.predict` (``... x d`` -> ``... x k`` or ``...``)."""
-        self._sync()
+    def predict(
+        self, x: torch.Tensor, *, include_noise: bool = False
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Posterior mean and variance: ``... x d`` -> ``(... x k, ... x k)``.
+
+        See :meth:`GaussianProcess.predict`.
+        """
+        self.apply_offered()
         return self.gp.predict(x, include_noise=include_noise)
 
     def expected_mean(self, mu: torch.Tensor, var: torch.Tensor) -> torch.Tensor:
-        """See :meth:`GaussianProcess.expected_mean`."""
-        self._sync()
+        """Moment-matched mean at ``x ~ N(mu, diag var)``: ``... x d`` (twice) -> ``... x k``.
+
+        See :meth:`GaussianProcess.expected_mean`.
+        """
+        self.apply_offered()
         return self.gp.expected_mean(mu, var)
 
-    def expected_moments(self, mu: torch.Tensor, var: torch.Tensor):
-        """See :meth:`GaussianProcess.expected_moments`."""
-        self._sync()
+    def expected_moments(
+        self, mu: torch.Tensor, var: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Exact predictive mean and variance at ``x ~ N(mu, diag var)``: ``(... x k, ... x k)``.
+
+        See :meth:`GaussianProcess.expected_moments`.
+        """
+        self.apply_offered()
         return self.gp.expected_moments(mu, var)
 
     def set_targets(self, targets: torch.Tensor) -> None:
-        """Replace all support targets (``n x k`` or ``n``), keeping inputs and factors."""
-        self._sync()
+        """Replace all support targets (``n x k``; an ``n`` vector for one output), keeping
+        inputs and factors."""
+        self.apply_offered()
         with self._lock:
             self.gp.set_targets(targets)
             self._version += 1
@@ -359,8 +400,8 @@ class OnlineGP(nn.Module):
     def get_extra_state(self) -> dict[str, object]:
         return {
             "format": 1,
-            "inputs": self.gp.train_x.clone(),
-            "targets": self.gp.model.train_targets.transpose(0, 1).clone(),
+            "inputs": self.gp.inputs.clone(),
+            "targets": self.gp.targets.clone(),
             "counters": torch.tensor(
                 [self.n_added, self.n_projected, self.n_evicted, self.n_trained]
             ),
@@ -372,10 +413,10 @@ class OnlineGP(nn.Module):
         X, Y = state["inputs"], state["targets"]
         if not isinstance(X, torch.Tensor) or X.ndim != 2 or X.shape[1] != self.input_dim:
             raise InputValidationError("state: support inputs of the wrong shape")
-        if not isinstance(Y, torch.Tensor) or Y.shape != (X.shape[0], self.output_dim):
+        if not isinstance(Y, torch.Tensor) or Y.shape != (X.shape[0], self.num_outputs):
             raise InputValidationError("state: support targets of the wrong shape")
         with self._lock:
-            self.gp.set_train_data(X.to(self.dtype), self._fmt(Y.to(self.dtype)))
+            self.gp.set_train_data(X.to(self.dtype), Y.to(self.dtype))
             self.n_added, self.n_projected, self.n_evicted, self.n_trained = (
                 int(v) for v in state["counters"]
             )
@@ -383,7 +424,7 @@ class OnlineGP(nn.Module):
 
     def extra_repr(self) -> str:
         return (
-            f"input_dim={self.input_dim}, output_dim={self.output_dim}, nu={self.nu}, "
+            f"input_dim={self.input_dim}, num_outputs={self.num_outputs}, nu={self.nu}, "
             f"capacity={self.capacity}, distance={self.distance!r}, "
             f"projection={self.projection!r}, "
             f"n={len(self)}"

@@ -7,14 +7,19 @@ which swaps it in at the start of its next call, in the caller's thread. The con
 therefore sees the old set or the new set, never a mix, and waits at most for one
 ``load_state_dict`` (about 0.3 ms) plus one refactorisation at its next prediction.
 
-Failures are never swallowed: an exception in the thread ends that thread, keeps the last good
-hyperparameters in use, is warned about by the ``OnlineGP`` at its next call, and is re-raised as
-:class:`~torchgpvi.errors.TrainerError` by :meth:`HyperparameterTrainer.poll` (and on ``stop``
-through the context manager). :meth:`HyperparameterTrainer.restart` starts a fresh thread.
+**One failure path.** An exception in the thread ends that thread and is stored; the last good
+hyperparameters stay in use. :meth:`HyperparameterTrainer.poll` raises it once as
+:class:`~torchgpvi.errors.TrainerError` (so does leaving a ``with trainer:`` block); the trainer
+stays :attr:`~HyperparameterTrainer.failed` until :meth:`HyperparameterTrainer.restart`, and
+``start()`` or ``step()`` on a failed trainer raise :class:`~torchgpvi.errors.TrainerError`
+instead of silently starting again. Nothing else reports the failure (the owner of the trainer
+decides how to tell its user). A synchronous :meth:`~HyperparameterTrainer.step` that fails
+raises at once and leaves the trainer usable.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 import time
@@ -58,11 +63,6 @@ class HyperparameterTrainer:
         interval: seconds to wait between background rounds.
         fit_fn: ``fit_fn(gp, steps, lr) -> losses``; the default is ``gp.fit`` (a hook for
             custom objectives and for fault-injection tests).
-        min_noise_ratio: lower bound of the published noise-to-signal variance ratio
-            ``noise / outputscale`` per output (``0`` = none). The fitted noise is raised to
-            ``min_noise_ratio * outputscale`` where it is below; scale-free, so it means the
-            same whatever the targets' units. A regulariser for GPs fitted to bootstrapped
-            targets (the value GP), whose likelihood can drive the noise towards zero.
 
     Use either ``start()``/``stop()`` (or ``with trainer:``) for background training, or call
     :meth:`step` from the owner's thread for reproducible runs.
@@ -77,7 +77,6 @@ class HyperparameterTrainer:
         min_points: int = 3,
         interval: float = 0.0,
         fit_fn: FitFn | None = None,
-        min_noise_ratio: float = 0.0,
     ) -> None:
         if not isinstance(target, OnlineGP):
             raise InputValidationError(f"target: expected an OnlineGP, got {type(target).__name__}")
@@ -87,10 +86,10 @@ class HyperparameterTrainer:
         self.min_points = V.check_int(min_points, "min_points", minimum=1)
         self.interval = V.check_nonnegative(interval, "interval")
         self.fit_fn: FitFn = fit_fn or _default_fit
-        self.min_noise_ratio = V.check_nonnegative(min_noise_ratio, "min_noise_ratio")
         self.history: list[TrainingRound] = []
         self.errors: list[BaseException] = []
-        self._error: BaseException | None = None
+        self._error: BaseException | None = None  # a background failure, until restart()
+        self._reported = False  # whether poll() has raised it
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._last_version: int | None = None
@@ -99,36 +98,25 @@ class HyperparameterTrainer:
     def _round(self, interruptible: bool = False) -> TrainingRound | None:
         """Snapshot, fit a private copy, return its state (not yet offered)."""
         tgt = self.target
-        with tgt._lock:
-            X = tgt.gp.train_x.clone()
-            Y = tgt.gp.train_y.clone()
-            version = tgt.data_version
-            start = tgt.gp.hyperparameters()  # detached copies
-            warm = tgt.n_trained > 0
+        snap = tgt.snapshot()
+        X, Y, version, start = snap.inputs, snap.targets, snap.version, snap.hyperparameters
         if X.shape[0] < self.min_points:
             return None
         t0 = time.perf_counter()
-        cfg = dict(tgt.gp._config)
         # Fit in standardised units: targets divided by their root mean square per output (no
         # shift, the zero prior mean stays), signal and noise variances by its square. Adam's
         # step size is then meaningful whatever the targets' scale (value targets reach -1e2 and
         # the softplus-parametrised outputscale would need thousands of steps to follow).
-        Y2 = Y.unsqueeze(-1) if Y.ndim == 1 else Y
-        rms = Y2.square().mean(0).sqrt().clamp_min(1e-12)  # k
-        floor = float(cfg["noise_floor"])
-        cfg["noise_floor"] = floor / float(rms.square().max())  # per-output floors: clamp below
-        gp = GaussianProcess(
-            X,
-            (Y2 / rms)[:, 0] if Y.ndim == 1 else Y2 / rms,
-            dtype=tgt.dtype,
-            device=tgt.device,
-            **cfg,
-        )
-        if warm:  # continue from the published hyperparameters
+        rms = Y.square().mean(0).sqrt().clamp_min(1e-12)  # k
+        floor = float(tgt.gp.config.noise_floor)
+        # per-output floors: clamp below
+        cfg = dataclasses.replace(tgt.gp.config, noise_floor=floor / float(rms.square().max()))
+        gp = GaussianProcess.from_config(X, Y / rms, cfg, dtype=tgt.dtype, device=tgt.device)
+        if snap.n_trained > 0:  # continue from the published hyperparameters
             gp.set_hyperparameters(
                 lengthscale=start.lengthscale,
                 outputscale=start.outputscale / rms.square(),
-                noise=(start.noise / rms.square()).clamp_min(cfg["noise_floor"] * 1.01),
+                noise=(start.noise / rms.square()).clamp_min(cfg.noise_floor * 1.01),
             )
         # (first round: the data-driven initialisation GaussianProcess did on construction)
         if self.fit_fn is _default_fit and interruptible:  # stop() interrupts a round
@@ -142,12 +130,11 @@ class HyperparameterTrainer:
         ):
             raise NumericalError("hyperparameter fit produced non-finite values; not published")
         h = gp.hyperparameters()
-        noise = torch.maximum(h.noise, self.min_noise_ratio * h.outputscale)  # ratio: unitless
         out = tgt.gp.spawn(X[:0], Y[:0])  # the target's parametrisation and constraints
         out.set_hyperparameters(
             lengthscale=h.lengthscale,
             outputscale=h.outputscale * rms.square(),
-            noise=(noise * rms.square()).clamp_min(floor * 1.01),
+            noise=(h.noise * rms.square()).clamp_min(floor * 1.01),
         )
         new_state = out.state_dict()
         self._pending_state = new_state
@@ -163,11 +150,13 @@ class HyperparameterTrainer:
         return. Returns ``None`` if there were too few points.
 
         Raises:
-            TrainerError: if the round failed (the old hyperparameters stay in use).
+            TrainerError: if the round failed (the old hyperparameters stay in use; the trainer
+                stays usable), if the background thread is running, or if it failed and
+                :meth:`restart` was not called.
         """
         if self.running:
             raise TrainerError("step: the background thread is running; stop() it first")
-        self.poll()
+        self._refuse_if_failed("step")
         try:
             rnd = self._round()
         except Exception as exc:
@@ -175,7 +164,7 @@ class HyperparameterTrainer:
             raise TrainerError(f"hyperparameter training failed: {exc}") from exc
         if rnd is not None:
             self.target.offer_hyperparameters(self._pending_state)
-            self.target._sync()
+            self.target.apply_offered()
         return rnd
 
     # ----------------------------------------------------------- background
@@ -192,10 +181,10 @@ class HyperparameterTrainer:
                 self.target.offer_hyperparameters(self._pending_state)
                 if self.interval:
                     self._stop.wait(self.interval)
-        except BaseException as exc:  # reported, never swallowed
-            self._error = exc
+        except BaseException as exc:  # stored; poll() raises it, never swallowed
             self.errors.append(exc)
-            self.target.report_trainer_failure(exc)
+            self._reported = False
+            self._error = exc
 
     @property
     def running(self) -> bool:
@@ -203,12 +192,23 @@ class HyperparameterTrainer:
 
     @property
     def failed(self) -> bool:
-        """True while a background failure has not been collected by :meth:`poll`."""
+        """True from a background failure until :meth:`restart` (polled or not)."""
         return self._error is not None
 
+    def _refuse_if_failed(self, what: str) -> None:
+        if self._error is not None:
+            raise TrainerError(
+                f"{what}: the trainer failed ({type(self._error).__name__}: {self._error}); "
+                "call restart() to try again"
+            ) from self._error
+
     def start(self) -> HyperparameterTrainer:
-        """Start the background thread (a no-op if running)."""
-        self.poll()
+        """Start the background thread (a no-op if running).
+
+        Raises:
+            TrainerError: if the trainer failed and :meth:`restart` was not called.
+        """
+        self._refuse_if_failed("start")
         if self.running:
             return self
         self._stop.clear()
@@ -225,17 +225,26 @@ class HyperparameterTrainer:
                 raise TrainerError(f"stop: the trainer thread did not end within {timeout} s")
             self._thread = None
 
-    def restart(self) -> HyperparameterTrainer:
-        """Clear a collected or pending failure and start again."""
+    def restart(self, *, background: bool = True) -> HyperparameterTrainer:
+        """Clear a failure (polled or not) and start the background thread again.
+
+        Args:
+            background: False only clears the failure (for synchronous :meth:`step` use).
+        """
         self.stop()
         self._error = None
+        self._reported = False
         self._last_version = None
-        return self.start()
+        return self.start() if background else self
 
     def poll(self) -> None:
-        """Raise :class:`TrainerError` once if the background thread has failed."""
-        if self._error is not None:
-            exc, self._error = self._error, None
+        """Raise :class:`TrainerError` if the background thread has failed, once per failure.
+
+        The trainer stays :attr:`failed` afterwards, until :meth:`restart`.
+        """
+        if self._error is not None and not self._reported:
+            self._reported = True
+            exc = self._error
             raise TrainerError(f"background hyperparameter training failed: {exc}") from exc
 
     def __enter__(self) -> HyperparameterTrainer:

@@ -1,0 +1,217 @@
+"""The factorisation of a GP's noisy kernel matrix, and its online algebra.
+
+A :class:`Factor` is everything a posterior needs, as plain tensors: the support inputs, the
+lower Cholesky factor ``L`` of ``K + sigma_n^2 I`` (per output), the weights
+``alpha = (K + sigma_n^2 I)^-1 y`` and the hyperparameters it was computed with. It is immutable:
+each change of the GP makes a new one, in the cheapest way the change allows:
+
+* :meth:`Factor.factorize`: from scratch, ``O(k n^3)``;
+* :meth:`Factor.appended`: ``m`` points appended, the block Cholesky extension in ``O(k n^2 m)``;
+* :meth:`Factor.dropped_first`: the ``r`` oldest points removed: the factor of their complement
+  is the Cholesky factor of ``L[r:] L[r:]^T`` (the kernel is not evaluated again);
+* :meth:`Factor.retargeted`: new targets, ``alpha`` re-solved with the same ``L`` in ``O(k n^2)``.
+
+:attr:`Factor.generation` is new for every factorisation from scratch and kept by the other
+three, so a cache of query-side quantities (:class:`~torchgpvi.gp.FixedQueries`) knows that the
+hyperparameters did not change since it last looked.
+
+Shapes: ``k`` outputs, ``n`` support points, ``d`` input dimensions, ``q`` queries.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass, field, replace
+
+import torch
+
+from torchgpvi.gp import moments
+from torchgpvi.gp.linalg import cho_solve, cholesky_append, cholesky_with_jitter
+
+__all__ = ["Factor"]
+
+_GENERATION = itertools.count()
+
+
+@dataclass(frozen=True)
+class Factor:
+    """The Cholesky factorisation of ``K + sigma_n^2 I`` for ``k`` outputs on ``n`` points.
+
+    Attributes:
+        L: ``k x n x n`` lower Cholesky factor of ``K + sigma_n^2 I`` (plus ``jitter`` I).
+        alpha: ``k x n`` weights ``(K + sigma_n^2 I)^-1 y``.
+        X: ``k x n x d`` support inputs (usually an expanded view of one ``n x d`` tensor).
+        lengthscale: ``k x d`` lengthscales ``ell``.
+        outputscale: ``k`` signal variances ``sigma_f^2``.
+        noise: ``k`` noise variances ``sigma_n^2``.
+        prior_var: ``k`` prior variances ``k(x, x)`` (``sigma_f^2`` times the periodic images'
+            weight at zero difference).
+        jitter: absolute jitter the factorisation needed (0.0 if none).
+        generation: new for each factorisation from scratch, kept by appends, evictions and new
+            targets (same hyperparameters).
+        periodic: indices of periodic input coordinates; period: their period; n_images: ``M``.
+        key: the owner's cache key (what the factor was computed for); not compared.
+    """
+
+    L: torch.Tensor
+    alpha: torch.Tensor
+    X: torch.Tensor
+    lengthscale: torch.Tensor
+    outputscale: torch.Tensor
+    noise: torch.Tensor
+    prior_var: torch.Tensor
+    jitter: float
+    generation: int
+    periodic: tuple[int, ...] = ()
+    period: float = 2 * math.pi
+    n_images: int = 1
+    key: tuple = field(default=(), compare=False)
+
+    # ------------------------------------------------------------ properties
+    @property
+    def num_data(self) -> int:
+        """``n``."""
+        return int(self.L.shape[-1])
+
+    @property
+    def num_outputs(self) -> int:
+        """``k``."""
+        return int(self.L.shape[0])
+
+    @property
+    def kernel_kwargs(self) -> dict[str, object]:
+        """The periodic-coordinate keywords of the :mod:`~torchgpvi.gp.moments` functions."""
+        return {"periodic": self.periodic, "period": self.period, "n_images": self.n_images}
+
+    # ------------------------------------------------------------ building
+    @classmethod
+    def factorize(
+        cls,
+        K: torch.Tensor | None,
+        targets: torch.Tensor,
+        X: torch.Tensor,
+        lengthscale: torch.Tensor,
+        outputscale: torch.Tensor,
+        noise: torch.Tensor,
+        *,
+        periodic: tuple[int, ...] = (),
+        period: float = 2 * math.pi,
+        n_images: int = 1,
+        key: tuple = (),
+    ) -> Factor:
+        """Factorise from scratch (a new :attr:`generation`).
+
+        Args:
+            K: ``k x n x n`` noisy kernel matrix ``K + sigma_n^2 I``; ``None`` when ``n = 0``.
+            targets: ``k x n``; X: ``k x n x d``.
+            lengthscale: ``k x d``; outputscale: ``k``; noise: ``k``.
+            periodic, period, n_images: the kernel's periodic coordinates.
+            key: the owner's cache key.
+
+        Raises:
+            NumericalError: if ``K`` is not positive definite even with jitter.
+        """
+        k = targets.shape[0]
+        if K is not None and targets.shape[-1] > 0:
+            L, jitter = cholesky_with_jitter(K)
+            alpha = cho_solve(L, targets.unsqueeze(-1)).squeeze(-1)
+        else:
+            L = torch.zeros(k, 0, 0, dtype=targets.dtype, device=targets.device)
+            alpha, jitter = targets, 0.0
+        prior_var = moments.periodic_kxx(
+            lengthscale, outputscale, periodic=periodic, period=period, n_images=n_images
+        )
+        return cls(
+            L,
+            alpha,
+            X,
+            lengthscale,
+            outputscale,
+            noise,
+            prior_var,
+            jitter,
+            next(_GENERATION),
+            periodic,
+            period,
+            n_images,
+            key,
+        )
+
+    def appended(
+        self, B: torch.Tensor, C: torch.Tensor, X: torch.Tensor, targets: torch.Tensor, key: tuple
+    ) -> Factor:
+        """The factor with ``m`` points appended (block Cholesky, ``O(k n^2 m)``).
+
+        Args:
+            B: ``k x n x m`` kernel between the old and the new points.
+            C: ``k x m x m`` kernel of the new points (noise-free; the noise is added here).
+            X: ``k x (n + m) x d`` all support inputs; targets: ``k x (n + m)``.
+            key: the owner's new cache key.
+        """
+        k, m = C.shape[0], C.shape[-1]
+        C = C + self.noise.view(k, 1, 1) * torch.eye(m, dtype=C.dtype, device=C.device)
+        L, jitter = cholesky_append(self.L, B, C)
+        return self._with(L, max(self.jitter, jitter), X, targets, key)
+
+    def dropped_first(self, r: int, X: torch.Tensor, targets: torch.Tensor, key: tuple) -> Factor:
+        """The factor without the ``r`` oldest points (``0 < r < n``), from ``L`` alone.
+
+        Args:
+            r: points removed from the front.
+            X: ``k x (n - r) x d`` the remaining inputs; targets: ``k x (n - r)``.
+            key: the owner's new cache key.
+        """
+        Lr = self.L[:, r:, :]  # k x (n - r) x n
+        A = torch.matmul(Lr, Lr.transpose(-1, -2))
+        L, jitter = cholesky_with_jitter(0.5 * (A + A.transpose(-1, -2)))
+        alpha = cho_solve(L, targets.unsqueeze(-1)).squeeze(-1)
+        return replace(self, L=L, alpha=alpha, X=X, jitter=jitter, key=key)
+
+    def retargeted(self, X: torch.Tensor, targets: torch.Tensor, key: tuple) -> Factor:
+        """The same factor with new targets ``k x n`` (``alpha`` re-solved, ``O(k n^2)``)."""
+        return self._with(self.L, self.jitter, X, targets, key)
+
+    def _with(
+        self, L: torch.Tensor, jitter: float, X: torch.Tensor, targets: torch.Tensor, key: tuple
+    ) -> Factor:
+        alpha = cho_solve(L, targets.unsqueeze(-1)).squeeze(-1) if targets.shape[-1] else targets
+        return replace(self, L=L, alpha=alpha, X=X, jitter=jitter, key=key)
+
+    # ------------------------------------------------------------ algebra
+    def solve(self, rhs: torch.Tensor) -> torch.Tensor:
+        """``(K + sigma_n^2 I)^-1 rhs`` per output: ``k x n x r`` (or ``n x r``) -> same shape."""
+        return cho_solve(self.L, rhs)
+
+    def cross_kernel(self, x: torch.Tensor, start: int = 0) -> torch.Tensor:
+        """``k(x, X[start:])``: ``q x d`` -> ``k x q x (n - start)``."""
+        X = self.X if start == 0 else self.X[:, start:]
+        return moments.se_cross_kernel(
+            x, X, self.lengthscale, self.outputscale, **self.kernel_kwargs
+        )
+
+    def expected_kernel(self, mu: torch.Tensor, var: torch.Tensor) -> torch.Tensor:
+        """``E_{x ~ N(mu, diag var)}[k(x, X)]`` (eq. 8): ``q x d``, ``q x d`` -> ``k x q x n``."""
+        return moments.expected_kernel(
+            mu, var, self.X, self.lengthscale, self.outputscale, **self.kernel_kwargs
+        )
+
+    def posterior(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Posterior mean and latent variance at ``q x d`` queries: ``q x k`` each (eq. 5-6)."""
+        q, n = x.shape[0], self.num_data
+        ks = self.cross_kernel(x)  # k x q x n
+        mean = torch.matmul(ks, self.alpha.unsqueeze(-1)).squeeze(-1).transpose(0, 1)
+        if n:
+            v = torch.linalg.solve_triangular(self.L, ks.transpose(-1, -2), upper=False)
+            var = self.prior_var.view(-1, 1) - v.square().sum(-2)  # k x q
+        else:
+            var = self.prior_var.view(-1, 1).expand(-1, q)
+        return mean, var.transpose(0, 1).clamp_min(0.0)
+
+    def latent_variance(self, ks: torch.Tensor) -> torch.Tensor:
+        """Latent variance ``k x q`` of queries whose cross-covariance is ``ks`` (``k x q x n``)."""
+        var = self.prior_var.view(-1, 1).expand(ks.shape[0], ks.shape[1]).clone()
+        if ks.shape[-1]:
+            v = torch.linalg.solve_triangular(self.L, ks.transpose(-1, -2), upper=False)
+            var -= v.square().sum(-2)
+        return var
