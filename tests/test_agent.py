@@ -63,7 +63,7 @@ def test_backup_matches_monte_carlo(trained):
         for i in range(S.shape[0]):
             for j in range(A.shape[0]):
                 x = mu[i, j] + var[i, j].sqrt() * torch.randn(n, 2, generator=g, dtype=mu.dtype)
-                vals = trained.reward(x) + trained.config.gamma * trained.value.predict(x)[0]
+                vals = trained.reward(x) + trained.config.gamma * trained.value.predict(x)[0][:, 0]
                 se = vals.std() / math.sqrt(n)
                 assert abs(float(res.q[i, j] - vals.mean())) < 4 * float(se) + 1e-9
 
