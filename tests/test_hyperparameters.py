@@ -25,9 +25,15 @@ def boom(model, steps, lr):
 
 def test_synchronous_rounds_run_every_n_steps():
     agent = pendulum_agent(0, value_points=20, train_every=4)
-    run(agent, 9)
-    assert [len(tr.history) for tr in agent.trainers.values()] == [2, 2]  # steps 4 and 8
-    assert agent.dynamics.n_trained == 2 and agent.value.n_trained == 2
+    sizes = []
+    for t in range(9):
+        run(agent, 1, seed=t)
+        if agent.num_steps % 4 == 0:
+            sizes.append(len(agent.dynamics))
+    # rounds at steps 4 and 8; GP^d gets one only once it has min_points = 5 points
+    assert len(agent.trainers["value"].history) == agent.value.n_trained == 2
+    expected = sum(n >= agent.config.training.min_points for n in sizes)
+    assert len(agent.trainers["dynamics"].history) == agent.dynamics.n_trained == expected
 
 
 def test_a_failed_synchronous_round_warns_once_and_keeps_the_last_good_set():

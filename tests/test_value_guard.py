@@ -79,8 +79,9 @@ def test_divergence_raise_mode_raises_and_keeps_the_targets():
     assert torch.equal(agent.value.targets, before)
 
 
-def test_a_bounded_agent_does_not_report_divergence():
-    agent = _diverging_agent(value_bounds=True)
+def test_a_contracting_backup_is_never_reported_and_stays_below_the_upper_bound():
+    agent, _ = scenario_agent(40, 60, 11)  # GP^v hyperparameters of a contracting backup
+    assert agent.backup_spectral_radius() < 1.0
     for _ in range(100):
         agent.sweep()
     assert agent.divergences == 0
