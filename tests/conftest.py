@@ -5,11 +5,12 @@ from __future__ import annotations
 import pytest
 import torch
 
+from torchgpvi.testing import DTYPES, devices, seeded
+
 # One intra-op thread: the suite is run on shared 2-core machines, where OpenMP barriers
 # between two threads turn millisecond ops into tens of milliseconds under load.
 torch.set_num_threads(1)
 
-from torchgpvi.testing import DTYPES, devices, seeded
 
 DEVICES = devices()
 
