@@ -4,18 +4,28 @@
   float64, the CPU and, where one is present, CUDA.
 * :func:`tolerances` gives the ``rtol, atol`` a comparison at a dtype can expect.
 * :func:`seeded` makes the seeded generator every test draws its numbers from.
+* :func:`random_gp` and :func:`naive_posterior`: random GPs and a reference posterior by dense
+  algebra (GPyTorch's kernel matrix and ``torch.linalg.solve``, independent of the cached
+  factors and closed forms under test).
+* :func:`scenario_agent`: a pendulum agent with given support-set sizes, no learning needed.
 
 Nothing here seeds global state; nothing is imported by the library itself.
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
 
+from torchgpvi.gp.exact import GaussianProcess
+
 __all__ = [
     "DTYPES",
+    "naive_posterior",
+    "random_gp",
     "DYNAMICS_HYPER",
     "VALUE_HYPER",
     "Tolerance",
@@ -65,6 +75,53 @@ def seeded(seed: int = 1234, device: str | torch.device = "cpu") -> torch.Genera
     return torch.Generator(device=device).manual_seed(seed)
 
 
+# ------------------------------------------------------------------------ GPs
+def naive_posterior(gp: GaussianProcess, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Posterior mean and latent variance at ``q x d`` queries, ``q x k`` each, by dense algebra."""
+    X, Y = gp.inputs, gp.targets.transpose(0, 1)  # n x d, k x n
+    k = gp.num_outputs
+    with torch.no_grad():
+        kern = gp.kernel
+        Kxx = kern(X.expand(k, *X.shape), X.expand(k, *X.shape)).to_dense()
+        noise = gp.likelihood.noise.reshape(k, 1, 1)
+        A = Kxx + noise * torch.eye(X.shape[0], dtype=X.dtype, device=X.device)
+        Ks = kern(x.expand(k, *x.shape), X.expand(k, *X.shape)).to_dense()  # k x q x n
+        kss = kern(x.expand(k, *x.shape), x.expand(k, *x.shape), diag=True)  # k x q
+        sol = torch.linalg.solve(A, Ks.transpose(-1, -2))  # k x n x q
+        mean = (Ks @ torch.linalg.solve(A, Y.unsqueeze(-1))).squeeze(-1)
+        var = kss - (Ks.transpose(-1, -2) * sol).sum(-2)
+    return mean.T, var.T
+
+
+def random_gp(
+    gen: torch.Generator,
+    d: int,
+    k: int,
+    n: int,
+    periodic: Sequence[int] = (),
+    dtype: torch.dtype = torch.float64,
+    device: str | torch.device = "cpu",
+) -> GaussianProcess:
+    """A GP on ``n`` random points in ``[-2, 2]^d`` (angles in ``[-pi, pi)``) with random
+    targets ``n x k`` and random hyperparameters (drawn on the CPU from ``gen``)."""
+    X = torch.rand(n, d, generator=gen, dtype=dtype) * 4 - 2
+    if periodic:
+        X[:, list(periodic)] = (
+            torch.rand(n, len(periodic), generator=gen, dtype=dtype) * 2 * math.pi - math.pi
+        )
+    Y = torch.randn(n, k, generator=gen, dtype=dtype)
+    gp = GaussianProcess(X.to(device), Y.to(device), periodic=periodic)
+    ell = 0.3 + 1.5 * torch.rand(k, d, generator=gen, dtype=dtype)
+    for p in periodic:
+        ell[:, p] = ell[:, p].clamp_max(1.5)
+    gp.set_hyperparameters(
+        lengthscale=ell.to(device),
+        outputscale=(0.2 + 2 * torch.rand(k, generator=gen, dtype=dtype)).to(device),
+        noise=(1e-3 + 0.1 * torch.rand(k, generator=gen, dtype=dtype)).to(device),
+    )
+    return gp
+
+
 # ------------------------------------------------------------------ scenario agents
 DYNAMICS_HYPER = {
     "lengthscale": [[1.2, 4.0, 6.0], [1.0, 3.0, 4.0]],
@@ -97,8 +154,6 @@ def scenario_agent(
     Returns:
         ``(agent, states)``: the agent and the ``n_dynamics x 2`` states of its dynamics data.
     """
-    import math
-
     import numpy as np
 
     from torchgpvi.config import uniform_states

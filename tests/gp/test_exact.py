@@ -10,8 +10,7 @@ import torch
 from torchgpvi import settings
 from torchgpvi.errors import NumericalWarning
 from torchgpvi.gp import Change, GaussianProcess
-from torchgpvi.gp.testing import naive_posterior, random_gp
-from torchgpvi.testing import DTYPES, devices, tolerances
+from torchgpvi.testing import DTYPES, devices, naive_posterior, random_gp, tolerances
 
 
 @pytest.mark.parametrize("device", devices())

@@ -14,8 +14,7 @@ import torch
 
 from torchgpvi import settings
 from torchgpvi.gp import FixedQueries
-from torchgpvi.gp.testing import naive_posterior, random_gp
-from torchgpvi.testing import DTYPES, devices, tolerances
+from torchgpvi.testing import DTYPES, devices, naive_posterior, random_gp, tolerances
 
 
 def _check(fq: FixedQueries, xq: torch.Tensor, noise: bool = False) -> None:

@@ -1,7 +1,7 @@
 """Uncertain-input moments (eq. 7-8) against Monte Carlo and finite differences.
 
 The Monte-Carlo truth is computed from a *naive* posterior (GPyTorch's kernel matrix and a dense
-``torch.linalg.solve``, :func:`torchgpvi.gp.testing.naive_posterior`), independent of the cached
+``torch.linalg.solve``, :func:`torchgpvi.testing.naive_posterior`), independent of the cached
 factors and closed forms under test. The Monte-Carlo and gradient checks run in float64 (their
 tolerances are statistical or finite-difference ones); the shape, batching and reduction checks
 run in every dtype on every device.
@@ -15,8 +15,7 @@ import pytest
 import torch
 
 from torchgpvi.gp import GaussianProcess
-from torchgpvi.gp.testing import naive_posterior, random_gp
-from torchgpvi.testing import DTYPES, devices, tolerances
+from torchgpvi.testing import DTYPES, devices, naive_posterior, random_gp, tolerances
 
 N_MC = 100_000
 

@@ -9,8 +9,7 @@ import torch
 
 from torchgpvi.errors import NumericalError
 from torchgpvi.gp import Change, OnlineGP
-from torchgpvi.gp.testing import naive_posterior
-from torchgpvi.testing import DTYPES, devices, tolerances
+from torchgpvi.testing import DTYPES, devices, naive_posterior, tolerances
 
 
 def stream(gen, n, f, low=-3.0, high=3.0, noise=0.01):
