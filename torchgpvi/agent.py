@@ -369,22 +369,9 @@ class OnlineValueIteration(nn.Module):
         return out.clipped_fraction
 
     def backup_spectral_radius(self) -> float:
-        """Spectral radius of the linear map ``y -> gamma W_pi K^-1 y`` of the greedy backup.
-
-        ``W_pi[i, j] = E[k(s'_i, x_j)]`` for the greedy action at support state ``i``. Below 1
-        the backup is a contraction for the current greedy policy; the value guard covers the
-        case above 1. ``O(m^3)``: a diagnostic, not for every step.
-        """
-        if len(self.value) == 0:
-            return 0.0
-        with torch.no_grad():
-            S = self.value.inputs
-            res = self.q_function.backup(S, self.action_grid)
-            mu, var = self.next_state(S, res.actions)
-            gp = self.value.gp
-            W = gp.expected_kernel(mu, var)[0]  # m x n
-            A = self.config.gamma * gp.solve(W.T.unsqueeze(0))[0].T
-            return float(torch.linalg.eigvals(A).abs().max())
+        """Spectral radius of ``y -> gamma W_pi K^-1 y`` for the greedy actions (a diagnostic;
+        :meth:`~torchgpvi.value_iteration.QFunction.spectral_radius`)."""
+        return float(self.q_function.spectral_radius(self.action_grid))
 
     # ---------------------------------------------------- hyperparameters
     def train_hyperparameters(self) -> None:

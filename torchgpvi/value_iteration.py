@@ -242,6 +242,27 @@ class QFunction:
         values, idx = q.max(dim=1)
         return BackupResult(values, actions[idx], q, ir)
 
+    def spectral_radius(self, actions: torch.Tensor) -> torch.Tensor:
+        """Spectral radius of the greedy backup's linear part ``y -> gamma W_pi K^-1 y``.
+
+        ``W_pi[i, j] = E[k(s'_i, x_j)]`` over GP^v's support states ``x`` with the greedy action
+        at each (from a backup over ``actions``, ``p x da``). Below 1 the backup is a
+        contraction for the current greedy policy. ``O(m^3)``: a diagnostic, not for every step.
+
+        Returns:
+            a scalar tensor (0 for an empty GP^v).
+        """
+        S = self.value.inputs
+        if S.shape[0] == 0:
+            return S.new_zeros(())
+        with torch.no_grad():
+            greedy = self.backup(S, actions).actions
+            mu, var = self.next_state(S, greedy)
+            gp = self.value.gp
+            W = gp.expected_kernel(mu, var)[0]  # m x n
+            A = self.gamma * gp.solve(W.T.unsqueeze(0))[0].T
+            return torch.linalg.eigvals(A).abs().max()
+
 
 def refine_actions(
     qf: QFunction,
