@@ -50,7 +50,12 @@ def test_every_flat_key_reaches_its_field():
             bool: lambda v: not v,
             int: lambda v: v + 1,
             float: lambda v: v * 0.5 + 0.25,
-            str: lambda v: {"grid": "gradient", "posterior": "none", "warn": "raise"}[v],
+            str: lambda v: {
+                "grid": "gradient",
+                "posterior": "none",
+                "warn": "raise",
+                "oldest": "informative",
+            }[v],
             tuple: lambda v, shift=-1.0 if "low" in name else 1.0: tuple(x + shift for x in v),
             type(None): lambda v: 3,
         }[type(value)](value)

@@ -114,18 +114,23 @@ class SupportSetConfig:
     Attributes:
         nu: distance threshold (>= 0): an input farther than ``nu`` from every support point is
             added.
-        budget: the most support points (``None``: unbounded); when full, the oldest is dropped.
+        budget: the most support points (``None``: unbounded); when full, one point is dropped
+            before a new one is added, chosen by ``eviction``.
+        eviction: ``"oldest"`` (first in, first out) or ``"informative"`` (the point whose
+            removal changes the posterior mean least; see :class:`~torchgpvi.gp.OnlineGP`).
         noise_floor: lower bound of the GP's noise variance (in the targets' units squared).
     """
 
     nu: float = 0.5
     budget: int | None = None
+    eviction: Literal["oldest", "informative"] = "oldest"
     noise_floor: float = 1e-6
 
     def _check(self, prefix: str) -> None:
         V.check_nonnegative(self.nu, f"nu_{prefix}")
         if self.budget is not None:
             V.check_int(self.budget, f"capacity_{prefix}", minimum=1)
+        _choice(self.eviction, f"eviction_{prefix}", ("oldest", "informative"))
         V.check_positive(self.noise_floor, f"{prefix}_noise_floor")
 
 
@@ -232,10 +237,12 @@ FLAT_KEYS: dict[str, tuple[str, str]] = {
     "gradient_lr": ("actions", "gradient_lr"),
     "nu_dynamics": ("dynamics", "nu"),
     "capacity_dynamics": ("dynamics", "budget"),
+    "eviction_dynamics": ("dynamics", "eviction"),
     "dynamics_noise_floor": ("dynamics", "noise_floor"),
     "projection": ("dynamics", "projection"),
     "nu_value": ("value", "nu"),
     "capacity_value": ("value", "budget"),
+    "eviction_value": ("value", "eviction"),
     "value_noise_floor": ("value", "noise_floor"),
     "value_points": ("value", "preload"),
     "background": ("training", "background"),
