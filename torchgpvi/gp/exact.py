@@ -7,8 +7,8 @@ kernel, likelihood, hyperparameters, fit) what the value iteration needs:
   expected kernel matrix itself (``expected_kernel``),
 * a :class:`~torchgpvi.gp.factor.Factor` cached on the parameters' version counters, so it can
   never go stale (GPyTorch's own prediction strategy does when targets are edited or
-  hyperparameters change in eval mode), updated in ``O(n^2)`` when points are appended, the
-  oldest dropped or the targets replaced,
+  hyperparameters change in eval mode), updated without new kernel evaluations when points are
+  appended, the oldest or any others removed, or the targets replaced,
 * change events (:mod:`~torchgpvi.gp.events`) for the caches built on it,
 * batched predictions that cost one kernel matrix (the GPyTorch posterior call grows with the
   square of the number of queries).
@@ -29,7 +29,7 @@ from torchgpvi.errors import InputValidationError
 from torchgpvi.gp import moments
 from torchgpvi.gp.events import ChangeSource
 from torchgpvi.gp.factor import Factor
-from torchgpvi.gp.inputs import as_queries, as_targets, as_uncertain
+from torchgpvi.gp.inputs import as_indices, as_queries, as_targets, as_uncertain
 from torchgpvi.gp.linalg import chunked
 from torchgpvi.gp.model import GPConfig, Hyperparameters, SEKernelGP
 
@@ -229,6 +229,40 @@ class GaussianProcess(SEKernelGP, ChangeSource):
                     r, self._batched(x), self.model.train_targets, self._param_key()
                 )
         self._emit("evict", r)
+
+    def remove_data(self, indices: Sequence[int] | torch.Tensor) -> None:
+        """Remove the points at ``indices``; the rest keep their order. With a valid factor the
+        new one comes from it alone (:meth:`Factor.removed`; no kernel evaluation).
+
+        Announced as ``Change("remove", r, indices)`` (sorted); nothing is said for no indices.
+
+        Args:
+            indices: ``r`` distinct positions in ``[0, n)`` (ints or a 1-D integer tensor).
+
+        Raises:
+            InputValidationError: naming ``indices``; nothing is changed then.
+        """
+        n = self.num_data
+        idx = as_indices(indices, "indices", n=n)
+        if not idx:
+            return
+        c = self._valid_cache()
+        if c is not None and c.jitter != 0.0:
+            c = None
+        mask = torch.ones(n, dtype=torch.bool)
+        mask[list(idx)] = False
+        keep = torch.arange(n)[mask].to(self.device)
+        x = self.inputs[keep]
+        self._set_data(x, self.targets[keep])
+        self._input_version += 1
+        if c is None or n == len(idx):
+            self._cache = None
+        else:
+            with torch.no_grad():
+                self._cache = c.removed(
+                    keep, idx[0], self._batched(x), self.model.train_targets, self._param_key()
+                )
+        self._emit("remove", len(idx), idx)
 
     def set_targets(self, targets: torch.Tensor) -> None:
         """Replace the targets only; re-solves ``alpha`` with the cached factor (``O(n^2)``).

@@ -9,6 +9,8 @@ each change of the GP makes a new one, in the cheapest way the change allows:
 * :meth:`Factor.appended`: ``m`` points appended, the block Cholesky extension in ``O(k n^2 m)``;
 * :meth:`Factor.dropped_first`: the ``r`` oldest points removed: the factor of their complement
   is the Cholesky factor of ``L[r:] L[r:]^T`` (the kernel is not evaluated again);
+* :meth:`Factor.removed`: any points removed: the factor of the rest is the Cholesky factor of
+  ``L[keep] L[keep]^T``, of which only the block after the first removed position is computed;
 * :meth:`Factor.retargeted`: new targets, ``alpha`` re-solved with the same ``L`` in ``O(k n^2)``.
 
 :attr:`Factor.generation` is new for every factorisation from scratch and kept by the other
@@ -167,6 +169,31 @@ class Factor:
         L, jitter = cholesky_with_jitter(0.5 * (A + A.transpose(-1, -2)))
         alpha = cho_solve(L, targets.unsqueeze(-1)).squeeze(-1)
         return replace(self, L=L, alpha=alpha, X=X, jitter=jitter, key=key)
+
+    def removed(
+        self, keep: torch.Tensor, first: int, X: torch.Tensor, targets: torch.Tensor, key: tuple
+    ) -> Factor:
+        """The factor without some points (at least one kept), from ``L`` alone.
+
+        ``A[keep, keep] = L[keep] L[keep]^T``. Rows before the first removed position ``i0`` are
+        unchanged, and so are the first ``i0`` columns of the kept rows; the kept rows ``t``
+        after ``i0`` need ``chol(L[t, i0:] L[t, i0:]^T)`` (``O(k (n - i0)^3)``).
+
+        Args:
+            keep: ``n_keep`` kept positions, ascending (``long``, on the factor's device).
+            first: ``i0``, the first removed position.
+            X: ``k x n_keep x d`` the remaining inputs; targets: ``k x n_keep``.
+            key: the owner's new cache key.
+        """
+        k, n_keep = self.L.shape[0], int(keep.shape[0])
+        T = self.L[:, keep[first:], first:]  # k x (n_keep - i0) x (n - i0)
+        A = torch.matmul(T, T.transpose(-1, -2))
+        L22, jitter = cholesky_with_jitter(0.5 * (A + A.transpose(-1, -2)))
+        L = self.L.new_zeros(k, n_keep, n_keep)
+        L[:, :first, :first] = self.L[:, :first, :first]
+        L[:, first:, :first] = self.L[:, keep[first:], :first]
+        L[:, first:, first:] = L22
+        return self._with(L, max(self.jitter, jitter), X, targets, key)
 
     def retargeted(self, X: torch.Tensor, targets: torch.Tensor, key: tuple) -> Factor:
         """The same factor with new targets ``k x n`` (``alpha`` re-solved, ``O(k n^2)``)."""

@@ -1,4 +1,4 @@
-"""Validation of what a GP is given: query inputs, uncertain inputs, new targets.
+"""Validation of what a GP is given: query inputs, uncertain inputs, new targets, positions.
 
 Each function returns the tensors in the layout the GP computes with, or raises
 :class:`~torchgpvi.errors.InputValidationError` naming the argument. Finiteness checks of
@@ -13,7 +13,7 @@ from torchgpvi import _validation as V
 from torchgpvi import settings
 from torchgpvi.errors import InputValidationError
 
-__all__ = ["as_queries", "as_targets", "as_uncertain"]
+__all__ = ["as_indices", "as_queries", "as_targets", "as_uncertain"]
 
 
 def as_queries(
@@ -72,3 +72,27 @@ def as_targets(
             f"{name}: expected shape {(n, num_outputs)}, got {tuple(t.shape)}"
         )
     return t
+
+
+def as_indices(indices: object, name: str, *, n: int) -> tuple[int, ...]:
+    """Distinct positions in ``[0, n)`` (a sequence of ints or a 1-D integer tensor) -> sorted
+    host integers (one host synchronisation for a device tensor)."""
+    if isinstance(indices, torch.Tensor):
+        if indices.ndim != 1 or indices.is_floating_point() or indices.is_complex():
+            raise InputValidationError(
+                f"{name}: expected a 1-D integer tensor, got {indices.dtype} of shape "
+                f"{tuple(indices.shape)}"
+            )
+        values = indices.tolist()
+    elif isinstance(indices, (list, tuple, range)):
+        values = list(indices)
+    else:
+        raise InputValidationError(f"{name}: expected integer positions, got {indices!r}")
+    if not all(isinstance(i, int) and not isinstance(i, bool) for i in values):
+        raise InputValidationError(f"{name}: expected integer positions, got {values!r}")
+    out = tuple(sorted(values))
+    if len(set(out)) != len(out):
+        raise InputValidationError(f"{name}: positions must be distinct, got {values!r}")
+    if out and (out[0] < 0 or out[-1] >= n):
+        raise InputValidationError(f"{name}: positions must lie in [0, {n}), got {values!r}")
+    return out
