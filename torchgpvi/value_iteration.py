@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import torch
 
-from torchgpvi.gp.events import Change
+from torchgpvi.gp.events import Change, SupportTrail
 from torchgpvi.gp.fixed_queries import FixedQueries
 from torchgpvi.gp.online import OnlineGP
 from torchgpvi.rewards import Reward
@@ -90,17 +90,10 @@ class NextStateModel:
         self._plan_states: torch.Tensor | None = None  # untracked plans: a copy of the states
         self._plan_actions: torch.Tensor | None = None
         self._support: OnlineGP | None = None  # tracked plans: whose support the states are
-        self._evicted = 0  # the support's changes since the last call
-        self._appended = 0
-        self._stale = False
+        self._trail = SupportTrail(0)  # the support's changes since the last call
 
     def _on_support_change(self, change: Change) -> None:
-        if change.kind == "evict":
-            self._evicted += change.count
-        elif change.kind == "append":
-            self._appended += change.count
-        elif change.kind == "reset":
-            self._stale = True
+        self._trail.follow(change)
 
     def __call__(
         self, states: torch.Tensor, actions: torch.Tensor
@@ -127,8 +120,9 @@ class NextStateModel:
         the same and
 
         * ``states`` is ``support.inputs`` (the support states of a value GP, not a copy): the
-          states then follow ``support``'s change events, its oldest states evicted and new
-          ones appended, and only the new pairs are computed;
+          states then follow ``support``'s change events: the pairs of its evicted or removed
+          states are dropped (each state's ``p`` rows, any positions), the new ones appended,
+          and only the new pairs are computed;
         * or, without a ``support``, ``states`` equals the previous call's.
 
         Anything else builds new queries.
@@ -151,11 +145,17 @@ class NextStateModel:
             and old_a.shape == actions.shape
             and torch.equal(old_a, actions)
         ):
-            if tracked and self._support is support and not self._stale:
+            trail = self._trail
+            if tracked and self._support is support and not trail.stale:
                 m0 = plan.num_queries // p if p else 0
-                keep = m0 - self._evicted
-                if keep >= 0 and keep + self._appended == m:
-                    plan.drop_queries(self._evicted * p)
+                keep = trail.size - trail.num_new
+                if trail.baseline == m0 and trail.size == m:
+                    oldest = trail.removed_oldest()
+                    if oldest is not None:
+                        plan.drop_queries(oldest * p)
+                    else:  # each removed state's p rows
+                        rows = trail.removed().unsqueeze(1) * p + torch.arange(p)
+                        plan.remove_queries(rows.reshape(-1))
                     if m > keep:
                         plan.append_queries(_pairs(states[keep:], actions))
                     reuse = True
@@ -184,8 +184,7 @@ class NextStateModel:
             if support is not None:
                 support.add_listener(self._on_support_change)
             self._support = support
-        self._evicted = self._appended = 0
-        self._stale = False
+        self._trail = SupportTrail(0 if support is None else len(support))
 
 
 class QFunction:

@@ -2,22 +2,25 @@
 
 A value sweep asks the dynamics GP, at every step, for the same ``q`` inputs (every support
 state with every action) while the GP changes a little: new targets (eq. 9 projections), an
-appended point, the oldest point evicted. :class:`FixedQueries` keeps the cross-covariance
-``k(x, X)`` (``k x q x n``) and the latent variance (``k x q``) for the GP's current support set
-and updates them instead of recomputing. It learns what changed from the GP's change events
-(:mod:`~torchgpvi.gp.events`), never by comparing contents.
+appended point, the oldest point evicted or any point removed. :class:`FixedQueries` keeps
+the cross-covariance ``k(x, X)`` (``k x q x n``) and the latent variance (``k x q``) for the
+GP's current support set and updates them instead of recomputing. It learns what changed from
+the GP's change events (:mod:`~torchgpvi.gp.events`), never by comparing contents.
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 import torch
 
 from torchgpvi import _validation as V
 from torchgpvi import settings
 from torchgpvi.errors import InputValidationError
-from torchgpvi.gp.events import Change
+from torchgpvi.gp.events import Change, SupportTrail
 from torchgpvi.gp.exact import GaussianProcess
 from torchgpvi.gp.factor import Factor
+from torchgpvi.gp.inputs import as_indices
 from torchgpvi.gp.linalg import cho_solve, chunked
 
 __all__ = ["FixedQueries"]
@@ -33,14 +36,18 @@ class FixedQueries:
       ``L_new = [[L, 0], [L_21, L_22]]``, ``G = L^-T L_21^T = K^-1 B`` and
       ``R = k(x, X_new) - k(x, X) G``, the variance drops by the column sums of
       ``(L_22^-1 R^T)^2``;
-    * ``O(k q n r + k n^2 r)`` when the ``r`` oldest points were evicted (same hyperparameters):
-      with the *old* ``K``, ``W = K^-1 E_r`` and ``Z = k(x, X) W``, the variance grows by
-      ``diag(Z W_rr^-1 Z^T)`` (the posterior without those points);
+    * ``O(k q n r + k n^2 r)`` when ``r`` cached points were evicted or removed (same
+      hyperparameters): with the *old* ``K``, the columns ``E_S`` of the identity at the
+      removed positions ``S``, ``W = K^-1 E_S`` and ``Z = k(x, X) W``, the variance grows by
+      ``diag(Z W_SS^-1 Z^T)`` (the posterior without those points); the oldest ones shift a
+      window, others compact the columns after the first removed one (``O(k q n)``);
     * a recomputation, ``O(k q n^2)``, after anything else (new hyperparameters, replaced data,
       a factor that needed jitter, or every ``refresh_every`` updates, against drift).
 
-    Queries can be appended (:meth:`append_queries`, ``O(k r n^2)`` for ``r`` new ones) and
-    dropped from the front (:meth:`drop_queries`, free). Results equal
+    Appends, evictions and removals between two calls compose (:class:`~torchgpvi.gp.events.
+    SupportTrail`); points appended since and removed again cost nothing. Queries can be
+    appended (:meth:`append_queries`, ``O(k r n^2)`` for ``r`` new ones), dropped from the front
+    (:meth:`drop_queries`, free) or anywhere (:meth:`remove_queries`, ``O(k q n)``). Results equal
     :meth:`GaussianProcess.predict` at the same inputs (to round-off). The cache uses at most
     ``settings.fixed_query_cache_mb`` megabytes; above that every call recomputes in blocks, as
     ``predict`` does. No gradients flow through it (use ``predict`` for those).
@@ -51,8 +58,9 @@ class FixedQueries:
         refresh_every: incremental updates after which everything is recomputed.
 
     Attributes:
-        recomputed, extended, evicted, reused: how often each kind of update ran (for tests
-            and benchmarks).
+        recomputed, extended, evicted, removed, reused: how often each kind of update ran
+            (``evicted``: the oldest cached points went; ``removed``: others; for tests and
+            benchmarks).
     """
 
     def __init__(self, gp: GaussianProcess, x: torch.Tensor, refresh_every: int = 500) -> None:
@@ -68,12 +76,12 @@ class FixedQueries:
         self._var: torch.Tensor | None = None  # k x qcap
         self._updates = 0
         # what the GP reported since the cache last matched it
-        self._pending_evicted = 0
-        self._pending_appended = 0
+        self._trail = SupportTrail(0)
         self._stale = False
         self.recomputed = 0
         self.extended = 0
         self.evicted = 0
+        self.removed = 0
         self.reused = 0
         gp.add_listener(self._on_change)
 
@@ -89,19 +97,13 @@ class FixedQueries:
 
     # ---------------------------------------------------------------- events
     def _on_change(self, change: Change) -> None:
-        if change.kind == "append":
-            self._pending_appended += change.count
-        elif change.kind == "evict":
-            # the oldest points go first: cached ones while any are left, then appended ones
-            if change.count <= self._n - self._pending_evicted:
-                self._pending_evicted += change.count
-            else:
-                self._stale = True
-        elif change.kind in ("hyperparameters", "reset"):
+        # an eviction reaching points appended since, or a reset, makes the trail stale
+        self._trail.follow(change)
+        if change.kind == "hyperparameters":
             self._stale = True
 
     def _clear_pending(self) -> None:
-        self._pending_evicted = self._pending_appended = 0
+        self._trail = SupportTrail(self._n)
         self._stale = False
 
     # ------------------------------------------------------------- updates
@@ -164,6 +166,26 @@ class FixedQueries:
         self._n -= r
         self.evicted += 1
 
+    def _remove(self, c_old: Factor, gone: torch.Tensor, kept: torch.Tensor) -> None:
+        """Forget the cached support points at positions ``gone`` (``r``, CPU, ascending; the
+        ``kept`` ones stay in order), with the old factor ``c_old``."""
+        assert self._ks is not None and self._var is not None
+        n, r, s0 = self._n, int(gone.shape[0]), self._s0
+        dev, i0 = self._x.device, int(gone[0])
+        k, qs = self.gp.num_outputs, self._qs()
+        S = gone.to(dev)
+        E = torch.zeros(k, n, r, dtype=self._x.dtype, device=dev)
+        E[:, S, torch.arange(r, device=dev)] = 1.0
+        W = cho_solve(c_old.L, E)  # k x n x r
+        Z = torch.matmul(self._ks[:, qs, s0 : s0 + n], W)  # k x q x r
+        Lw = torch.linalg.cholesky(W[:, S, :])  # W_SS is s.p.d. (a block of K^-1)
+        Y = torch.linalg.solve_triangular(Lw, Z.transpose(-1, -2), upper=False)  # k x r x q
+        self._var[:, qs] += Y.square().sum(-2)
+        tail = kept[i0:].to(dev) + s0  # kept columns after the first removed one
+        self._ks[:, qs, s0 + i0 : s0 + n - r] = self._ks[:, qs][:, :, tail]
+        self._n -= r
+        self.removed += 1
+
     def _extend(self, c: Factor) -> None:
         """Append the GP's support points after the cached ones (``c``: the new factor)."""
         assert self._ks is not None and self._var is not None
@@ -198,27 +220,33 @@ class FixedQueries:
     def _sync_factor(self) -> Factor:
         """Bring the cache up to the GP's current factor, as the pending events allow."""
         c = self.gp.factor()
-        old = self._c
-        evicted, appended = self._pending_evicted, self._pending_appended
+        old, trail = self._c, self._trail
         if (
             old is None
             or self._ks is None
             or self._stale
+            or trail.stale
             or self._updates >= self.refresh_every
             or c.generation != old.generation  # refactorised from scratch
-            or self.gp.num_data != self._n - evicted + appended
+            or trail.baseline != self._n
+            or self.gp.num_data != trail.size
         ):
             self._recompute(c)
             return c
-        if not evicted and not appended:
+        n_kept, appended = trail.size - trail.num_new, trail.num_new
+        if n_kept == self._n and not appended:
             self._c = c
             self.reused += 1
             return c
-        if evicted:
+        if n_kept < self._n:
             if not self._same_hypers(old, c):
                 self._recompute(c)
                 return c
-            self._evict(old, evicted)
+            oldest = trail.removed_oldest()
+            if oldest is not None:
+                self._evict(old, oldest)
+            else:
+                self._remove(old, trail.removed(), trail.kept())
         if appended:
             self._extend(c)
         self._c = c
@@ -234,6 +262,27 @@ class FixedQueries:
             raise InputValidationError(f"r: {r} exceeds the {self._q} queries")
         self._q0 += r
         self._q -= r
+
+    def remove_queries(self, rows: Sequence[int] | torch.Tensor) -> None:
+        """Forget the queries at positions ``rows`` (``r`` distinct, in ``[0, q)``); the others
+        keep their order and cached values (those after the first removed row move up).
+
+        Raises:
+            InputValidationError: naming ``rows``; nothing is changed then.
+        """
+        idx = as_indices(rows, "rows", n=self._q)
+        if not idx:
+            return
+        keep = torch.ones(self._q, dtype=torch.bool)
+        keep[list(idx)] = False
+        i0, q0, q_new = idx[0], self._q0, self._q - len(idx)
+        tail = (torch.arange(self._q)[keep][i0:] + q0).to(self._x.device)
+        self._x[q0 + i0 : q0 + q_new] = self._x[tail]
+        if self._ks is not None and self._var is not None:
+            ns = self._ns()
+            self._ks[:, q0 + i0 : q0 + q_new, ns] = self._ks[:, tail, ns]
+            self._var[:, q0 + i0 : q0 + q_new] = self._var[:, tail]
+        self._q = q_new
 
     def append_queries(self, x_new: torch.Tensor) -> None:
         """Add queries at the end (``r x d``); costs their own rows only (``O(k r n^2)``)."""
