@@ -10,10 +10,14 @@ from torchgpvi.envs import PaperPendulum
 from torchgpvi.presets import pendulum_agent
 
 
-@pytest.mark.parametrize("capacity", [None, (31, 10)])
-def test_cached_grid_and_backup_equal_the_uncached_computation_during_learning(capacity):
+@pytest.mark.parametrize(
+    "capacity, eviction", [(None, "oldest"), ((31, 10), "oldest"), ((31, 10), "informative")]
+)
+def test_cached_grid_and_backup_equal_the_uncached_computation_during_learning(capacity, eviction):
     agent = pendulum_agent(
         0,
+        eviction_value=eviction,
+        eviction_dynamics=eviction,
         value_points=30,
         n_actions=11,
         train_every=7,
@@ -84,6 +88,38 @@ def test_grid_follows_the_value_gps_events_and_not_a_copy_of_its_states():
         value.load_state_dict(value.state_dict())
         ns.grid(value.inputs, A, support=value)
         assert ns._plan is not plan
+
+
+def test_grid_drops_the_rows_of_informatively_removed_value_states():
+    """An informative GP^v removes states anywhere: the plan drops their ``p`` rows each and
+    stays the same object; results equal the plain computation."""
+    agent = pendulum_agent(
+        0,
+        background=False,
+        value_points=12,
+        n_actions=5,
+        capacity_value=12,
+        eviction_value="informative",
+    )
+    ns, value, A = agent.next_state, agent.value, agent.action_grid
+    assert value.eviction == "informative"
+    g = torch.Generator().manual_seed(0)
+    value.set_targets(torch.randn(12, 1, generator=g, dtype=torch.float64))
+    with torch.no_grad():
+        ns.grid(value.inputs, A, support=value)
+        plan = ns._plan
+        seen = []
+        value.add_listener(seen.append)
+        for step in range(6):
+            m = 1 + step % 3
+            x = torch.rand(m, 2, generator=g, dtype=torch.float64) * 4 - 2
+            value.add(x, torch.randn(m, 1, generator=g, dtype=torch.float64))
+            if step % 2:
+                mu, var = ns.grid(value.inputs, A, support=value)
+                mu2, var2 = ns(value.inputs.unsqueeze(1), A.unsqueeze(0))
+                assert torch.allclose(mu, mu2, atol=1e-10) and torch.allclose(var, var2, atol=1e-10)
+        assert ns._plan is plan and plan.num_queries == 12 * A.shape[0]
+        assert any(c.kind == "remove" and c.indices != tuple(range(c.count)) for c in seen)
 
 
 def test_q_function_uses_the_value_gps_one_output():

@@ -10,8 +10,10 @@ only where the data are new:
   as the paper suggests (smallest over the outputs). The latter is kept for comparison only: on
   scarce data the marginal likelihood stretches lengthscales until no point looks new, and the
   support set starves. Periodic coordinates use the wrapped difference.
-* **Capacity.** With ``capacity`` set, adding to a full set first drops the *oldest* support
-  point: recent data matter more for control when dynamics change (Section VI).
+* **Capacity.** With ``capacity`` set, adding to a full set first removes existing support
+  points (never the new ones): ``eviction="oldest"`` the oldest (recent data matter more for
+  control when dynamics change, Section VI); ``"informative"`` those whose removal changes the
+  posterior mean least by the leave-one-out score of :mod:`~torchgpvi.gp.eviction`.
 * **Projection (eq. 9).** An observation that is not added moves the existing targets,
   ``y_D <- y_D + g (y' - mu(x'))``. The paper's literal gain ``g = k(X_D, x') / sigma_n^2``
   overshoots by about ``sigma_f^2 / sigma_n^2`` and diverges. The default, ``"posterior"``, uses
@@ -31,7 +33,7 @@ only where the data are new:
   report (:meth:`~torchgpvi.gp.trainer.HyperparameterTrainer.poll`); this object says nothing.
 * **Change events.** Every change of the support set goes through the GP, which tells its
   listeners (:meth:`~OnlineGP.add_listener`): ``m`` points appended, the ``r`` oldest evicted,
-  new targets, new hyperparameters (:mod:`~torchgpvi.gp.events`).
+  (or any ``r`` removed), new targets, new hyperparameters (:mod:`~torchgpvi.gp.events`).
 
 Shapes: targets and predictions always keep the output dimension (``n x k``, ``... x k``).
 """
@@ -49,6 +51,7 @@ from torch import nn
 from torchgpvi import _validation as V
 from torchgpvi.errors import InputValidationError, NumericalError
 from torchgpvi.gp.events import Change
+from torchgpvi.gp.eviction import EVICTIONS, Eviction, least_informative
 from torchgpvi.gp.exact import GaussianProcess, Hyperparameters
 from torchgpvi.utils import wrap_periodic
 
@@ -84,8 +87,14 @@ class OnlineGP(nn.Module):
         num_outputs: ``k`` independent outputs (one hyperparameter set each).
         nu: distance threshold (>= 0); a point is added when farther than ``nu`` from every
             support point.
-        capacity: maximum number of support points (``None``: unbounded); when full, the
-            oldest point is dropped before a new one is added.
+        capacity: maximum number of support points (``None``: unbounded); when full, existing
+            points are removed before new ones are added, chosen by ``eviction``.
+        eviction: ``"oldest"`` (first in, first out) or ``"informative"``: the existing points
+            with the smallest leave-one-out score ``sum_k alpha_{k,i}^2 / [(K_k +
+            sigma_n^2 I)^-1]_ii`` (:mod:`~torchgpvi.gp.eviction`), ties towards the oldest;
+            ``r > 1`` at once (:meth:`add`): the ``r`` smallest scores of the set before
+            removal. Costs a triangular inverse, ``O(k n^3 / 3)``, and one host
+            synchronisation per eviction.
         distance: ``"euclidean"`` (default) or ``"lengthscale"`` (see the module docs).
         scales: fixed per-dimension scales ``d`` for the Euclidean distance (default ones).
         projection: ``"posterior"`` (stable, default), ``"literal"`` (eq. 9 as printed) or
@@ -105,6 +114,7 @@ class OnlineGP(nn.Module):
         *,
         nu: float = 0.5,
         capacity: int | None = None,
+        eviction: Eviction = "oldest",
         distance: Distance = "euclidean",
         scales: Sequence[float] | torch.Tensor | None = None,
         projection: Projection = "posterior",
@@ -123,11 +133,16 @@ class OnlineGP(nn.Module):
             raise InputValidationError(
                 f"distance: expected 'euclidean' or 'lengthscale', got {distance!r}"
             )
+        if eviction not in EVICTIONS:
+            raise InputValidationError(
+                f"eviction: expected 'oldest' or 'informative', got {eviction!r}"
+            )
         if projection not in ("posterior", "literal", "none"):
             raise InputValidationError(
                 f"projection: expected 'posterior', 'literal' or 'none', got {projection!r}"
             )
         self.distance: Distance = distance
+        self.eviction: Eviction = eviction
         self.projection: Projection = projection
         self.periodic = tuple(int(p) for p in periodic)
         sc = torch.ones(self.input_dim, dtype=dtype, device=device)
@@ -296,7 +311,8 @@ class OnlineGP(nn.Module):
         return False
 
     def add(self, x: object, y: object) -> None:
-        """Add points unconditionally (e.g. preloaded support states).
+        """Add points unconditionally (e.g. preloaded support states); over ``capacity``,
+        ``n + m - capacity`` existing points are removed first (by ``eviction``).
 
         Args:
             x: ``m x d``; y: ``m x k`` (an ``m`` vector for one output).
@@ -320,13 +336,16 @@ class OnlineGP(nn.Module):
         self._append(xt.unsqueeze(0), yt.unsqueeze(0))
 
     def _append(self, X_new: torch.Tensor, Y_new: torch.Tensor) -> None:
-        """Append ``m x d`` / ``m x k`` points, dropping the oldest beyond ``capacity``."""
+        """Append ``m x d`` / ``m x k`` points, removing existing ones beyond ``capacity``."""
         m = X_new.shape[0]
         with self._lock:
             drop = 0 if self.capacity is None else max(0, len(self) + m - self.capacity)
-            if drop:
+            if drop and self.eviction == "oldest":
                 self.gp.drop_first(drop)
-                self.n_evicted += drop
+            elif drop:
+                with torch.no_grad():
+                    self.gp.remove_data(least_informative(self.gp.factor(), drop))
+            self.n_evicted += drop
             self.gp.append_data(X_new, Y_new)
             self.n_added += m
             self._version += 1
@@ -425,7 +444,7 @@ class OnlineGP(nn.Module):
     def extra_repr(self) -> str:
         return (
             f"input_dim={self.input_dim}, num_outputs={self.num_outputs}, nu={self.nu}, "
-            f"capacity={self.capacity}, distance={self.distance!r}, "
+            f"capacity={self.capacity}, eviction={self.eviction!r}, distance={self.distance!r}, "
             f"projection={self.projection!r}, "
             f"n={len(self)}"
         )
