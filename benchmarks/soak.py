@@ -125,7 +125,7 @@ def soak(
                 tick()
             first = False
         counts["warnings"] = len(caught)
-    agent.stop_training()
+    agent.wait_learning()
     targets_finite = bool(torch.isfinite(agent.value.targets).all()) and bool(
         torch.isfinite(agent.dynamics.targets).all()
     )

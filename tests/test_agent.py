@@ -27,7 +27,7 @@ def run(agent: OnlineValueIteration, steps: int, seed: int = 0, env=None):
 
 @pytest.fixture(scope="module")
 def trained():
-    agent = pendulum_agent(3, value_points=40)
+    agent = pendulum_agent(3, background=False, value_points=40)
     run(agent, 60, seed=3)
     return agent
 
@@ -105,7 +105,7 @@ def test_gradient_refinement_never_worse_and_in_bounds(trained):
 def test_same_seed_same_run():
     runs = []
     for _ in range(2):
-        agent = pendulum_agent(1, value_points=30)
+        agent = pendulum_agent(1, background=False, value_points=30)
         actions, final = run(agent, 45, seed=1)
         runs.append((actions, final, agent.value.targets.clone(), agent.dynamics.hyperparameters()))
     assert np.array_equal(runs[0][0], runs[1][0]) and np.array_equal(runs[0][1], runs[1][1])
@@ -127,7 +127,7 @@ def test_same_seed_same_run():
     ],
 )
 def test_bad_input_raises_naming_the_argument_and_changes_nothing(call, name):
-    agent = pendulum_agent(4, value_points=20)
+    agent = pendulum_agent(4, background=False, value_points=20)
     run(agent, 12, seed=4)
     before = snapshot(agent)
     with pytest.raises(ValueError, match=name):
@@ -140,6 +140,7 @@ def test_works_on_gymnasiums_own_pendulum():
     env = gym.make("Pendulum-v1", max_episode_steps=20)
     agent = OnlineValueIteration(
         reward=QuadraticReward([1.0, 0.1], periodic=[0]),
+        background=False,
         state_dim=2,
         action_low=[-2.0],
         action_high=[2.0],
@@ -165,8 +166,8 @@ def test_runs_in_every_dtype_and_device(dtype, device, tmp_path):
     """observe / sweep / act / save / load keep the dtype and the device, and the same
     transitions give the float64 agent's support sets and, to the dtype's accuracy, its
     targets."""
-    agent = pendulum_agent(0, value_points=30, dtype=dtype, device=device)
-    ref = pendulum_agent(0, value_points=30)  # float64 on the CPU
+    agent = pendulum_agent(0, background=False, value_points=30, dtype=dtype, device=device)
+    ref = pendulum_agent(0, background=False, value_points=30)  # float64 on the CPU
     assert agent.value.inputs.dtype == dtype and agent.value.inputs.device.type == device
     for s, a, s1 in zip(*_transitions(seed=1, steps=15)):
         for ag in (agent, ref):
@@ -191,11 +192,3 @@ def _transitions(seed: int, steps: int):
     rng = np.random.default_rng(seed)
     traj = rollout(env, lambda s: rng.uniform(-5.0, 5.0, 1), max_steps=steps, seed=seed)
     return traj.states[:-1], traj.actions, traj.states[1:]
-
-
-def test_context_manager_closes_and_close_is_idempotent():
-    with pendulum_agent(0, value_points=5, background=True) as agent:
-        run(agent, 3)
-        assert agent.hyper.running
-    assert not agent.hyper.running
-    agent.close()  # again: nothing to do

@@ -42,7 +42,9 @@ def assert_same(a, b):
 
 
 def test_save_load_round_trip_mid_run(tmp_path):
-    agent = pendulum_agent(2, value_points=30, action_selection="gradient", gradient_steps=3)
+    agent = pendulum_agent(
+        2, background=False, value_points=30, action_selection="gradient", gradient_steps=3
+    )
     run(agent, 25, seed=2)
     path = tmp_path / "agent.pt"
     agent.save(path)
@@ -65,7 +67,7 @@ def test_save_load_round_trip_mid_run(tmp_path):
 
 
 def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):
-    agent = pendulum_agent(0, value_points=10)
+    agent = pendulum_agent(0, background=False, value_points=10)
     path = tmp_path / "agent.pt"
     agent.save(path)
     good = path.read_bytes()
@@ -104,7 +106,7 @@ def test_corrupt_and_foreign_checkpoints_are_rejected_without_running_code(tmp_p
         OnlineValueIteration.load(evil)
     assert not marker.exists()
     truncated = tmp_path / "trunc.pt"
-    agent = pendulum_agent(0, value_points=5)
+    agent = pendulum_agent(0, background=False, value_points=5)
     agent.save(truncated)
     truncated.write_bytes(truncated.read_bytes()[:200])
     with pytest.raises(CheckpointError):
@@ -112,7 +114,7 @@ def test_corrupt_and_foreign_checkpoints_are_rejected_without_running_code(tmp_p
 
 
 def test_the_config_is_stored_as_plain_data_and_old_versions_are_named(tmp_path):
-    agent = blimp_agent(1, projection="none", capacity_dynamics=50)
+    agent = blimp_agent(1, background=False, projection="none", capacity_dynamics=50)
     path = tmp_path / "a.pt"
     agent.save(path)
     ck = torch.load(path, weights_only=True)
@@ -129,7 +131,7 @@ def test_the_config_is_stored_as_plain_data_and_old_versions_are_named(tmp_path)
 
 
 def test_the_value_guard_counters_survive_a_round_trip(tmp_path):
-    agent = pendulum_agent(0, value_points=10)
+    agent = pendulum_agent(0, background=False, value_points=10)
     agent.guard.reward_scale, agent.guard.divergences = 12.5, 3
     agent.save(tmp_path / "a.pt")
     loaded = OnlineValueIteration.load(tmp_path / "a.pt")

@@ -73,8 +73,9 @@ def test_keyword_form_of_the_agent_builds_that_config():
         periodic=[0],
         seed=3,
         nu_dynamics=0.3,
+        background=False,
     )
-    cfg = base(periodic=(0,), seed=3, nu_dynamics=0.3)
+    cfg = base(periodic=(0,), seed=3, nu_dynamics=0.3, background=False)
     assert kw.config == cfg
     assert OnlineValueIteration(reward, cfg).config == cfg
 
@@ -172,7 +173,7 @@ def test_preloaded_states_are_uniform_in_the_box_and_seeded():
     rng = np.random.default_rng(5)
     expect = np.stack([rng.uniform(-math.pi, math.pi, 200), rng.uniform(-6.0, 6.0, 200)], -1)
     assert np.array_equal(pts, expect)
-    agent = pendulum_agent(5)
+    agent = pendulum_agent(5, background=False)
     assert np.array_equal(agent.value.inputs.numpy(), pts)
     assert pendulum_config(value_points=0).initial_value_states() is None
     # roughly uniform: each quarter of the angle range holds about a quarter of 20,000 draws

@@ -152,7 +152,7 @@ def test_online_gp_observe_rejects_bad_input_and_changes_nothing(calls):
 @pytest.fixture(scope="module")
 def agent_factory():
     def make():
-        return pendulum_agent(0, value_points=8, n_actions=5, train_every=10**6)
+        return pendulum_agent(0, background=False, value_points=8, n_actions=5, train_every=10**6)
 
     return make
 

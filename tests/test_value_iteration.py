@@ -18,6 +18,7 @@ def test_cached_grid_and_backup_equal_the_uncached_computation_during_learning(c
         0,
         eviction_value=eviction,
         eviction_dynamics=eviction,
+        background=False,
         value_points=30,
         n_actions=11,
         train_every=7,
@@ -46,7 +47,7 @@ def test_cached_grid_and_backup_equal_the_uncached_computation_during_learning(c
 
 
 def test_grid_rebuilds_its_cache_for_other_queries():
-    agent = pendulum_agent(0, value_points=10, n_actions=5)
+    agent = pendulum_agent(0, background=False, value_points=10, n_actions=5)
     S, A = agent.value.inputs, agent.action_grid
     mu, var = agent.next_state.grid(S, A)
     mu2, var2 = agent.next_state(S.unsqueeze(1), A.unsqueeze(0))
@@ -64,7 +65,7 @@ def test_grid_rebuilds_its_cache_for_other_queries():
 def test_grid_follows_the_value_gps_events_and_not_a_copy_of_its_states():
     """Tracked (``states`` is ``value.inputs``): evictions and appends of the value support set
     reuse the plan however many there were; a copy of the states is not tracked."""
-    agent = pendulum_agent(0, value_points=12, n_actions=5, capacity_value=14)
+    agent = pendulum_agent(0, background=False, value_points=12, n_actions=5, capacity_value=14)
     ns, value, A = agent.next_state, agent.value, agent.action_grid
     with torch.no_grad():
         ns.grid(value.inputs, A, support=value)
@@ -123,7 +124,7 @@ def test_grid_drops_the_rows_of_informatively_removed_value_states():
 
 
 def test_q_function_uses_the_value_gps_one_output():
-    agent = pendulum_agent(0, value_points=10, n_actions=5)
+    agent = pendulum_agent(0, background=False, value_points=10, n_actions=5)
     agent.value.set_targets(torch.linspace(-1, 1, 10, dtype=torch.float64).unsqueeze(-1))
     S, A = agent.value.inputs, agent.action_grid
     with torch.no_grad():

@@ -10,6 +10,8 @@ from their arguments. Its parts:
   threshold ``nu``, an optional budget, the noise floor; GP^d's eq. 9 projection; GP^v's
   preloaded states.
 * :class:`TrainingConfig`: the hyperparameter rounds (Adam on the exact marginal likelihood).
+* ``background`` and :class:`LearnerConfig`: learning in a background process (the real-time
+  mode, the default) or synchronously in ``observe`` (the deterministic mode).
 * :class:`GuardConfig`: the value guard (reward bounds, divergence detection).
 
 The flat keyword names of the published keyword form (``nu_dynamics=0.2``, ``n_actions=41``,
@@ -37,6 +39,7 @@ __all__ = [
     "DynamicsConfig",
     "FLAT_KEYS",
     "GuardConfig",
+    "LearnerConfig",
     "SupportSetConfig",
     "TrainingConfig",
     "ValueConfig",
@@ -174,26 +177,48 @@ class TrainingConfig:
     """Hyperparameter rounds: Adam on the exact marginal likelihood, on a private copy.
 
     Attributes:
-        background: train continuously in background threads (else synchronously).
-        every: steps between synchronous rounds.
+        every: transitions between rounds (in the learner process in background mode).
         steps: Adam steps per round.
         lr: Adam learning rate.
         min_points: no round while a support set is smaller.
     """
 
-    background: bool = False
     every: int = 10
     steps: int = 50
     lr: float = 0.05
     min_points: int = 5
 
     def __post_init__(self) -> None:
-        if not isinstance(self.background, bool):
-            raise InputValidationError(f"background: expected a bool, got {self.background!r}")
         V.check_int(self.every, "train_every", minimum=1)
         V.check_int(self.steps, "hyper_steps", minimum=1)
         V.check_positive(self.lr, "hyper_lr")
         V.check_int(self.min_points, "min_points", minimum=1)
+
+
+@dataclass(frozen=True)
+class LearnerConfig:
+    """The background learner (:mod:`torchgpvi.learner`; used when ``AgentConfig.background``).
+
+    Attributes:
+        max_sweeps: extra sweeps the learner runs between two transitions when it has the time
+            (``None``: as many as the time allows).
+        threads: torch intra-op threads of the learner process.
+        start_timeout: seconds to wait for the learner process to start.
+        max_backlog: transitions that may wait for the learner; beyond, new ones are dropped
+            (and counted) rather than letting the queue grow without bound.
+    """
+
+    max_sweeps: int | None = None
+    threads: int = 1
+    start_timeout: float = 60.0
+    max_backlog: int = 1000
+
+    def __post_init__(self) -> None:
+        if self.max_sweeps is not None:
+            V.check_int(self.max_sweeps, "max_sweeps", minimum=0)
+        V.check_int(self.threads, "learner_threads", minimum=1)
+        V.check_positive(self.start_timeout, "start_timeout")
+        V.check_int(self.max_backlog, "max_backlog", minimum=1)
 
 
 @dataclass(frozen=True)
@@ -225,6 +250,7 @@ _SECTIONS: dict[str, type] = {
     "dynamics": DynamicsConfig,
     "value": ValueConfig,
     "training": TrainingConfig,
+    "learner": LearnerConfig,
     "guard": GuardConfig,
 }
 
@@ -245,10 +271,10 @@ FLAT_KEYS: dict[str, tuple[str, str]] = {
     "eviction_value": ("value", "eviction"),
     "value_noise_floor": ("value", "noise_floor"),
     "value_points": ("value", "preload"),
-    "background": ("training", "background"),
     "train_every": ("training", "every"),
     "hyper_steps": ("training", "steps"),
     "hyper_lr": ("training", "lr"),
+    "max_sweeps": ("learner", "max_sweeps"),
     "value_bounds": ("guard", "bounds"),
     "divergence": ("guard", "divergence"),
     "divergence_factor": ("guard", "divergence_factor"),
@@ -271,6 +297,10 @@ class AgentConfig:
         sweeps: eq. 8 backups of all GP^v targets per observed transition.
         dynamics, value: the two support sets.
         training: hyperparameter rounds.
+        background: learn in a background process (:mod:`torchgpvi.learner`): ``act`` answers
+            from the latest published models, ``observe`` records and returns. ``False``: the
+            deterministic mode, the same work synchronously in ``observe`` (reproducible).
+        learner: the background learner's settings.
         guard: the value guard.
         seed: seeds the agent's generator and the preloaded states.
     """
@@ -286,6 +316,8 @@ class AgentConfig:
     dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
     value: ValueConfig = field(default_factory=ValueConfig)
     training: TrainingConfig = field(default_factory=TrainingConfig)
+    background: bool = True
+    learner: LearnerConfig = field(default_factory=LearnerConfig)
     guard: GuardConfig = field(default_factory=GuardConfig)
     seed: int = 0
 
@@ -323,6 +355,8 @@ class AgentConfig:
         V.check_in_range(self.gamma, "gamma", 0.0, 1.0, high_inclusive=False)
         V.check_in_range(self.epsilon, "epsilon", 0.0, 1.0)
         V.check_int(self.sweeps, "sweeps", minimum=0)
+        if not isinstance(self.background, bool):
+            raise InputValidationError(f"background: expected a bool, got {self.background!r}")
         V.check_int(self.seed, "seed", minimum=0)
 
     @property

@@ -95,7 +95,8 @@ def pendulum_agent(
     logger: Logger | None = None,
     **overrides: Any,
 ) -> OnlineValueIteration:
-    """The agent for :class:`~torchgpvi.envs.PaperPendulum` (:data:`PENDULUM`).
+    """The agent for :class:`~torchgpvi.envs.PaperPendulum` (:data:`PENDULUM`): the real-time
+    agent (a background learner); ``background=False`` gives the deterministic one.
 
     Args:
         seed: seeds the agent's generator and the preloaded value support states.
@@ -116,7 +117,8 @@ def blimp_agent(
     logger: Logger | None = None,
     **overrides: Any,
 ) -> OnlineValueIteration:
-    """The agent for :class:`~torchgpvi.envs.Blimp` (:data:`BLIMP`; reward ``-d^2``).
+    """The agent for :class:`~torchgpvi.envs.Blimp` (:data:`BLIMP`; reward ``-d^2``): the
+    real-time agent; ``background=False`` gives the deterministic one.
 
     Args:
         seed: seeds the agent's generator and the preloaded value support states.
@@ -147,7 +149,11 @@ def gpdp_agent(
         **overrides: settings changed from that (``gamma``, ``n_actions``...).
     """
     config = pendulum_config(
-        seed=check_int(seed, "seed", minimum=0), nu_dynamics=0.0, nu_value=1e9, value_points=0
+        seed=check_int(seed, "seed", minimum=0),
+        nu_dynamics=0.0,
+        nu_value=1e9,
+        value_points=0,
+        background=False,  # GPDP is offline: its sweeps run in the caller
     )
     if overrides:
         config = config.replace(**overrides)

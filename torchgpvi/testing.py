@@ -172,7 +172,7 @@ def scenario_agent(
         "nu_value": 0.3,
     }
     settings.update(overrides)
-    agent = pendulum_agent(seed, device=device, dtype=dtype, **settings)
+    agent = pendulum_agent(seed, background=False, device=device, dtype=dtype, **settings)
     s = uniform_states(n_dynamics, (-math.pi, -6.0), (math.pi, 6.0), rng)
     a = rng.uniform(-5.0, 5.0, n_dynamics)
     st = torch.as_tensor(s, dtype=dtype, device=device)

@@ -71,8 +71,8 @@ def test_steady_state_and_integrated_error() -> None:
         (lambda: B.write_csv("/tmp/x.csv", {"a": [1, 2], "b": [1]}), "columns"),
         (lambda: B.fly(Blimp(), 0, policy=lambda o: np.zeros(1)), "steps"),
         (lambda: B.fly(Blimp(), 3), "agent/policy"),
-        (lambda: blimp_agent(0, projection="sometimes"), "projection"),
-        (lambda: blimp_agent(0, value_points=-1), "value_points"),
+        (lambda: blimp_agent(0, background=False, projection="sometimes"), "projection"),
+        (lambda: blimp_agent(0, background=False, value_points=-1), "value_points"),
         (lambda: B.run_adaptation("x.pt", flights=("projection", "wild")), "flights"),
     ],
 )
@@ -83,7 +83,7 @@ def test_bad_arguments_name_themselves(call, name) -> None:
 
 # --------------------------------------------------------------------------------- preset
 def test_blimp_agent_follows_the_paper() -> None:
-    agent = blimp_agent(3)
+    agent = blimp_agent(3, background=False)
     assert len(agent.value) == BLIMP.value.preload == 100
     assert agent.action_grid.shape == (41, 1)
     assert np.allclose(np.diff(agent.action_grid[:, 0].numpy()), 0.05)
@@ -95,9 +95,9 @@ def test_blimp_agent_follows_the_paper() -> None:
     r = agent.reward(agent.value.inputs[:2])
     assert np.allclose(r.numpy(), -(pts[:2, 0] ** 2))
     # same seed, same value states; another seed, others
-    assert np.array_equal(blimp_agent(3).value.inputs.numpy(), pts)
-    assert not np.array_equal(blimp_agent(4).value.inputs.numpy(), pts)
-    assert blimp_agent(3, projection="none").dynamics.projection == "none"
+    assert np.array_equal(blimp_agent(3, background=False).value.inputs.numpy(), pts)
+    assert not np.array_equal(blimp_agent(4, background=False).value.inputs.numpy(), pts)
+    assert blimp_agent(3, background=False, projection="none").dynamics.projection == "none"
 
 
 # -------------------------------------------------------------------------------- flights
@@ -117,7 +117,7 @@ def test_fly_records_a_continuous_seeded_run() -> None:
 
 
 def test_a_short_learning_flight_grows_the_dynamics_support_set() -> None:
-    agent = blimp_agent(0)
+    agent = blimp_agent(0, background=False)
     f = B.fly(Blimp(), 30, agent=agent, seed=0, start_h=0.6)
     assert f.n_dynamics[-1] == len(agent.dynamics) > 10
     assert np.all(np.diff(f.n_dynamics) >= 0)

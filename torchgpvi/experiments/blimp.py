@@ -195,13 +195,13 @@ def run_online_learning(
     steps = max(1, int(round(duration_s / env.params.dt)))
     env = Blimp(**{**env.config(), "max_steps": steps})
     lg = logger if logger is not None else NullLogger()
-    agent = blimp_agent(seed, logger=lg, **dict(agent_overrides or {}))
+    agent = blimp_agent(seed, background=False, logger=lg, **dict(agent_overrides or {}))
     try:
         flight = fly(env, steps, agent=agent, seed=seed, start_h=start_h, logger=lg, tag="fig3")
         agent.save(checkpoint)
         greedy = evaluate_blimp(lambda o: agent.act(o, explore=False), env, steps=eval_steps).error
     finally:
-        agent.stop_training()  # not close(): the logger belongs to the caller
+        agent.stop_learning()  # not close(): the logger belongs to the caller
     policy = baseline if baseline is not None else _dp_policy(env.params)
     base = fly(env, steps, policy=policy, seed=seed, start_h=start_h)
     timer = _load(checkpoint)

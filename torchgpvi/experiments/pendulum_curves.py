@@ -178,8 +178,9 @@ def run_seed(
             | dict(setting.overrides)
         )
     t0 = time.perf_counter()
+    settings = {"background": False, **setting.overrides}  # reproducible unless asked
     agent = pendulum_agent(
-        seed, logger=logger, action_selection=setting.action_selection, **setting.overrides
+        seed, logger=logger, action_selection=setting.action_selection, **settings
     )
     try:
         records = train(PaperPendulum(), agent, episodes, evaluate=pendulum_evaluator, seed=seed)

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import asdict
+from dataclasses import asdict, replace
 
 import torch
 
@@ -336,6 +336,42 @@ class GaussianProcess(SEKernelGP, ChangeSource):
             with torch.no_grad():
                 self._cache = self._factorize()
         return self._cache  # type: ignore[return-value]
+
+    def adopt(self, inputs: torch.Tensor, targets: torch.Tensor, factor: Factor) -> None:
+        """Take over data and their factorisation computed elsewhere (another process's copy
+        of this GP with the same hyperparameters), without factorising again.
+
+        Args:
+            inputs: ``n x d``; targets: ``n x k``.
+            factor: a :class:`Factor` of exactly these data under this GP's current
+                hyperparameters (e.g. another copy's :meth:`factor` after ``load_state_dict`` of
+                its state); its tensors are moved to this GP's device and dtype.
+
+        Raises:
+            InputValidationError: if the factor's size does not match the data.
+        """
+        x = self._check_new_inputs(inputs, "inputs")
+        Y = self._check_targets(targets, x.shape[0], "targets")
+        if factor.num_data != x.shape[0] or factor.num_outputs != self.num_outputs:
+            raise InputValidationError(
+                f"factor: of {factor.num_outputs} x {factor.num_data} points, the data have "
+                f"{self.num_outputs} x {x.shape[0]}"
+            )
+        self._set_data(x, Y)
+        self._input_version += 1
+        kw = {"dtype": self.dtype, "device": self.device}
+        self._cache = replace(
+            factor,
+            L=factor.L.to(**kw),
+            alpha=factor.alpha.to(**kw),
+            X=self._batched(x),
+            lengthscale=factor.lengthscale.to(**kw),
+            outputscale=factor.outputscale.to(**kw),
+            noise=factor.noise.to(**kw),
+            prior_var=factor.prior_var.to(**kw),
+            key=self._param_key(),
+        )
+        self._emit("reset")
 
     def refresh(self) -> None:
         """Recompute the factor now (e.g. after writing parameters through ``.data``)."""

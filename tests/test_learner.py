@@ -1,0 +1,134 @@
+"""The background learner: the same work as the deterministic mode, liveness, failures surfaced
+once with control going on, restart, shutdown, checkpoints."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+from torchgpvi.agent import OnlineValueIteration
+from torchgpvi.envs import PaperPendulum
+from torchgpvi.errors import TorchGPVIError, TorchGPVIWarning
+from torchgpvi.presets import pendulum_agent
+from torchgpvi.rollout import rollout
+
+SMALL = {"value_points": 20, "n_actions": 5, "train_every": 5}
+
+
+def transitions(seed: int, steps: int):
+    rng = np.random.default_rng(seed)
+    traj = rollout(PaperPendulum(), lambda s: rng.uniform(-5.0, 5.0, 1), max_steps=steps, seed=seed)
+    return list(zip(traj.states[:-1], traj.actions, traj.states[1:]))
+
+
+@pytest.fixture
+def agent():
+    a = pendulum_agent(0, background=True, **SMALL)
+    yield a
+    a.close()
+
+
+def test_the_learner_does_the_deterministic_work_bit_for_bit(agent):
+    """With no free-time sweeps the learner runs exactly the synchronous observe per
+    transition: the published models equal the deterministic agent's."""
+    ref = pendulum_agent(0, background=False, **SMALL)
+    lazy = pendulum_agent(0, background=True, max_sweeps=0, **SMALL)
+    try:
+        for s, a, s1 in transitions(1, 23):
+            ref.observe(s, a, s1)
+            info = lazy.observe(s, a, s1)
+            assert info.added_dynamics is None  # decided in the learner
+        lazy.wait_learning()
+        assert lazy.learner_stats.transitions == 23 == lazy.num_steps
+        for mine, theirs in ((lazy.dynamics, ref.dynamics), (lazy.value, ref.value)):
+            assert torch.equal(mine.inputs, theirs.inputs)
+            assert torch.equal(mine.targets, theirs.targets)
+            assert torch.equal(
+                mine.hyperparameters().lengthscale, theirs.hyperparameters().lengthscale
+            )
+        s = np.array([0.4, -1.0])
+        assert np.array_equal(lazy.act(s, explore=False), ref.act(s, explore=False))
+    finally:
+        lazy.close()
+
+
+def test_act_and_observe_never_wait_and_the_learner_keeps_sweeping(agent):
+    n0 = len(agent.value)
+    for s, a, s1 in transitions(2, 30):
+        agent.act(s)
+        info = agent.observe(s, a, s1)
+        assert info.timings_ms["total"] < 1e3  # no round, no sweep inline
+    agent.wait_learning()
+    stats = agent.learner_stats
+    assert stats.transitions == 30 and len(agent.value) > n0
+    sweeps = stats.sweeps
+    time.sleep(0.5)  # free time: more sweeps (published every 50 ms)
+    agent.observe(*transitions(3, 1)[0])
+    agent.wait_learning()
+    assert agent.learner_stats.sweeps > sweeps + 1
+    assert agent.learner_stats.age_s() < 5.0
+    assert torch.isfinite(agent.value.targets).all()
+    with pytest.raises(TorchGPVIError, match="sweep"):
+        agent.sweep()
+
+
+def test_a_learner_failure_is_surfaced_once_and_control_goes_on(agent):
+    for s, a, s1 in transitions(4, 10):
+        agent.observe(s, a, s1)
+    agent.wait_learning()
+    targets = agent.value.targets.clone()
+    agent.learner.send(np.zeros(5), np.zeros(1), np.zeros(5))  # a transition it cannot take
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        deadline = time.time() + 30
+        steps = transitions(5, 40)
+        while not agent.learner_errors and time.time() < deadline:
+            agent.observe(*steps[len(caught) % 40])
+            time.sleep(0.02)
+        assert agent.learner_errors, "the failure never reached the agent"
+        for s, a, s1 in steps[:10]:  # more steps: no second report
+            a1 = agent.act(s, explore=False)
+            assert a1.shape == (1,) and np.isfinite(a1).all()
+            agent.observe(s, a, s1)
+    ours = [w for w in caught if issubclass(w.category, TorchGPVIWarning)]
+    assert len(ours) == 1 and "learner failed" in str(ours[0].message)
+    assert len(agent.learner_errors) == 1 and "state" in agent.learner_errors[0]
+    assert torch.equal(agent.value.targets, targets)  # the last published models stay
+    agent.restart_learning()
+    for s, a, s1 in transitions(6, 5):
+        agent.observe(s, a, s1)
+    agent.wait_learning()
+    assert agent.learner.failed is None and agent.learner_stats.transitions == 5
+
+
+def test_a_killed_learner_is_reported(agent):
+    os.kill(agent.learner.pid, signal.SIGKILL)
+    agent.learner._proc.join(10)
+    with pytest.warns(TorchGPVIWarning, match="learner failed"):
+        agent.observe(*transitions(7, 1)[0])
+    assert "exit code" in agent.learner_errors[0]
+    assert agent.act(np.array([0.1, 0.0]), explore=False).shape == (1,)
+
+
+def test_close_is_idempotent_and_stops_the_process():
+    with pendulum_agent(0, background=True, **SMALL) as agent:
+        proc = agent.learner._proc
+        assert proc.is_alive()
+    assert not proc.is_alive() and agent.learner is None
+    agent.close()
+
+
+def test_a_background_checkpoint_holds_what_was_learned(tmp_path, agent):
+    for s, a, s1 in transitions(8, 12):
+        agent.observe(s, a, s1)
+    agent.save(tmp_path / "a.pt")  # waits for the learner first
+    loaded = OnlineValueIteration.load(tmp_path / "a.pt", background=False)
+    assert loaded.learner is None and loaded.num_steps == 12
+    assert torch.equal(loaded.value.targets, agent.value.targets)
+    assert torch.equal(loaded.dynamics.inputs, agent.dynamics.inputs)

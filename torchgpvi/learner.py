@@ -1,0 +1,377 @@
+"""The background learner: Algorithm 1's learning in another process, so control never waits.
+
+In background mode (``AgentConfig.background``) the agent in the control process only acts and
+records: :meth:`~torchgpvi.OnlineValueIteration.observe` sends the transition to a learner
+process and returns. The learner holds a deterministic copy of the agent (the same code as the
+synchronous mode: add or project, GP^v additions, sweeps, hyperparameter rounds every
+``training.every`` transitions) and, between transitions, runs further sweeps as the time allows
+(at most ``learner.max_sweeps`` per transition). After each batch of work it *publishes* the
+models act needs — both GPs' support data, hyperparameters and Cholesky factors — which the
+control process adopts at its next ``observe`` without factorising anything
+(:meth:`~torchgpvi.gp.GaussianProcess.adopt`).
+
+Why a process and not a thread: measured on this project's 2-core CPU (``docs/performance.md``),
+a sweeping thread in the same interpreter made every ``act`` about half as slow again (the
+interpreter lock), a separate process cost ``act`` nothing.
+
+Failures: an exception in the learner ends it; its message reaches the control process, which
+warns once (:class:`~torchgpvi.errors.TorchGPVIWarning`), records it in ``learner_errors`` and
+keeps controlling with the last published models until ``restart_learning()``. A learner process
+that dies without a message (killed) is reported the same way. Hyperparameter-round failures
+inside the learner are forwarded and reported once each, as in the synchronous mode.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing as mp
+import queue
+import sys
+import time
+import traceback
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from torchgpvi.errors import TrainerError
+from torchgpvi.gp.factor import Factor
+
+__all__ = ["BackgroundLearner", "GPState", "Publication"]
+
+
+def _np(t: torch.Tensor) -> np.ndarray:
+    return t.detach().cpu().numpy().copy()
+
+
+@dataclass
+class GPState:
+    """One GP as published, as numpy arrays (pickled by value: torch would share each tensor's
+    storage through a file descriptor, which costs milliseconds per tensor).
+
+    Attributes:
+        inputs: ``n x d``; targets: ``n x k``.
+        hyperparameters: the GP's ``state_dict``.
+        factor: the :class:`~torchgpvi.gp.factor.Factor`'s fields (``L``, ``alpha``, ...).
+        counters: added, projected, evicted, trained.
+    """
+
+    inputs: np.ndarray
+    targets: np.ndarray
+    hyperparameters: dict[str, np.ndarray]
+    factor: dict[str, Any]
+    counters: tuple[int, int, int, int]
+
+
+@dataclass
+class Publication:
+    """What the learner publishes after a batch of work.
+
+    Attributes:
+        dynamics, value: the two GPs.
+        transitions: transitions the learner has processed so far.
+        sweeps: sweeps it has done so far (those of ``observe`` included).
+        time: ``time.monotonic()`` when the values were computed (system-wide on Linux and
+            macOS, so the control process can age them).
+        divergences: sweeps its value guard found diverging, so far.
+        reward_scale: its guard's largest ``|I_R|``.
+        trainer_errors: hyperparameter-round failures since the last publication (messages).
+        sweep_ms: wall time of its last free-time sweep (ms).
+    """
+
+    dynamics: GPState
+    value: GPState
+    transitions: int
+    sweeps: int
+    time: float
+    divergences: int
+    reward_scale: float
+    trainer_errors: list[str] = field(default_factory=list)
+    sweep_ms: float = float("nan")
+
+
+_FACTOR_TENSORS = ("L", "alpha", "lengthscale", "outputscale", "noise", "prior_var")
+_FACTOR_PLAIN = ("jitter", "generation", "periodic", "period", "n_images")
+
+
+def _gp_state(ogp: Any) -> GPState:
+    gp = ogp.gp
+    with torch.no_grad():
+        f = gp.factor()
+    factor = {name: _np(getattr(f, name)) for name in _FACTOR_TENSORS}
+    factor.update({name: getattr(f, name) for name in _FACTOR_PLAIN})
+    return GPState(
+        inputs=_np(gp.inputs),
+        targets=_np(gp.targets),
+        hyperparameters={k: _np(v) for k, v in gp.state_dict().items()},
+        factor=factor,
+        counters=(ogp.n_added, ogp.n_projected, ogp.n_evicted, ogp.n_trained),
+    )
+
+
+def adopt(ogp: Any, state: GPState) -> None:
+    """Make the control process's copy ``ogp`` (an ``OnlineGP``) hold a published GP."""
+    gp = ogp.gp
+    kw = {"dtype": gp.dtype, "device": gp.device}
+    hyper = {k: torch.from_numpy(v).to(device=gp.device) for k, v in state.hyperparameters.items()}
+    gp.load_state_dict(hyper)
+    inputs = torch.from_numpy(state.inputs).to(**kw)
+    fields = {name: torch.from_numpy(state.factor[name]).to(**kw) for name in _FACTOR_TENSORS}
+    fields.update({name: state.factor[name] for name in _FACTOR_PLAIN})
+    k = fields["L"].shape[0]
+    factor = Factor(X=inputs.unsqueeze(0).expand(k, *inputs.shape), **fields)
+    gp.adopt(inputs, torch.from_numpy(state.targets).to(**kw), factor)
+    ogp.n_added, ogp.n_projected, ogp.n_evicted, ogp.n_trained = state.counters
+
+
+def _publication(agent: Any, transitions: int, sweeps: int, errors: list[str], ms: float):
+    return Publication(
+        dynamics=_gp_state(agent.dynamics),
+        value=_gp_state(agent.value),
+        transitions=transitions,
+        sweeps=sweeps,
+        time=time.monotonic(),
+        divergences=agent.guard.divergences,
+        reward_scale=agent.guard.reward_scale,
+        trainer_errors=errors,
+        sweep_ms=ms,
+    )
+
+
+_PUBLISH_EVERY_S = 0.05  # between publications of extra sweeps (transitions publish at once)
+
+
+def _drain(inbox: Any, block: bool) -> list[Any]:
+    """Everything queued; waits up to 0.5 s for the first item if ``block``."""
+    items: list[Any] = []
+    try:
+        items.append(inbox.get(block=block, timeout=0.5) if block else inbox.get_nowait())
+        while True:
+            items.append(inbox.get_nowait())
+    except queue.Empty:
+        pass
+    return items
+
+
+def _learner_main(payload: dict[str, Any], inbox: Any, outbox: Any) -> None:
+    """The learner process: rebuild the agent from ``payload`` (deterministic mode), then learn
+    from the transitions in ``inbox`` and publish to ``outbox`` until told to stop."""
+    try:
+        import warnings
+
+        from torchgpvi.agent import OnlineValueIteration
+
+        torch.set_num_threads(payload.pop("threads"))
+        warnings.simplefilter("ignore")  # reported through the publications instead
+        agent = OnlineValueIteration._from_payload(payload)
+        max_sweeps = agent.config.learner.max_sweeps
+        transitions = sweeps = extra = reported = 0
+        sweep_ms, last_pub = float("nan"), 0.0
+        outbox.put(("ready", None))
+        while True:
+            idle = not len(agent.value) or (max_sweeps is not None and extra >= max_sweeps)
+            items = _drain(inbox, block=idle)
+            if any(item[0] == "stop" for item in items):
+                break
+            moved = [item for item in items if item[0] == "transition"]
+            for _, s, a, s1 in moved:
+                agent.observe(s, a, s1)
+            transitions += len(moved)
+            sweeps += len(moved) * agent.config.sweeps
+            if moved:
+                extra = 0
+            elif not idle:  # free time: one more sweep towards the current models' values
+                t0 = time.perf_counter()
+                agent.sweep()
+                sweep_ms = 1e3 * (time.perf_counter() - t0)
+                sweeps += 1
+                extra += 1
+            flush = any(item[0] == "flush" for item in items)
+            errs = [str(e) for e in agent.trainer_errors[reported:]]
+            reported = len(agent.trainer_errors)
+            now = time.monotonic()
+            if flush or moved or errs or (extra and now - last_pub >= _PUBLISH_EVERY_S):
+                pub = _publication(agent, transitions, sweeps, errs, sweep_ms)
+                outbox.put(("flushed" if flush else "published", pub))
+                last_pub = now
+    except BaseException as exc:  # reported, never swallowed
+        outbox.put(("error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}"))
+
+
+@contextlib.contextmanager
+def _main_module_hidden() -> Iterator[None]:
+    """Start a spawned process without it re-running the caller's ``__main__``.
+
+    ``spawn`` re-imports the main module in the child (to find functions defined there), which
+    runs a script without an ``if __name__ == "__main__"`` guard a second time. The learner's
+    entry point lives in this package, so the child does not need it: the main module's
+    ``__file__`` and ``__spec__`` are hidden while the process starts. (A custom reward class
+    must therefore be importable from a module, not defined in ``__main__``.)
+    """
+    main = sys.modules.get("__main__")
+    if main is None:
+        yield
+        return
+    missing = object()
+    saved = main.__dict__.get("__file__", missing), main.__dict__.get("__spec__", missing)
+    main.__dict__.pop("__file__", None)
+    main.__dict__["__spec__"] = None
+    try:
+        yield
+    finally:
+        for key, value in zip(("__file__", "__spec__"), saved):
+            if value is missing:
+                main.__dict__.pop(key, None)
+            else:
+                main.__dict__[key] = value
+
+
+class BackgroundLearner:
+    """The control process's handle on the learner process.
+
+    Args:
+        payload: the agent's state as plain data (what a checkpoint holds), to rebuild the
+            learner's copy from.
+        threads: torch intra-op threads of the learner process.
+        start_timeout: seconds to wait for the process to start (importing torch takes a few).
+        max_backlog: transitions that may wait for the learner; beyond, new ones are dropped
+            (counted in :attr:`dropped`) rather than letting the queue and its memory grow.
+
+    Raises:
+        TrainerError: if the process does not start.
+    """
+
+    def __init__(
+        self,
+        payload: dict[str, Any],
+        *,
+        threads: int = 1,
+        start_timeout: float = 60.0,
+        max_backlog: int = 1000,
+    ) -> None:
+        ctx = mp.get_context("spawn")  # fork is unsafe with threads and CUDA
+        self._inbox = ctx.Queue()
+        self._outbox = ctx.Queue()
+        self._proc = ctx.Process(
+            target=_learner_main,
+            args=({**payload, "threads": threads}, self._inbox, self._outbox),
+            name="torchgpvi-learner",
+            daemon=True,
+        )
+        with _main_module_hidden():
+            self._proc.start()
+        self.failed: str | None = None
+        self.reported = False
+        self.closed = False
+        self.max_backlog = max_backlog
+        self.sent = 0  # transitions queued
+        self.learned = 0  # transitions learned, as of the newest publication seen
+        self.dropped = 0  # transitions not queued: the backlog was full
+        try:
+            kind, msg = self._outbox.get(timeout=start_timeout)
+        except queue.Empty:
+            self.close()
+            raise TrainerError(
+                f"the learner process did not start within {start_timeout} s"
+            ) from None
+        if kind != "ready":
+            self.close()
+            raise TrainerError(f"the learner process failed to start: {msg}")
+
+    @property
+    def alive(self) -> bool:
+        """Whether the process is running."""
+        return not self.closed and self._proc.is_alive()
+
+    @property
+    def pid(self) -> int | None:
+        """The learner process's id."""
+        return self._proc.pid
+
+    @property
+    def backlog(self) -> int:
+        """Transitions queued but not yet learned from (as of the newest publication)."""
+        return self.sent - self.learned
+
+    def send(self, state: np.ndarray, action: np.ndarray, next_state: np.ndarray) -> bool:
+        """Queue one transition (``d``, ``da``, ``d`` numpy arrays); never blocks.
+
+        Returns:
+            whether it was queued (not when the learner failed or the backlog is full).
+        """
+        if self.failed is not None or self.closed:
+            return False
+        if self.backlog >= self.max_backlog:
+            self.dropped += 1
+            return False
+        self._inbox.put(("transition", state, action, next_state))
+        self.sent += 1
+        return True
+
+    def latest(self) -> Publication | None:
+        """The newest publication since the last call (``None`` if none); never blocks.
+
+        A failure of the process is stored in :attr:`failed` (its message)."""
+        newest = None
+        while True:
+            try:
+                kind, msg = self._outbox.get_nowait()
+            except queue.Empty:
+                break
+            except (EOFError, OSError):  # the queue's pipe went away with the process
+                break
+            if kind == "error":
+                self.failed = msg
+            elif kind in ("published", "flushed"):
+                if newest is not None and newest.trainer_errors:
+                    msg.trainer_errors = newest.trainer_errors + msg.trainer_errors
+                newest = msg
+                self.learned = msg.transitions
+        if newest is None and self.failed is None and not self.closed and not self._proc.is_alive():
+            self.failed = f"the learner process ended (exit code {self._proc.exitcode})"
+        return newest
+
+    def flush(self, timeout: float = 60.0) -> Publication | None:
+        """Wait until every queued transition is learned from and published; the newest
+        publication (``None`` if the learner has failed or did not answer in time)."""
+        if self.failed is not None or self.closed:
+            return None
+        self._inbox.put(("flush",))
+        deadline = time.monotonic() + timeout
+        errors: list[str] = []
+        while time.monotonic() < deadline:
+            try:
+                kind, msg = self._outbox.get(timeout=min(0.5, max(deadline - time.monotonic(), 0)))
+            except queue.Empty:
+                if not self._proc.is_alive():
+                    self.failed = f"the learner process ended (exit code {self._proc.exitcode})"
+                    return None
+                continue
+            if kind == "error":
+                self.failed = msg
+                return None
+            errors += msg.trainer_errors
+            self.learned = msg.transitions
+            if kind == "flushed":
+                msg.trainer_errors = errors
+                return msg
+        return None
+
+    def close(self, timeout: float = 10.0) -> None:
+        """Stop the process (idempotent): ask it to stop, wait, then terminate."""
+        if self.closed:
+            return
+        self.closed = True
+        try:
+            if self._proc.is_alive():
+                self._inbox.put(("stop",))
+                self._proc.join(timeout)
+            if self._proc.is_alive():
+                self._proc.terminate()
+                self._proc.join(timeout)
+        finally:
+            for q in (self._inbox, self._outbox):
+                q.cancel_join_thread()
+                q.close()
