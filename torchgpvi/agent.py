@@ -21,10 +21,8 @@ than a zero next state for a system that moves little per step.
 
 from __future__ import annotations
 
-import copy
 import os
 import time
-import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -35,11 +33,12 @@ from torch import nn
 
 from torchgpvi import _validation as V
 from torchgpvi import checkpoint
+from torchgpvi.anytime import AnytimeMixin, LearnerStats
 from torchgpvi.config import AgentConfig
-from torchgpvi.errors import CheckpointError, InputValidationError, TorchGPVIError, TorchGPVIWarning
+from torchgpvi.errors import CheckpointError, InputValidationError, TorchGPVIError
 from torchgpvi.gp.online import OnlineGP
 from torchgpvi.hyperparameters import HyperparameterSchedule
-from torchgpvi.learner import BackgroundLearner, Publication, adopt
+from torchgpvi.learner import BackgroundLearner
 from torchgpvi.logging import Logger, NullLogger
 from torchgpvi.rewards import Reward
 from torchgpvi.sb3 import SB3Mixin
@@ -60,30 +59,7 @@ class StepInfo:
     timings_ms: dict[str, float] = field(default_factory=dict)
 
 
-@dataclass
-class LearnerStats:
-    """Where the background learner stands, as of the last publication adopted.
-
-    Attributes:
-        transitions: transitions it had learned from (the agent has observed ``num_steps``).
-        sweeps: sweeps it had done in all.
-        published: ``time.monotonic()`` when those values were computed (``nan``: none yet).
-        sweep_ms: the wall time of its last free-time sweep.
-        adopted: publications adopted so far.
-    """
-
-    transitions: int = 0
-    sweeps: int = 0
-    published: float = float("nan")
-    sweep_ms: float = float("nan")
-    adopted: int = 0
-
-    def age_s(self) -> float:
-        """Seconds since the values in use were computed."""
-        return time.monotonic() - self.published
-
-
-class OnlineValueIteration(SB3Mixin, nn.Module):
+class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
     """The paper's agent (Algorithm 1) with epsilon-greedy exploration.
 
     Two equivalent forms::
@@ -355,7 +331,7 @@ class OnlineValueIteration(SB3Mixin, nn.Module):
         a = self._action(action)
         s1 = self._state(next_state, "next_state")
         if self.learner is not None:
-            return self._record(s, a, s1)
+            return self.record_transition(s, a, s1)
         t = {"start": time.perf_counter()}
         # GP^d: add or project (lines 3-8); the target is the wrapped state change
         added_d = self.dynamics.observe(
@@ -386,81 +362,6 @@ class OnlineValueIteration(SB3Mixin, nn.Module):
             self.logger.record(f"time/{k}_ms", v)
         self.logger.record("value/clipped_fraction", clipped)
         return StepInfo(added_d, added_v, clipped, timings)
-
-    # -------------------------------------------------- background learner
-    def _record(self, s: torch.Tensor, a: torch.Tensor, s1: torch.Tensor) -> StepInfo:
-        """Background mode's observe: queue the transition, adopt what was published."""
-        t0 = time.perf_counter()
-        self.learner.send(*(x.detach().cpu().numpy() for x in (s, a, s1)))  # type: ignore[union-attr]
-        self.num_steps += 1
-        t1 = time.perf_counter()
-        self._adopt_latest()
-        t2 = time.perf_counter()
-        timings = {"send": 1e3 * (t1 - t0), "adopt": 1e3 * (t2 - t1), "total": 1e3 * (t2 - t0)}
-        for k, v in timings.items():
-            self.logger.record(f"time/{k}_ms", v)
-        return StepInfo(None, None, 0.0, timings)
-
-    def _adopt_latest(self, pub: Publication | None = None) -> None:
-        learner = self.learner
-        if learner is None:
-            return
-        if pub is None:
-            pub = learner.latest()
-        if pub is not None:
-            adopt(self.dynamics, pub.dynamics)
-            adopt(self.value, pub.value)
-            self.guard.divergences, self.guard.reward_scale = pub.divergences, pub.reward_scale
-            st = self.learner_stats
-            st.transitions, st.sweeps, st.published = pub.transitions, pub.sweeps, pub.time
-            st.sweep_ms = pub.sweep_ms
-            st.adopted += 1
-            for msg in pub.trainer_errors:
-                self.hyper.report("learner", TorchGPVIError(msg))
-        if learner.failed is not None and not learner.reported:
-            learner.reported = True
-            self.learner_errors.append(learner.failed)
-            self.logger.record_text("errors/learner", learner.failed)
-            warnings.warn(
-                "the background learner failed; controlling with the last published models "
-                f"(call restart_learning() to try again): {learner.failed.splitlines()[0]}",
-                TorchGPVIWarning,
-                stacklevel=4,
-            )
-
-    def start_learning(self) -> None:
-        """Start the background learner from the agent's current models (a no-op if one runs;
-        :meth:`observe` then only records, and :meth:`act` answers from published models)."""
-        if self.learner is not None and self.learner.alive and self.learner.failed is None:
-            return
-        if self.learner is not None:
-            self.learner.close()
-        lc = self.config.learner
-        payload = self._payload()
-        payload["config"] = self.config.replace(background=False).to_dict()
-        payload["reward_module"] = copy.deepcopy(self.reward).cpu()
-        payload["device"] = str(self._device)
-        self.learner = BackgroundLearner(
-            payload, threads=lc.threads, start_timeout=lc.start_timeout
-        )
-
-    def stop_learning(self) -> None:
-        """Stop the background learner (idempotent); the models in use stay. The agent keeps
-        acting; :meth:`observe` then learns synchronously again (the deterministic mode)."""
-        if self.learner is not None:
-            self.learner.close()
-            self.learner = None
-
-    def restart_learning(self) -> None:
-        """Start a new learner after a failure, from the models in use (the last published)."""
-        self.start_learning()
-
-    def wait_learning(self, timeout: float = 60.0) -> None:
-        """Block until the learner has learned from every observed transition and its models
-        are in use (for evaluations between episodes, checkpoints, tests; never in a control
-        loop). A no-op in the deterministic mode."""
-        if self.learner is not None:
-            self._adopt_latest(self.learner.flush(timeout))
 
     def sweep(self) -> float:
         """One eq. 8 backup of every GP^v target over the action grid, checked by the value
@@ -526,47 +427,7 @@ class OnlineValueIteration(SB3Mixin, nn.Module):
         ``torch.load(..., weights_only=True)``.
         """
         self.wait_learning()
-        checkpoint.write(self._payload(), path)
-
-    def _payload(self) -> dict[str, Any]:
-        return {
-            "config": self.config.to_dict(),
-            "dtype": str(self._dtype).removeprefix("torch."),
-            "reward": checkpoint.reward_spec(self.reward),
-            "state_dict": checkpoint.to_cpu(self.state_dict()),
-            "rng": self.generator.get_state(),
-            "num_steps": self.num_steps,
-            "guard": self.guard.state_dict(),
-        }
-
-    @classmethod
-    def _from_payload(
-        cls,
-        ck: dict[str, Any],
-        reward: Reward | None = None,
-        device: torch.device | str | None = None,
-        logger: Logger | None = None,
-        **overrides: Any,
-    ) -> OnlineValueIteration:
-        config = AgentConfig.from_dict(ck["config"])
-        if overrides:
-            config = config.replace(**overrides)
-        dtype = getattr(torch, ck["dtype"])
-        reward = reward if reward is not None else ck.get("reward_module")
-        if reward is None:
-            reward = checkpoint.reward_from_spec(ck["reward"], dtype)
-        device = device if device is not None else ck.get("device", "cpu")
-        agent = cls(
-            reward, config.replace(background=False), device=device, dtype=dtype, logger=logger
-        )
-        agent.load_state_dict(ck["state_dict"])
-        agent.generator.set_state(ck["rng"])
-        agent.num_steps = int(ck["num_steps"])
-        agent.guard.load_state_dict(ck["guard"])
-        agent.config = config
-        if config.background:
-            agent.start_learning()
-        return agent
+        checkpoint.write(checkpoint.payload(self), path)
 
     @classmethod
     def load(
@@ -594,7 +455,7 @@ class OnlineValueIteration(SB3Mixin, nn.Module):
         """
         ck = checkpoint.read(path)
         try:
-            agent = cls._from_payload(ck, reward, device, logger, **overrides)
+            agent = checkpoint.restore(cls, ck, reward, device, logger, **overrides)
         except (CheckpointError, InputValidationError, TorchGPVIError):
             raise
         except Exception as exc:

@@ -23,7 +23,17 @@ import torch
 from torchgpvi.errors import CheckpointError
 from torchgpvi.rewards import QuadraticReward, Reward, SaturatingReward
 
-__all__ = ["FORMAT", "VERSION", "read", "reward_from_spec", "reward_spec", "to_cpu", "write"]
+__all__ = [
+    "FORMAT",
+    "VERSION",
+    "payload",
+    "read",
+    "restore",
+    "reward_from_spec",
+    "reward_spec",
+    "to_cpu",
+    "write",
+]
 
 FORMAT = "torchgpvi.OnlineValueIteration"
 VERSION = 2
@@ -114,3 +124,55 @@ def read(path: str | os.PathLike[str]) -> dict[str, Any]:
             "load it with torchgpvi 0.1)"
         )
     return ck
+
+
+def payload(agent: Any) -> dict[str, Any]:
+    """An agent's state as a checkpoint's plain data (without ``format``/``version``)."""
+    return {
+        "config": agent.config.to_dict(),
+        "dtype": str(agent.dtype).removeprefix("torch."),
+        "reward": reward_spec(agent.reward),
+        "state_dict": to_cpu(agent.state_dict()),
+        "rng": agent.generator.get_state(),
+        "num_steps": agent.num_steps,
+        "guard": agent.guard.state_dict(),
+    }
+
+
+def restore(
+    cls: Any,
+    ck: dict[str, Any],
+    reward: Reward | None = None,
+    device: torch.device | str | None = None,
+    logger: Any = None,
+    **overrides: Any,
+) -> Any:
+    """Rebuild an agent of class ``cls`` from :func:`payload` data.
+
+    Args:
+        ck: the data (a read checkpoint, or what a learner process was started with: it may also
+            hold ``reward_module`` and ``device``).
+        reward: the reward (required for a custom reward class not in ``ck``).
+        device: where to put the models (default: ``ck["device"]`` or the CPU).
+        logger: the agent's logger.
+        **overrides: settings changed from the stored configuration.
+    """
+    from torchgpvi.config import AgentConfig
+
+    config = AgentConfig.from_dict(ck["config"])
+    if overrides:
+        config = config.replace(**overrides)
+    dtype = getattr(torch, ck["dtype"])
+    reward = reward if reward is not None else ck.get("reward_module")
+    if reward is None:
+        reward = reward_from_spec(ck["reward"], dtype)
+    device = device if device is not None else ck.get("device", "cpu")
+    agent = cls(reward, config.replace(background=False), device=device, dtype=dtype, logger=logger)
+    agent.load_state_dict(ck["state_dict"])
+    agent.generator.set_state(ck["rng"])
+    agent.num_steps = int(ck["num_steps"])
+    agent.guard.load_state_dict(ck["guard"])
+    agent.config = config
+    if config.background:
+        agent.start_learning()
+    return agent

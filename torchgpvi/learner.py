@@ -161,11 +161,12 @@ def _learner_main(payload: dict[str, Any], inbox: Any, outbox: Any) -> None:
     try:
         import warnings
 
+        from torchgpvi import checkpoint
         from torchgpvi.agent import OnlineValueIteration
 
         torch.set_num_threads(payload.pop("threads"))
         warnings.simplefilter("ignore")  # reported through the publications instead
-        agent = OnlineValueIteration._from_payload(payload)
+        agent = checkpoint.restore(OnlineValueIteration, payload)
         max_sweeps = agent.config.learner.max_sweeps
         transitions = sweeps = extra = reported = 0
         sweep_ms, last_pub = float("nan"), 0.0

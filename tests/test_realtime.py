@@ -1,0 +1,79 @@
+"""The real-time loop on a fake clock: ticks at k / hz, missed deadlines counted, latencies."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from torchgpvi.envs import PaperPendulum
+from torchgpvi.errors import InputValidationError
+from torchgpvi.presets import pendulum_agent
+from torchgpvi.realtime import run_realtime
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.t = 100.0
+        self.slept: list[float] = []
+
+    def __call__(self) -> float:
+        return self.t
+
+    def sleep(self, dt: float) -> None:
+        self.slept.append(dt)
+        self.t += dt
+
+
+class SlowAgent:
+    """act takes 20 ms, observe 30 ms, except observe at step ``slow`` (150 ms)."""
+
+    def __init__(self, clock: FakeClock, slow: int) -> None:
+        self.clock, self.slow, self.steps, self.act_times = clock, slow, 0, []
+        self.num_steps = 0
+
+    def act(self, s, explore=True):
+        self.act_times.append(self.clock.t)
+        self.clock.t += 0.020
+        return np.zeros(1)
+
+    def observe(self, s, a, s1):
+        self.clock.t += 0.150 if self.steps == self.slow else 0.030
+        self.steps += 1
+
+
+def test_ticks_on_the_clock_and_a_missed_deadline_is_counted():
+    clock = FakeClock()
+    agent = SlowAgent(clock, slow=3)
+    ep = run_realtime(
+        PaperPendulum(), agent, 10.0, max_steps=8, seed=0, clock=clock, sleep=clock.sleep
+    )
+    t0 = agent.act_times[0]
+    # ticks 0-3 on time; tick 3's work ends at 0.3 + 0.17 = 0.47 > 0.4: late by 70 ms,
+    # tick 4 starts at once (0.47) and the clock then runs from there
+    expect = [0.0, 0.1, 0.2, 0.3, 0.47, 0.57, 0.67, 0.77]
+    np.testing.assert_allclose(np.array(agent.act_times) - t0, expect, atol=1e-9)
+    assert ep.missed_deadlines == 1
+    np.testing.assert_allclose(ep.late_ms, [0, 0, 0, 70, 0, 0, 0, 0], atol=1e-6)
+    np.testing.assert_allclose(ep.act_ms, 20.0, atol=1e-6)
+    assert ep.observe_ms[3] == pytest.approx(150.0) and np.allclose(np.delete(ep.observe_ms, 3), 30)
+    s = ep.summary()
+    assert s["missed_deadlines"] == 1 and s["act_ms_p50"] == pytest.approx(20.0)
+    assert math.isnan(ep.sweeps) and len(ep.trajectory) == 8
+
+
+def test_bad_rate_is_rejected():
+    with pytest.raises(InputValidationError, match="hz"):
+        run_realtime(PaperPendulum(), SlowAgent(FakeClock(), 0), 0.0, max_steps=1)
+
+
+def test_the_background_agent_on_the_real_clock_reports_its_learner():
+    with pendulum_agent(0, background=True, value_points=20, n_actions=5) as agent:
+        ep = run_realtime(PaperPendulum(), agent, 20.0, max_steps=20, seed=0)
+        s = ep.summary()
+        assert (
+            s["steps"] == 20 and np.isfinite(s["act_ms_p99"]) and np.isfinite(s["observe_ms_p99"])
+        )
+        assert ep.sweeps >= 0 and np.all(ep.steps_behind >= 0)
+        assert np.isfinite(ep.value_age_ms[-1])

@@ -1,0 +1,194 @@
+"""Control on the wall clock: every tick gets an action, a missed deadline is counted.
+
+:func:`run_realtime` steps an environment at ``hz`` ticks per second through the one episode loop
+(:func:`~torchgpvi.rollout.rollout`): at tick ``k`` (wall time ``t_0 + k / hz``) the policy acts on
+the latest state, the environment steps, the learner records the transition, and the loop sleeps
+until the next tick. A tick whose act + step + observe ends after the next tick's time is a
+*missed deadline*; the loop then starts the next tick at once (it does not try to catch up by
+skipping ticks, so the episode keeps its number of steps).
+
+With the background agent (``AgentConfig.background``) ``act`` answers from the latest published
+models and ``observe`` only queues the transition, so both stay short while the learner uses the
+rest of each period; :class:`RealtimeEpisode` records what that looked like: act and observe
+latencies, missed deadlines, sweeps the learner ran per step and the age of the values each
+action came from.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from torchgpvi._validation import check_positive
+from torchgpvi.rollout import ObsToState, Step, Trajectory, rollout
+
+__all__ = ["RealtimeEpisode", "run_realtime"]
+
+
+@dataclass(frozen=True)
+class RealtimeEpisode:
+    """One episode on the wall clock.
+
+    Attributes:
+        trajectory: the :class:`~torchgpvi.rollout.Trajectory` (``step_ms`` is act + step +
+            observe).
+        hz: the tick rate.
+        act_ms, observe_ms: ``T`` latencies of ``act`` and ``observe`` (ms).
+        late_ms: ``T`` how far each tick's work ran past the next tick (ms; 0 when in time).
+        value_age_ms: ``T`` age of the values each action came from (ms; ``nan`` in the
+            deterministic mode, where they are always current).
+        steps_behind: ``T`` transitions the learner had not yet learned from at each action.
+        sweeps: sweeps the learner ran during the episode (``nan`` in the deterministic mode).
+    """
+
+    trajectory: Trajectory
+    hz: float
+    act_ms: np.ndarray
+    observe_ms: np.ndarray
+    late_ms: np.ndarray
+    value_age_ms: np.ndarray
+    steps_behind: np.ndarray
+    sweeps: float
+
+    @property
+    def missed_deadlines(self) -> int:
+        """Ticks whose work ran past the next tick."""
+        return int((self.late_ms > 0).sum())
+
+    @property
+    def sweeps_per_step(self) -> float:
+        """Learner sweeps per control step."""
+        return self.sweeps / max(len(self.trajectory), 1)
+
+    def summary(self) -> dict[str, float]:
+        """The figures a results file and TensorBoard get (ms, counts)."""
+
+        def pct(x: np.ndarray, q: float) -> float:
+            x = x[np.isfinite(x)]
+            return float(np.percentile(x, q)) if x.size else math.nan
+
+        return {
+            "hz": self.hz,
+            "steps": len(self.trajectory),
+            "act_ms_p50": pct(self.act_ms, 50),
+            "act_ms_p99": pct(self.act_ms, 99),
+            "act_ms_max": pct(self.act_ms, 100),
+            "observe_ms_p50": pct(self.observe_ms, 50),
+            "observe_ms_p99": pct(self.observe_ms, 99),
+            "observe_ms_max": pct(self.observe_ms, 100),
+            "missed_deadlines": self.missed_deadlines,
+            "sweeps_per_step": self.sweeps_per_step,
+            "value_age_ms_p50": pct(self.value_age_ms, 50),
+            "value_age_ms_p99": pct(self.value_age_ms, 99),
+            "steps_behind_max": float(np.max(self.steps_behind)) if len(self.steps_behind) else 0,
+        }
+
+
+def run_realtime(
+    env: gym.Env,
+    agent: Any,
+    hz: float,
+    *,
+    max_steps: int | None = None,
+    seed: int | None = None,
+    options: Mapping[str, Any] | None = None,
+    explore: bool = True,
+    learn: bool = True,
+    obs_to_state: ObsToState | None = None,
+    clock: Callable[[], float] = time.perf_counter,
+    sleep: Callable[[float], None] = time.sleep,
+    on_step: Callable[[Step], None] | None = None,
+) -> RealtimeEpisode:
+    """One episode of ``agent`` in ``env`` at ``hz`` ticks per second of wall time.
+
+    Args:
+        env: a Gymnasium environment (reset here with ``seed`` and ``options``).
+        agent: an :class:`~torchgpvi.OnlineValueIteration` (or anything with ``act(state,
+            explore)`` and ``observe(s, a, s1)``).
+        hz: ticks per second (> 0), e.g. the pendulum's 10.
+        max_steps: at most this many ticks (``None``: until the episode ends).
+        seed, options, obs_to_state: as for :func:`~torchgpvi.rollout.rollout`.
+        explore: epsilon-greedy actions (else greedy).
+        learn: pass every transition to ``agent.observe``.
+        clock, sleep: the wall clock (seconds) and how to wait (tests pass fakes).
+        on_step: called with each :class:`~torchgpvi.rollout.Step`.
+
+    Returns:
+        The :class:`RealtimeEpisode`.
+
+    Raises:
+        InputValidationError: naming ``hz``.
+    """
+    period = 1.0 / check_positive(hz, "hz")
+    act_ms: list[float] = []
+    observe_ms: list[float] = []
+    late_ms: list[float] = []
+    ages: list[float] = []
+    behind: list[int] = []
+    stats = getattr(agent, "learner_stats", None)
+    background = getattr(agent, "learner", None) is not None
+    sweeps0 = stats.sweeps if background and stats is not None else 0
+    state = {"tick": None}
+
+    def policy(s: np.ndarray) -> np.ndarray:
+        tick = state["tick"]
+        if tick is not None:  # wait for this tick's time (the first tick starts now)
+            wait = tick - clock()
+            if wait > 0:
+                sleep(wait)
+        else:
+            tick = clock()
+        state["tick"] = tick
+        t0 = clock()
+        a = agent.act(s, explore=explore)
+        act_ms.append(1e3 * (clock() - t0))
+        if background:
+            ages.append(1e3 * stats.age_s())
+            behind.append(agent.num_steps - stats.transitions)
+        else:
+            ages.append(math.nan)
+            behind.append(0)
+        return a
+
+    class _Recorder:
+        def observe(self, s: np.ndarray, a: np.ndarray, s1: np.ndarray) -> Any:
+            t0 = clock()
+            out = agent.observe(s, a, s1) if learn else None
+            now = clock()
+            observe_ms.append(1e3 * (now - t0))
+            nxt = state["tick"] + period
+            late_ms.append(max(0.0, 1e3 * (now - nxt)))
+            state["tick"] = max(nxt, now) if now > nxt else nxt
+            return out
+
+    traj = rollout(
+        env,
+        policy,
+        learner=_Recorder(),
+        max_steps=max_steps,
+        seed=seed,
+        options=options,
+        obs_to_state=obs_to_state,
+        on_step=on_step,
+    )
+    if background:
+        agent.adopt_published()
+        sweeps = float(agent.learner_stats.sweeps - sweeps0)
+    else:
+        sweeps = math.nan
+    return RealtimeEpisode(
+        trajectory=traj,
+        hz=float(hz),
+        act_ms=np.asarray(act_ms),
+        observe_ms=np.asarray(observe_ms),
+        late_ms=np.asarray(late_ms),
+        value_age_ms=np.asarray(ages),
+        steps_behind=np.asarray(behind),
+        sweeps=sweeps,
+    )
