@@ -24,23 +24,11 @@ import warnings
 import numpy as np
 import torch
 
-from torchgpvi._bench import header, machine, table, write_json
+from torchgpvi._bench import header, machine, rss_mb, table, write_json
 from torchgpvi.envs import PaperPendulum
 from torchgpvi.errors import TorchGPVIWarning
 from torchgpvi.presets import pendulum_agent
 from torchgpvi.rollout import Step, rollout
-
-
-def rss_mb() -> float:
-    """Resident set size now (MiB), from /proc (Linux); the peak where /proc is missing."""
-    try:
-        with open("/proc/self/status") as f:
-            for line in f:
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1]) / 1024
-    except OSError:  # pragma: no cover - not Linux
-        pass
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # pragma: no cover
 
 
 def soak(

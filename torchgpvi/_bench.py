@@ -14,6 +14,7 @@ import datetime
 import json
 import math
 import platform
+import resource
 import statistics
 import time
 from collections.abc import Callable, Sequence
@@ -217,3 +218,16 @@ def write_json(path: str | Path, payload: dict[str, object]) -> None:
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     p.write_text(json.dumps(payload, indent=2, default=default) + "\n")
+
+
+def rss_mb() -> float:
+    """Resident set size of this process now (MiB), from /proc (Linux); the peak where /proc
+    is missing."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:  # pragma: no cover - not Linux
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # pragma: no cover

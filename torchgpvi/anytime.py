@@ -85,8 +85,10 @@ class AnytimeMixin:
         if pub is None:
             pub = learner.latest()
         if pub is not None:
-            adopt(self.dynamics, pub.dynamics)
-            adopt(self.value, pub.value)
+            if pub.dynamics is not None:
+                adopt(self.dynamics, pub.dynamics)
+            if pub.value is not None:
+                adopt(self.value, pub.value)
             self.guard.divergences, self.guard.reward_scale = pub.divergences, pub.reward_scale
             st = self.learner_stats
             st.transitions, st.sweeps, st.published = pub.transitions, pub.sweeps, pub.time

@@ -56,6 +56,7 @@ class GPState:
         hyperparameters: the GP's ``state_dict``.
         factor: the :class:`~torchgpvi.gp.factor.Factor`'s fields (``L``, ``alpha``, ...).
         counters: added, projected, evicted, trained.
+        version: the GP's data version and hyperparameter count when published.
     """
 
     inputs: np.ndarray
@@ -63,6 +64,7 @@ class GPState:
     hyperparameters: dict[str, np.ndarray]
     factor: dict[str, Any]
     counters: tuple[int, int, int, int]
+    version: tuple[int, int] = (0, 0)
 
 
 @dataclass
@@ -70,7 +72,7 @@ class Publication:
     """What the learner publishes after a batch of work.
 
     Attributes:
-        dynamics, value: the two GPs.
+        dynamics, value: the two GPs (``None``: unchanged since the previous publication).
         transitions: transitions the learner has processed so far.
         sweeps: sweeps it has done so far (those of ``observe`` included).
         time: ``time.monotonic()`` when the values were computed (system-wide on Linux and
@@ -81,8 +83,8 @@ class Publication:
         sweep_ms: wall time of its last free-time sweep (ms).
     """
 
-    dynamics: GPState
-    value: GPState
+    dynamics: GPState | None
+    value: GPState | None
     transitions: int
     sweeps: int
     time: float
@@ -108,15 +110,24 @@ def _gp_state(ogp: Any) -> GPState:
         hyperparameters={k: _np(v) for k, v in gp.state_dict().items()},
         factor=factor,
         counters=(ogp.n_added, ogp.n_projected, ogp.n_evicted, ogp.n_trained),
+        version=_version(ogp),
     )
 
 
+def _version(ogp: Any) -> tuple[int, int]:
+    return (ogp.data_version, ogp.n_trained)
+
+
 def adopt(ogp: Any, state: GPState) -> None:
-    """Make the control process's copy ``ogp`` (an ``OnlineGP``) hold a published GP."""
+    """Make the control process's copy ``ogp`` (an ``OnlineGP``) hold a published GP (its
+    hyperparameters are loaded only when they changed)."""
     gp = ogp.gp
     kw = {"dtype": gp.dtype, "device": gp.device}
-    hyper = {k: torch.from_numpy(v).to(device=gp.device) for k, v in state.hyperparameters.items()}
-    gp.load_state_dict(hyper)
+    if state.counters[3] != ogp.n_trained:
+        hyper = {
+            k: torch.from_numpy(v).to(device=gp.device) for k, v in state.hyperparameters.items()
+        }
+        gp.load_state_dict(hyper)
     inputs = torch.from_numpy(state.inputs).to(**kw)
     fields = {name: torch.from_numpy(state.factor[name]).to(**kw) for name in _FACTOR_TENSORS}
     fields.update({name: state.factor[name] for name in _FACTOR_PLAIN})
@@ -126,10 +137,20 @@ def adopt(ogp: Any, state: GPState) -> None:
     ogp.n_added, ogp.n_projected, ogp.n_evicted, ogp.n_trained = state.counters
 
 
-def _publication(agent: Any, transitions: int, sweeps: int, errors: list[str], ms: float):
+def _publication(
+    agent: Any, transitions: int, sweeps: int, errors: list[str], ms: float, last: dict
+) -> Publication:
+    """The agent's models as a :class:`Publication`; a GP whose version is ``last``'s is left
+    out (``None``), and ``last`` is updated."""
+    states = {}
+    for name in ("dynamics", "value"):
+        ogp = getattr(agent, name)
+        v = _version(ogp)
+        states[name] = None if last.get(name) == v else _gp_state(ogp)
+        last[name] = v
     return Publication(
-        dynamics=_gp_state(agent.dynamics),
-        value=_gp_state(agent.value),
+        dynamics=states["dynamics"],
+        value=states["value"],
         transitions=transitions,
         sweeps=sweeps,
         time=time.monotonic(),
@@ -170,6 +191,7 @@ def _learner_main(payload: dict[str, Any], inbox: Any, outbox: Any) -> None:
         max_sweeps = agent.config.learner.max_sweeps
         transitions = sweeps = extra = reported = 0
         sweep_ms, last_pub = float("nan"), 0.0
+        published: dict[str, tuple[int, int]] = {}
         outbox.put(("ready", None))
         while True:
             idle = not len(agent.value) or (max_sweeps is not None and extra >= max_sweeps)
@@ -194,7 +216,7 @@ def _learner_main(payload: dict[str, Any], inbox: Any, outbox: Any) -> None:
             reported = len(agent.trainer_errors)
             now = time.monotonic()
             if flush or moved or errs or (extra and now - last_pub >= _PUBLISH_EVERY_S):
-                pub = _publication(agent, transitions, sweeps, errs, sweep_ms)
+                pub = _publication(agent, transitions, sweeps, errs, sweep_ms, published)
                 outbox.put(("flushed" if flush else "published", pub))
                 last_pub = now
     except BaseException as exc:  # reported, never swallowed
