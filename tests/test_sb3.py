@@ -1,0 +1,178 @@
+"""The SB3-shaped agent on a Gymnasium env the project does not ship (Pendulum-v1 through
+CosSinToAngle, MountainCarContinuous-v0 through ScaleObservation): from_env's derived settings,
+learn's step counting and callback, predict against the agent's own greedy action, save/load."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from torchgpvi import OnlineValueIteration, QuadraticReward
+from torchgpvi.errors import InputValidationError
+from torchgpvi.sb3 import NU_FRACTION, settings_from_spaces
+from torchgpvi.wrappers import CosSinToAngle, ScaleObservation
+
+TINY = {
+    "capacity_dynamics": 40,
+    "capacity_value": 60,
+    "train_every": 10,
+    "hyper_steps": 5,
+    "background": False,  # learning in this process: reproducible
+}
+
+
+def pendulum(max_steps: int = 200) -> gym.Env:
+    return CosSinToAngle(gym.make("Pendulum-v1", max_episode_steps=max_steps))
+
+
+def reward() -> QuadraticReward:
+    return QuadraticReward([1.0, 0.1], periodic=[0])
+
+
+def test_from_env_derives_sizes_bounds_and_scales_from_the_spaces():
+    env = pendulum()
+    agent = OnlineValueIteration.from_env(env, reward(), seed=3, value_points=20, background=False)
+    c = agent.config
+    assert c.state_dim == 2 and c.actions.low == (-2.0,) and c.actions.high == (2.0,)
+    assert c.periodic == (0,)  # from the wrapper
+    assert c.state_low == pytest.approx((-math.pi, -8.0)) and c.state_high == (math.pi, 8.0)
+    # nu: a fixed fraction of the smallest box width (here the action's: 4 N m)
+    assert c.dynamics.nu == pytest.approx(NU_FRACTION * 4.0) == c.value.nu
+    assert c.value.preload == 20 and len(agent.value) == 20  # the setting wins
+    states = agent.value.inputs.numpy()
+    assert (states >= [-math.pi, -8.0]).all() and (states <= [math.pi, 8.0]).all()
+    assert agent.state_names == ("theta", "theta_dot") and c.seed == 3
+
+
+def test_settings_from_spaces_numbers():
+    box = gym.spaces.Box(np.array([-1.0, -10.0]), np.array([3.0, 10.0]), dtype=np.float64)
+    act = gym.spaces.Box(-5.0, 5.0, (1,), dtype=np.float64)
+    r = QuadraticReward([1.0, 0.0])
+    s = settings_from_spaces(box, act, r)
+    assert s["value_points"] == 200 and s["nu_dynamics"] == pytest.approx(0.032 * 4.0)
+    # the reward's range over the box is at most 9 (s0 = 3) and at least 0: spread <= 9
+    assert 0 < s["value_noise_floor"] <= (0.12 * 9.0) ** 2
+    # the pendulum preset is the calibration point: nu 0.2 and a noise floor near 30
+    pend = settings_from_spaces(
+        gym.spaces.Box(np.array([-math.pi, -6.0]), np.array([math.pi, 6.0]), dtype=np.float64),
+        gym.spaces.Box(-5.0, 5.0, (1,), dtype=np.float64),
+        QuadraticReward([1.0, 1.0], periodic=[0]),
+    )
+    assert pend["nu_dynamics"] == pytest.approx(0.2, abs=0.005)
+    assert 20 < pend["value_noise_floor"] < 35
+    unbounded = gym.spaces.Box(-np.inf, np.inf, (2,), dtype=np.float64)
+    s = settings_from_spaces(unbounded, act, r)
+    assert "state_low" not in s and "nu_dynamics" not in s
+    with pytest.raises(InputValidationError, match="action_space"):
+        settings_from_spaces(box, gym.spaces.Box(-np.inf, np.inf, (1,)), r)
+    with pytest.raises(InputValidationError, match="reward"):
+        settings_from_spaces(box, act, QuadraticReward([1.0, 1.0, 1.0]))
+
+
+def test_learn_counts_environment_steps_across_episodes():
+    env = pendulum(max_steps=10)
+    agent = OnlineValueIteration.from_env(env, reward(), value_points=10, **TINY)
+    seen = []
+    out = agent.learn(
+        env, 25, callback=lambda info: seen.append((info.num_timesteps, info.episode))
+    )
+    assert out is agent and agent.num_steps == 25
+    assert [n for n, _ in seen] == list(range(1, 26))
+    assert [e for _, e in seen] == [1] * 10 + [2] * 10 + [3] * 5
+
+
+def test_a_callback_returning_false_stops_learning():
+    env = pendulum()
+    agent = OnlineValueIteration.from_env(env, reward(), value_points=10, **TINY)
+    agent.learn(env, 50, callback=lambda info: info.num_timesteps < 7)
+    assert agent.num_steps == 7
+    agent.learn(env, 3, callback=lambda info: None)  # None continues
+    assert agent.num_steps == 10
+
+
+def test_learn_and_predict_reject_bad_input_before_any_step():
+    env = pendulum()
+    agent = OnlineValueIteration.from_env(env, reward(), value_points=10, **TINY)
+    for bad in (0, -1, 2.5):
+        with pytest.raises(InputValidationError, match="total_timesteps"):
+            agent.learn(env, bad)
+    with pytest.raises(InputValidationError, match="env"):
+        agent.learn(gym.make("Pendulum-v1"), 5)  # 3 observed coordinates, the agent has 2
+    with pytest.raises(InputValidationError, match="callback"):
+        agent.learn(env, 5, callback=3)
+    for bad in (np.zeros(3), np.zeros((2, 3)), [np.nan, 0.0], np.zeros((1, 1, 2))):
+        with pytest.raises(InputValidationError, match="observation"):
+            agent.predict(bad)
+    assert agent.num_steps == 0
+
+
+def test_predict_is_the_greedy_grid_argmax_batched():
+    env = pendulum()
+    agent = OnlineValueIteration.from_env(env, reward(), seed=1, value_points=30, **TINY)
+    agent.learn(env, 40, seed=0)
+    obs = np.random.default_rng(0).uniform([-math.pi, -8.0], [math.pi, 8.0], size=(9, 2))
+    actions, state = agent.predict(obs)
+    assert state is None and actions.shape == (9, 1) and actions.dtype == np.float64
+    # independent of the batch: the agent's own one-state greedy action, state by state
+    for o, a in zip(obs, actions):
+        np.testing.assert_allclose(a, agent.act(o, explore=False), rtol=0, atol=0)
+        single, _ = agent.predict(o)
+        assert single.shape == (1,) and single[0] == a[0]
+    # a brute-force argmax over the grid for one state
+    s = torch.as_tensor(obs[0], dtype=agent.dtype)
+    q = torch.stack([agent.q_function(s, a)[0] for a in agent.action_grid])
+    assert actions[0, 0] == pytest.approx(float(agent.action_grid[q.argmax(), 0]))
+
+
+def test_predict_explores_from_the_agents_generator():
+    env = pendulum()
+    agent = OnlineValueIteration.from_env(
+        env, reward(), value_points=10, epsilon=1.0, background=False
+    )
+    obs = np.zeros((200, 2))
+    a1, _ = agent.predict(obs, deterministic=False)
+    assert (np.abs(a1) <= 2.0).all() and len(np.unique(a1)) > 150  # uniform, not the grid
+    agent.generator.manual_seed(0)
+    b1, _ = agent.predict(obs, deterministic=False)
+    agent.generator.manual_seed(0)
+    b2, _ = agent.predict(obs, deterministic=False)
+    np.testing.assert_array_equal(b1, b2)
+    greedy, _ = agent.predict(obs, deterministic=True)
+    assert len(np.unique(greedy)) == 1
+
+
+def test_save_and_load_keep_the_policy(tmp_path):
+    env = pendulum()
+    agent = OnlineValueIteration.from_env(env, reward(), value_points=20, **TINY)
+    agent.learn(env, 30, seed=0).save(tmp_path / "a.pt")
+    loaded = OnlineValueIteration.load(tmp_path / "a.pt", device="cpu")
+    obs = np.random.default_rng(1).uniform([-3, -8], [3, 8], size=(16, 2))
+    np.testing.assert_array_equal(agent.predict(obs)[0], loaded.predict(obs)[0])
+    assert loaded.num_steps == 30
+
+
+def test_learn_is_deterministic_for_a_seed():
+    def once():
+        env = pendulum(max_steps=15)
+        agent = OnlineValueIteration.from_env(env, reward(), seed=2, value_points=10, **TINY)
+        agent.learn(env, 20, seed=4)
+        return agent.value.targets.clone()
+
+    torch.testing.assert_close(once(), once(), rtol=0, atol=0)
+
+
+def test_mountain_car_with_a_scaled_observation_and_a_goal_reward():
+    env = ScaleObservation(gym.make("MountainCarContinuous-v0"))
+    goal = env.get_wrapper_attr("to_state")([0.45, 0.0])
+    agent = OnlineValueIteration.from_env(
+        env, QuadraticReward([1.0, 0.0], target=goal), value_points=10, **TINY
+    )
+    assert agent.config.state_low == (-1.0, -1.0) and agent.config.periodic == ()
+    assert agent.config.dynamics.nu == pytest.approx(NU_FRACTION * 2.0)
+    agent.learn(env, 12, seed=0)
+    a, _ = agent.predict(np.zeros((3, 2)))
+    assert a.shape == (3, 1) and (np.abs(a) <= 1.0).all()
