@@ -61,9 +61,23 @@ def value_and_policy_figure(
     bounds: tuple[tuple[float, float], tuple[float, float]] = ((-math.pi, math.pi), (-8.0, 8.0)),
     resolution: int = 61,
     labels: tuple[str, str] = ("phi (rad)", "phi_dot (rad/s)"),
+    action_label: str = "greedy torque (N m)",
 ) -> Any:
     """Two panels over a 2-D state space: the GP^v mean with its support states, and the greedy
-    (grid-argmax) policy with the GP^d support projected onto the state plane."""
+    (grid-argmax) policy with the GP^d support projected onto the state plane.
+
+    Args:
+        agent: an agent with a 2-D state and a 1-D action.
+        bounds: ``((x0, x1), (y0, y1))`` of the plotted state box.
+        resolution: grid points per axis.
+        labels: the two state axes' labels, with units.
+        action_label: the policy colour bar's label, with the action's unit (the pendulum's
+            torque by default).
+
+    Returns:
+        the matplotlib figure; a legend names the markers (GP^v support states, GP^d support
+        inputs).
+    """
     plt = _plt()
     (x0, x1), (y0, y1) = bounds
     xs = np.linspace(x0, x1, resolution)
@@ -81,13 +95,31 @@ def value_and_policy_figure(
     fig.colorbar(im, ax=axes[0], label="V(s)")
     sv = agent.value.inputs.cpu().numpy()
     if len(sv):
-        axes[0].scatter(sv[:, 0], sv[:, 1], s=6, c="white", edgecolors="k", linewidths=0.3)
+        axes[0].scatter(
+            sv[:, 0],
+            sv[:, 1],
+            s=6,
+            c="white",
+            edgecolors="k",
+            linewidths=0.3,
+            label="GP^v support state",
+        )
+        axes[0].legend(loc="upper right", fontsize=7, framealpha=0.8)
     axes[0].set_title(f"value function, |D^v| = {len(sv)}")
     im = axes[1].pcolormesh(X, Y, A, shading="auto", cmap="coolwarm")
-    fig.colorbar(im, ax=axes[1], label="greedy action")
+    fig.colorbar(im, ax=axes[1], label=action_label)
     sd = agent.dynamics.inputs.cpu().numpy()
     if len(sd):
-        axes[1].scatter(sd[:, 0], sd[:, 1], s=6, c="k", marker="x", linewidths=0.5)
+        axes[1].scatter(
+            sd[:, 0],
+            sd[:, 1],
+            s=6,
+            c="k",
+            marker="x",
+            linewidths=0.5,
+            label="GP^d support input (s, a) at its state",
+        )
+        axes[1].legend(loc="upper right", fontsize=7, framealpha=0.8)
     axes[1].set_title(f"greedy policy, |D^d| = {len(sd)}")
     for ax in axes:
         ax.set_xlabel(labels[0])
@@ -98,16 +130,36 @@ def value_and_policy_figure(
 
 
 def trajectory_figure(
-    states: np.ndarray, dt: float = 0.1, title: str = "evaluation run", labels=("phi", "phi_dot")
+    states: np.ndarray,
+    dt: float = 0.1,
+    title: str = "evaluation run",
+    labels: tuple[str, ...] = ("phi (rad)", "phi_dot (rad/s)"),
+    periodic: tuple[int, ...] = (0,),
+    ylabel: str = "state (rad, rad/s)",
 ) -> Any:
-    """The coordinates of a ``T x d`` trajectory over time."""
+    """The coordinates of a ``T x d`` trajectory over time.
+
+    Args:
+        states: ``T x d`` states.
+        dt: the control period (s).
+        title: the figure's title.
+        labels: one legend entry per coordinate, with units.
+        periodic: angle coordinates, drawn unwrapped (continuous, no vertical line where the
+            angle wraps at ``+-pi``).
+        ylabel: the y axis's label.
+    """
     plt = _plt()
+    states = np.asarray(states, dtype=np.float64).copy()
+    for j in periodic:
+        if j < states.shape[1]:
+            states[:, j] = _continuous(states[:, j])
     t = np.arange(len(states)) * dt
     fig, ax = plt.subplots(figsize=(6, 3), constrained_layout=True)
     for j in range(states.shape[1]):
         ax.plot(t, states[:, j], label=labels[j] if j < len(labels) else f"s{j}")
     ax.axhline(0.0, color="k", lw=0.5)
     ax.set_xlabel("time (s)")
+    ax.set_ylabel(ylabel)
     ax.legend(loc="upper right")
     ax.set_title(title)
     return fig

@@ -3,13 +3,20 @@
 Each setting is a class with a class-level value, a ``value()`` accessor, and a context manager
 that sets it for the duration of a ``with`` block (thread-global, as in GPyTorch)::
 
-    with torchgpvi.settings.cholesky_jitter(initial=1e-8, max_tries=6):
+    with torchgpvi.settings.jitter_escalation(initial=1e-8, max_tries=6):
         gp.predict(x)
+
+The names differ from GPyTorch's on purpose: ``gpytorch.settings.cholesky_jitter`` sets a fixed
+jitter that GPyTorch's own solves add; torchgpvi's factorisations do not read it, and
+:class:`jitter_escalation` (formerly ``cholesky_jitter``, renamed for that clash) has no
+effect on GPyTorch.
 """
 
 from __future__ import annotations
 
 from typing import Any
+
+from torchgpvi.errors import InputValidationError
 
 
 class _Setting:
@@ -31,8 +38,8 @@ class _Setting:
         type(self)._value = self._old
 
 
-class cholesky_jitter(_Setting):
-    """Jitter escalation for Cholesky factorisations.
+class jitter_escalation(_Setting):
+    """Jitter escalation for torchgpvi's Cholesky factorisations (:mod:`torchgpvi.gp.linalg`).
 
     A failed factorisation of ``A`` is retried with ``A + j I`` for ``j = initial * scale**i``
     (``j`` is relative to the mean of ``diag(A)``), up to ``max_tries`` times; each retry emits a
@@ -43,8 +50,12 @@ class cholesky_jitter(_Setting):
     _value = (1e-10, 10.0, 8)
 
     def __init__(self, initial: float = 1e-10, scale: float = 10.0, max_tries: int = 8) -> None:
-        if initial <= 0 or scale <= 1 or max_tries < 1:
-            raise ValueError("cholesky_jitter: need initial > 0, scale > 1, max_tries >= 1")
+        if not initial > 0:
+            raise InputValidationError(f"initial: must be > 0, got {initial!r}")
+        if not scale > 1:
+            raise InputValidationError(f"scale: must be > 1, got {scale!r}")
+        if not max_tries >= 1:
+            raise InputValidationError(f"max_tries: must be >= 1, got {max_tries!r}")
         super().__init__((float(initial), float(scale), int(max_tries)))
 
 

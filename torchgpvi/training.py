@@ -3,7 +3,13 @@
 Every episode is one :func:`~torchgpvi.rollout.rollout` with the agent as its learner. Works with
 any environment whose observation and action spaces are ``Box``es. Where the observation is not
 the state (e.g. Gymnasium's ``Pendulum-v1`` observes ``(cos, sin, omega)``), pass
-``obs_to_state`` mapping an observation to the agent's state vector.
+``obs_to_state`` mapping an observation to the agent's state vector (or wrap the env with an
+observation wrapper of :mod:`torchgpvi.wrappers`).
+
+Logged scalars are written at ``global_step`` = environment steps so far: each episode's scalars
+at the step the episode ended, so curves line up with step-based ones (Stable-Baselines3's,
+CleanRL's). The models' tags are named after the env's coordinates where it has
+``state_names`` / ``action_names`` (:func:`torchgpvi.logging.log_models`).
 """
 
 from __future__ import annotations
@@ -16,8 +22,9 @@ import gymnasium as gym
 import numpy as np
 
 from torchgpvi.agent import OnlineValueIteration
-from torchgpvi.logging import Logger, NullLogger
+from torchgpvi.logging import Logger, NullLogger, log_models
 from torchgpvi.rollout import ObsToState, rollout
+from torchgpvi.wrappers import env_attr
 
 __all__ = ["EpisodeRecord", "train"]
 
@@ -30,7 +37,9 @@ class EpisodeRecord:
 
     Attributes:
         episode: 1-based index.
-        steps: transitions observed.
+        steps: transitions observed in this episode.
+        total_steps: environment steps since the start of training, this episode's included
+            (the TensorBoard ``global_step`` of its scalars).
         episode_return: undiscounted sum of the environment's rewards.
         eval_error: the evaluator's error (``nan`` without one).
         n_dynamics, n_value: support-set sizes after the episode.
@@ -46,11 +55,14 @@ class EpisodeRecord:
     n_value: int
     mean_step_ms: float
     max_step_ms: float
+    total_steps: int = 0
     eval_states: np.ndarray | None = field(default=None, repr=False)
 
     def as_dict(self) -> dict[str, float | int]:
         return {
             "episode": self.episode,
+            "steps": self.steps,
+            "total_steps": self.total_steps,
             "eval_error": self.eval_error,
             "return": self.episode_return,
             "n_dynamics": self.n_dynamics,
@@ -81,9 +93,11 @@ def train(
         evaluate: ``evaluate(agent) -> (error, states)``, run after each episode (greedy).
         obs_to_state: observation -> state, if they differ.
         seed: seeds the environment's first reset.
-        logger: receives ``charts/*``, ``support/*``, ``hyper/*`` and ``time/*`` each episode.
+        logger: receives ``charts/*``, ``support/*``, ``hyper/*`` and ``time/*`` each episode, at
+            ``global_step`` = the environment steps so far.
         on_episode: called with each :class:`EpisodeRecord`.
-        on_step: called after each step with the step index in the episode (progress bars).
+        on_step: called after each step with the 1-based step index in the episode (progress
+            bars).
 
     Returns:
         One record per episode.
@@ -100,6 +114,13 @@ def train(
 
 def _train(env, agent, episodes, evaluate, obs_to_state, seed, logger, on_episode, on_step):
     records = []
+    total = 0
+    state_names = env_attr(env, "state_names", getattr(agent, "state_names", None))
+    action_names = env_attr(env, "action_names")
+    if state_names is not None and len(state_names) != agent.config.state_dim:
+        state_names = None  # the observation is not the state (obs_to_state)
+    if action_names is not None and len(action_names) != agent.config.action_dim:
+        action_names = None
     for ep in range(1, episodes + 1):
         traj = rollout(
             env,
@@ -110,10 +131,12 @@ def _train(env, agent, episodes, evaluate, obs_to_state, seed, logger, on_episod
             on_step=None if on_step is None else (lambda step: on_step(step.t + 1)),
         )
         ret, times = traj.episode_return, traj.step_ms
+        total += len(traj)
         err, states = evaluate(agent) if evaluate is not None else (math.nan, None)
         rec = EpisodeRecord(
             episode=ep,
             steps=len(traj),
+            total_steps=total,
             episode_return=ret,
             eval_error=float(err),
             n_dynamics=len(agent.dynamics),
@@ -128,8 +151,9 @@ def _train(env, agent, episodes, evaluate, obs_to_state, seed, logger, on_episod
             logger.record("charts/eval_error", rec.eval_error)
         logger.record("time/mean_step_ms", rec.mean_step_ms)
         logger.record("time/max_step_ms", rec.max_step_ms)
-        agent.log_models()
-        logger.dump(ep)
+        logger.record("charts/episode", ep)
+        log_models(agent, logger, state_names, action_names)
+        logger.dump(total)
         if on_episode is not None:
             on_episode(rec)
     return records

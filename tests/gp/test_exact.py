@@ -140,7 +140,7 @@ def test_jitter_escalation_warns_instead_of_crashing():
     gp.set_hyperparameters(noise=1e-12 * (1 + 1e-6))
     # make the matrix exactly singular in float64: outputscale large against the noise
     gp.set_hyperparameters(outputscale=1e6)
-    with settings.cholesky_jitter(initial=1e-12, scale=10, max_tries=10):
+    with settings.jitter_escalation(initial=1e-12, scale=10, max_tries=10):
         with pytest.warns(NumericalWarning, match="jitter"):
             m, _ = gp.predict(torch.zeros(1, 1, dtype=torch.float64))
     assert torch.isfinite(m).all()

@@ -226,10 +226,19 @@ class Blimp(gym.Env[np.ndarray, np.ndarray]):
         max_steps: episode length in control steps.
         start_h_low: lower end of the random start altitude (m).
         start_h_high: upper end of the random start altitude (m).
-        render_mode: only ``None`` is supported.
+        render_mode: ``None`` or ``"rgb_array"`` (:meth:`render` returns a ``200 x 200 x 3``
+            ``uint8`` frame drawn with numpy).
+
+    Attributes:
+        state_names: ``("d", "v")`` (TensorBoard tags, :mod:`torchgpvi.wrappers`).
+        action_names: ``("thrust",)``.
+        periodic: ``()``.
     """
 
-    metadata: dict[str, Any] = {"render_modes": [], "render_fps": 2}
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 2}
+    state_names: tuple[str, ...] = ("d", "v")
+    action_names: tuple[str, ...] = ("thrust",)
+    periodic: tuple[int, ...] = ()
 
     def __init__(
         self,
@@ -256,8 +265,10 @@ class Blimp(gym.Env[np.ndarray, np.ndarray]):
         start_h_high: float = 1.0,
         render_mode: str | None = None,
     ) -> None:
-        if render_mode is not None:
-            raise InputValidationError(f"render_mode: unsupported mode {render_mode!r}")
+        if render_mode not in (None, "rgb_array"):
+            raise InputValidationError(
+                f"render_mode: expected None or 'rgb_array', got {render_mode!r}"
+            )
         self.params = BlimpParams(
             volume=volume,
             air_density=air_density,
@@ -414,3 +425,13 @@ class Blimp(gym.Env[np.ndarray, np.ndarray]):
         info["action"] = u
         truncated = self._steps >= self.max_steps
         return self._observe(), reward, False, truncated, info
+
+    def render(self) -> np.ndarray | None:
+        """The blimp's true altitude as an ``H x W x 3`` ``uint8`` frame
+        (``render_mode="rgb_array"``; ``None`` otherwise)."""
+        if self.render_mode != "rgb_array":
+            return None
+        from torchgpvi.envs.render import blimp_frame
+
+        p = self.params
+        return blimp_frame(p.goal_altitude - float(self._state[0]), p.goal_altitude, p.ceiling)

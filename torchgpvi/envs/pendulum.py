@@ -174,7 +174,13 @@ class PaperPendulum(gym.Env[np.ndarray, np.ndarray]):
         max_speed: velocity bound (rad / s), ``None`` for the invariant bound.
         noise_std: standard deviation of the additive state noise (rad and rad/s); 0 disables.
         max_steps: episode length in steps.
-        render_mode: only ``None`` is supported.
+        render_mode: ``None`` or ``"rgb_array"`` (:meth:`render` returns a ``200 x 200 x 3``
+            ``uint8`` frame drawn with numpy).
+
+    Attributes:
+        state_names: ``("phi", "phi_dot")`` (TensorBoard tags, :mod:`torchgpvi.wrappers`).
+        action_names: ``("torque",)``.
+        periodic: ``(0,)``: ``phi`` is an angle.
 
     Example:
         >>> env = PaperPendulum()
@@ -183,7 +189,10 @@ class PaperPendulum(gym.Env[np.ndarray, np.ndarray]):
         array([-3.14159265,  0.        ])
     """
 
-    metadata: dict[str, Any] = {"render_modes": [], "render_fps": 10}
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 10}
+    state_names: tuple[str, ...] = ("phi", "phi_dot")
+    action_names: tuple[str, ...] = ("torque",)
+    periodic: tuple[int, ...] = (0,)
 
     def __init__(
         self,
@@ -198,8 +207,10 @@ class PaperPendulum(gym.Env[np.ndarray, np.ndarray]):
         max_steps: int = 50,
         render_mode: str | None = None,
     ) -> None:
-        if render_mode is not None:
-            raise InputValidationError(f"render_mode: unsupported mode {render_mode!r}")
+        if render_mode not in (None, "rgb_array"):
+            raise InputValidationError(
+                f"render_mode: expected None or 'rgb_array', got {render_mode!r}"
+            )
         self.params = PendulumParams(
             length=length,
             mass=mass,
@@ -283,3 +294,12 @@ class PaperPendulum(gym.Env[np.ndarray, np.ndarray]):
         self._steps += 1
         truncated = self._steps >= self.max_steps
         return self._state.copy(), reward, False, truncated, {"torque": torque}
+
+    def render(self) -> np.ndarray | None:
+        """The current state as an ``H x W x 3`` ``uint8`` frame (``render_mode="rgb_array"``;
+        ``None`` otherwise)."""
+        if self.render_mode != "rgb_array":
+            return None
+        from torchgpvi.envs.render import pendulum_frame
+
+        return pendulum_frame(float(self._state[0]))

@@ -17,7 +17,7 @@ def cholesky_with_jitter(A: torch.Tensor) -> tuple[torch.Tensor, float]:
     """Lower Cholesky factor of a batch of symmetric matrices, escalating jitter on failure.
 
     Jitter is relative: ``j * mean(diag(A))`` is added to the diagonal, with ``j`` from
-    :class:`torchgpvi.settings.cholesky_jitter`. Each retry warns with
+    :class:`torchgpvi.settings.jitter_escalation`. Each retry warns with
     :class:`~torchgpvi.errors.NumericalWarning`.
 
     Args:
@@ -33,7 +33,7 @@ def cholesky_with_jitter(A: torch.Tensor) -> tuple[torch.Tensor, float]:
     L, info = torch.linalg.cholesky_ex(A)
     if not bool((info > 0).any()):
         return L, 0.0
-    initial, scale, max_tries = settings.cholesky_jitter.value()
+    initial, scale, max_tries = settings.jitter_escalation.value()
     diag_scale = float(A.detach().diagonal(dim1=-2, dim2=-1).abs().mean().clamp_min(1e-300))
     eye = torch.eye(A.shape[-1], dtype=A.dtype, device=A.device)
     j = initial

@@ -21,11 +21,13 @@ matplotlib is optional: it is imported only when a figure is passed to :meth:`Lo
 
 Modules: :mod:`~torchgpvi.logging.base` (the protocol, :class:`NullLogger`),
 :mod:`~torchgpvi.logging.backends` (the buffered back-ends), :mod:`~torchgpvi.logging.readers`
-(reading event files back); every public name is importable from ``torchgpvi.logging``.
+(reading event files back), :mod:`~torchgpvi.logging.models` (the agent's models as scalars with
+tags named after the env's coordinates); every public name is importable from ``torchgpvi.logging``.
 """
 
 from torchgpvi.logging.backends import MemoryLogger, MultiLogger, TensorBoardLogger
 from torchgpvi.logging.base import HParamValue, Logger, NullLogger, ScalarValue
+from torchgpvi.logging.models import coordinate_names, log_models, model_tags
 from torchgpvi.logging.readers import list_tags, read_hparams, read_scalars
 
 __all__ = [
@@ -36,6 +38,9 @@ __all__ = [
     "NullLogger",
     "ScalarValue",
     "TensorBoardLogger",
+    "coordinate_names",
+    "log_models",
+    "model_tags",
     "list_tags",
     "read_hparams",
     "read_scalars",
