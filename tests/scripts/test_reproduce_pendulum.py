@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
 import os
 import subprocess
@@ -11,28 +10,22 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
+from torchgpvi.cli import reproduce_pendulum
 from torchgpvi.evaluation import PENDULUM_OPTIMUM
 from torchgpvi.experiments.pendulum import CURVE_COLUMNS
 from torchgpvi.plots import available
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "scripts" / "reproduce_pendulum.py"
-TINY = ["--episodes", "1", "--value-points", "20", "--set", "hyper_steps=10"]
+TINY = ["--episodes", "1", "--agent.value.preload", "20", "--agent.training.steps", "10"]
 TINY += ["--gpdp-states", "40", "--gpdp-sweeps", "3"]
-
-
-def load_script(monkeypatch):
-    spec = importlib.util.spec_from_file_location("reproduce_pendulum", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    monkeypatch.setitem(sys.modules, spec.name, mod)  # dataclasses look their module up
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def test_cli_writes_csv_json_figures_and_logs(tmp_path):
     out, logs = tmp_path / "out", tmp_path / "logs"
-    cmd = [sys.executable, str(SCRIPT), "--seeds", "1", "--nu", "0.2", "0.5", "--gpdp-seeds", "2"]
+    cmd = [sys.executable, str(SCRIPT), "--repeats", "1", "--nu", "0.2", "0.5", "--gpdp-seeds", "2"]
     cmd += TINY + ["--out", str(out), "--logdir", str(logs)]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env, cwd=tmp_path)
@@ -50,7 +43,8 @@ def test_cli_writes_csv_json_figures_and_logs(tmp_path):
         assert s["seeds"] == [0] and s["median_from_episode_5"] is None
         assert float(row["median"]) == pytest.approx(s["errors"][0][0])  # one seed: the median
         assert s["overrides"]["nu_dynamics"] == float(name.split("=")[1])
-        assert s["overrides"]["hyper_steps"] == 10 and s["overrides"]["value_points"] == 20
+        assert s["overrides"]["training"] == {"steps": 10}
+        assert s["overrides"]["value"] == {"preload": 20}
     g = summary["gpdp"]
     assert [r["seed"] for r in g["runs"]] == [0, 1] and all(r["sweeps"] == 3 for r in g["runs"])
     assert g["q25"] <= g["median"] <= g["q75"]
@@ -61,7 +55,9 @@ def test_cli_writes_csv_json_figures_and_logs(tmp_path):
     assert float(angle[1][1]) == pytest.approx(-3.14159, abs=1e-4)  # both start at [-pi, 0]
     assert float(angle[1][2]) == pytest.approx(-3.14159, abs=1e-4)
     assert float(angle[1][2]) ** 2 <= summary["settings"]["nu_d=0.2"]["errors"][0][0]
-    assert sorted(p.name for p in logs.iterdir()) == ["nu_d_0.2__seed0", "nu_d_0.5__seed0"]
+    (run,) = logs.iterdir()
+    assert run.name.startswith("reproduce__PaperPendulum-v0__0__")
+    assert {"nu_d_0.2__seed0", "nu_d_0.5__seed0", "config.json"} <= {p.name for p in run.iterdir()}
     pngs = {"fig1_learning_curve.png", "fig2_angle.png"}
     if available():
         assert pngs <= {p.name for p in out.iterdir()}
@@ -70,11 +66,10 @@ def test_cli_writes_csv_json_figures_and_logs(tmp_path):
 
 
 def test_without_matplotlib_only_csv_and_json_are_written(tmp_path, monkeypatch, capsys):
-    mod = load_script(monkeypatch)
     monkeypatch.setitem(sys.modules, "matplotlib", None)  # `import matplotlib` now fails
     out = tmp_path / "out"
-    argv = ["--seeds", "1", "--nu", "0.2", "--gpdp-seeds", "0", *TINY, "--out", str(out)]
-    assert mod.main(argv) == 0
+    argv = ["--repeats", "1", "--nu", "0.2", "--gpdp-seeds", "0", *TINY, "--out", str(out)]
+    assert reproduce_pendulum.main([*argv, "--logdir", str(tmp_path / "runs")]) == 0
     assert "CSV files only" in capsys.readouterr().out
     files = sorted(p.name for p in out.iterdir())
     assert files == ["fig1_learning_curve.csv", "fig2_angle.csv", "summary.json"]
@@ -82,20 +77,23 @@ def test_without_matplotlib_only_csv_and_json_are_written(tmp_path, monkeypatch,
     assert summary["gpdp"] is None and "fig1_learning_curve.png" not in summary["files"]
 
 
-def test_bad_arguments_exit_with_a_usage_error(monkeypatch, capsys):
-    mod = load_script(monkeypatch)
-    for argv, flag in [
-        (["--seeds", "0"], "--seeds"),
-        (["--seeds", "2", "--fig2-seed", "2"], "--fig2-seed"),
-        (["--nu", "0.2", "--fig2-setting", "0.5"], "--fig2-setting"),
-        (["--gpdp-seeds", "-1"], "--gpdp-seeds"),
-        (["--set", "nu_value=-1"], "nu_value"),
-        (["--set", "no_such_setting=1"], "unknown"),
-        (["--set", "gamma"], "KEY=VALUE"),
-    ]:
-        with pytest.raises(SystemExit) as exc:
-            mod.parse(argv)
-        assert exc.value.code == 2 and flag in capsys.readouterr().err
-    args = mod.parse(["--nu", "0.1", "0.5", "--seeds", "3", "--set", "gamma=0.98"])
-    assert args.nu == (0.1, 0.5) and args.seeds == 3 and args.jobs == 1
-    assert mod.overrides(args) == {"value_points": 200, "gamma": 0.98}
+@pytest.mark.parametrize(
+    "argv, flag",
+    [
+        (["--repeats", "0"], "--repeats 0"),
+        (["--repeats", "2", "--fig2-seed", "2"], "--fig2-seed 2"),
+        (["--nu", "0.2", "--fig2-setting", "0.5"], "--fig2-setting 0.5"),
+        (["--nu", "0.2", "0.2"], "--nu"),
+        (["--gpdp-seeds", "-1"], "--gpdp-seeds -1"),
+        (["--agent.value.nu", "-1"], "nu_value"),
+        (["--device", "cuda:0"], "--device cuda:0"),
+    ],
+)
+def test_bad_arguments_exit_with_one_line_before_any_work(tmp_path, capsys, argv, flag):
+    if argv[0] == "--device" and torch.cuda.is_available():
+        pytest.skip("CUDA is available")
+    assert reproduce_pendulum.main([*argv, "--logdir", str(tmp_path / "runs")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("torchgpvi reproduce pendulum: error:") and "\n" not in err
+    assert flag in err
+    assert not (tmp_path / "runs").exists()

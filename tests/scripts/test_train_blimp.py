@@ -4,7 +4,6 @@ process without matplotlib (CSV only)."""
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
 import math
 import os
@@ -14,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from torchgpvi.cli import train_blimp
 from torchgpvi.logging import list_tags
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -39,6 +39,9 @@ def test_train_blimp_cli_writes_results_figures_and_logs(tmp_path):
     run = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env, cwd=tmp_path)
     assert run.returncode == 0, run.stderr
     assert run.stdout.count("seed 3: steady-state error") == 1
+    (folder,) = logdir.iterdir()
+    assert folder.name.startswith("train__Blimp__3__")
+    assert json.loads((folder / "config.json").read_text())["duration"] == 6.0
     data = json.loads(results.read_text())
     assert data["seeds"] == [3]
     assert (
@@ -69,24 +72,15 @@ def test_train_blimp_cli_writes_results_figures_and_logs(tmp_path):
     pytest.importorskip("matplotlib")
     assert (out / "fig3_learning.png").stat().st_size > 1000
     assert (out / "fig4_mass_change.png").stat().st_size > 1000
-    tags = list_tags(str(logdir / "seed3"))
+    tags = list_tags(str(folder / "seed3"))
     assert {"fig3/altitude_m", "fig4_projection/action", "support/dynamics"} <= set(tags["scalars"])
 
 
-def _load_script(monkeypatch):
-    spec = importlib.util.spec_from_file_location("train_blimp_script", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    monkeypatch.setitem(sys.modules, spec.name, module)  # dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_train_blimp_without_matplotlib_writes_csv_only(tmp_path, monkeypatch, capsys):
-    module = _load_script(monkeypatch)
     monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib -> ImportError
     out = tmp_path / "out"
     argv = ["--seed", "1", "--repeats", "2", "--out", str(out), "--logdir", str(tmp_path / "l")]
-    assert module.main([*argv, "--results", str(tmp_path / "r.json"), *TINY]) == 0
+    assert train_blimp.main([*argv, "--results", str(tmp_path / "r.json"), *TINY]) == 0
     assert sorted(p.name for p in out.iterdir()) == [
         "agent_seed1.pt",
         "agent_seed2.pt",
@@ -94,7 +88,7 @@ def test_train_blimp_without_matplotlib_writes_csv_only(tmp_path, monkeypatch, c
         "fig4_mass_change.csv",
     ]
     printed = capsys.readouterr().out
-    assert "(no PNG)" in printed and "median over seeds [1, 2]" in printed
+    assert "(CSV only, no PNG)" in printed and "median over seeds [1, 2]" in printed
     data = json.loads((tmp_path / "r.json").read_text())
     per_seed = [s["steady_state_error_m"] for s in data["online"]["per_seed"]]
     assert len(per_seed) == 2
@@ -106,8 +100,9 @@ def test_train_blimp_without_matplotlib_writes_csv_only(tmp_path, monkeypatch, c
         assert math.isclose(data["adaptation"]["recovery_s"], sum(rec) / 2)
 
 
-def test_train_blimp_rejects_a_change_after_the_flight(monkeypatch, capsys):
-    module = _load_script(monkeypatch)
-    with pytest.raises(SystemExit):
-        module.parse(["--change-time", "50", "--adaptation-duration", "40"])
-    assert "--change-time" in capsys.readouterr().err
+def test_train_blimp_rejects_a_change_after_the_flight(tmp_path, capsys):
+    argv = ["--change-time", "50", "--adaptation-duration", "40", "--logdir", str(tmp_path)]
+    assert train_blimp.main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("torchgpvi train blimp: error: --change-time 50.0") and "\n" not in err
+    assert list(tmp_path.iterdir()) == []

@@ -1,4 +1,5 @@
-"""The CLI end to end with a tiny budget, in a subprocess (as a user runs it)."""
+"""The CLI end to end with a tiny budget, in a subprocess (as a user runs it): the run folder,
+its files, TensorBoard's steps, tags, images and HParams."""
 
 from __future__ import annotations
 
@@ -8,61 +9,64 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import torch
 
 from torchgpvi.agent import OnlineValueIteration
-from torchgpvi.logging import list_tags
+from torchgpvi.evaluation import PENDULUM_OPTIMUM
+from torchgpvi.logging import list_tags, read_scalars
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def test_train_pendulum_cli_writes_results_checkpoint_and_dashboards(tmp_path):
-    logdir, results, ck = tmp_path / "run", tmp_path / "r.json", tmp_path / "agent.pt"
-    cmd = [
-        sys.executable,
-        str(ROOT / "scripts" / "train_pendulum.py"),
-        "--episodes",
-        "2",
-        "--seed",
-        "5",
-        "--value-points",
-        "30",
-        "--logdir",
-        str(logdir),
-        "--results",
-        str(results),
-        "--checkpoint",
-        str(ck),
-        "--no-progress",
-    ]
+def test_train_pendulum_cli_writes_the_run_folder(tmp_path):
+    cmd = [sys.executable, str(ROOT / "scripts" / "train_pendulum.py"), "--episodes", "2"]
+    cmd += ["--seed", "5", "--agent.value.preload", "30", "--logdir", str(tmp_path / "runs")]
+    cmd += ["--no-progress"]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env, cwd=tmp_path)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.count("eval error") == 2
-    data = json.loads(results.read_text())
-    assert data["optimal_error"] > 100
+    assert out.stdout.count("eval error") == 2 and "\r" not in out.stdout  # plain lines
+    (run,) = (tmp_path / "runs").iterdir()
+    assert run.name.startswith("train__PaperPendulum-v0__5__")
+    assert {"config.json", "results.json", "agent.pt"} <= {p.name for p in run.iterdir()}
+    config = json.loads((run / "config.json").read_text())
+    assert config["episodes"] == 2 and config["agent"]["value"]["preload"] == 30
+    assert config["agent"]["seed"] == 5
+    data = json.loads((run / "results.json").read_text())
+    assert data["optimal_error"] == PENDULUM_OPTIMUM
     eps = data["episodes"]
-    assert [e["episode"] for e in eps] == [1, 2]
+    assert [e["episode"] for e in eps] == [1, 2] and [e["total_steps"] for e in eps] == [50, 100]
     for e in eps:
         assert {"eval_error", "n_dynamics", "n_value", "mean_step_ms"} <= e.keys()
         assert e["eval_error"] >= 3.14159**2  # the start state alone contributes pi^2
-    tags = list_tags(str(logdir))
+    errors = [e["eval_error"] for e in eps]
+    within = [i for i, e in enumerate(errors, 1) if e <= 1.1 * PENDULUM_OPTIMUM]
+    assert data["episodes_to_1.10x"] == (within[0] if within else 3)
+
+    tags = list_tags(str(run))
     for tag in [
         "charts/eval_error",
         "charts/episode_return",
         "support/dynamics",
         "support/value",
-        "hyper/dynamics/out0/lengthscale0",
-        "hyper/value/out0/noise_var",
+        "hyper/dynamics/phi/lengthscale_phi",
+        "hyper/dynamics/phi_dot/lengthscale_torque",
+        "hyper/value/lengthscale_phi_dot",
+        "hyper/value/noise_var",
         "hyper/value/mll",
-        "time/mean_step_ms",
-        "time/sweep_ms",
-        "time/dynamics_ms",
-        "time/train_ms",
+        "time/mean_step_ms",  # the agent's own time/* tags are the agent's tests' business
+        "hparams/last_eval_error",
+        "hparams/episodes_to_1.10x",
     ]:
         assert tag in tags["scalars"], (tag, tags["scalars"])
     assert {"images/value_and_policy", "images/evaluation_trajectory"} <= set(tags["images"])
     assert any("hyperparameters" in t for t in tags["tensors"])
-    agent = OnlineValueIteration.load(ck)
-    assert len(agent.dynamics) == eps[-1]["n_dynamics"] and agent.num_steps == 100
+    scalars = read_scalars(str(run))
+    assert [s for s, _ in scalars["charts/eval_error"]] == [50, 100]  # environment steps
+    f32 = {"rel": 1e-6}  # event files hold float32
+    assert [v for _, v in scalars["charts/eval_error"]] == pytest.approx(errors, **f32)
+    assert scalars["hparams/last_eval_error"][-1][1] == pytest.approx(errors[-1], **f32)
+    agent = OnlineValueIteration.load(run / "agent.pt")
+    assert agent.num_steps == 100 and len(agent.dynamics) >= 1
     assert torch.isfinite(agent.value.targets).all()

@@ -1,0 +1,155 @@
+"""The ``torchgpvi`` command: each rejection is one line on stderr, exit status 2, before any
+work and with nothing left behind; the dispatcher; the progress output."""
+
+from __future__ import annotations
+
+import io
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from torchgpvi import cli
+from torchgpvi.cli import common, train_pendulum
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _reject(capsys, tmp_path, argv, expected, command=("train", "pendulum")):
+    logdir = tmp_path / "runs"
+    rc = cli.main([*command, "--logdir", str(logdir), *argv])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2
+    assert err.startswith(f"torchgpvi {' '.join(command)}: error: "), err
+    assert "\n" not in err, err  # one line
+    assert expected in err, err
+    assert not logdir.exists()  # nothing was created
+    return err
+
+
+@pytest.mark.parametrize(
+    "argv, expected",
+    [
+        (["--device", "gpu"], "--device gpu: not a torch device; use cpu, cuda or cuda:N"),
+        (["--device", "mps"], "use --device cpu"),
+        (["--episodes", "0"], "--episodes 0: must be >= 1"),
+        (["--episodes", "-1"], "--episodes -1: must be >= 1"),
+        (["--seed", "-3"], "--seed -3: must be >= 0"),
+        (["--agent.gamma", "1.5"], "gamma: must lie in [0.0, 1.0)"),
+        (["--agent.state-dim", "3"], "expected 3 values each"),
+    ],
+)
+def test_train_pendulum_rejects_bad_values(capsys, tmp_path, argv, expected):
+    _reject(capsys, tmp_path, argv, expected)
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="this build has CUDA and a device")
+def test_cuda_is_rejected_when_this_build_cannot_use_it(capsys, tmp_path):
+    err = _reject(capsys, tmp_path, ["--device", "cuda"], "--device cuda: ")
+    assert "use --device cpu" in err
+    _reject(capsys, tmp_path, ["--device", "cuda:1"], "--device cuda:1: ")
+
+
+def test_output_paths_that_cannot_be_written_are_rejected(capsys, tmp_path):
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    _reject(capsys, tmp_path, ["--results", str(a_file / "r.json")], "is a file, not a folder")
+    _reject(capsys, tmp_path, ["--checkpoint", str(tmp_path)], "is a folder; give a file path")
+    err = _reject(capsys, tmp_path, ["--logdir", str(a_file / "sub")], "is a file, not a folder")
+    assert "--logdir" in err
+    if os.geteuid() != 0:  # root may write anywhere
+        ro = tmp_path / "ro"
+        ro.mkdir()
+        ro.chmod(0o500)
+        _reject(capsys, tmp_path, ["--results", str(ro / "r.json")], "cannot write in")
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name != "ro") == ["a_file"]
+
+
+def test_every_subcommand_rejects_the_shared_options_alike(capsys, tmp_path):
+    for command in (("train", "blimp"), ("reproduce", "pendulum"), ("bench",)):
+        _reject(capsys, tmp_path, ["--device", "gpu"], "--device gpu: not a torch", command)
+        _reject(capsys, tmp_path, ["--seed", "-1"], "--seed -1: must be >= 0", command)
+    _reject(capsys, tmp_path, ["--repeats", "0"], "--repeats 0: must be >= 1", ("train", "blimp"))
+    _reject(capsys, tmp_path, ["--steps", "0"], "--steps 0: must be >= 1", ("bench",))
+
+
+def test_a_failed_start_leaves_no_run_folder(capsys, tmp_path, monkeypatch):
+    def boom(*args, **kwargs):
+        raise RuntimeError("no agent today")
+
+    monkeypatch.setattr("torchgpvi.presets.pendulum_agent", boom)
+    with pytest.raises(RuntimeError, match="no agent today"):
+        train_pendulum.main(["--logdir", str(tmp_path / "runs"), "--episodes", "1"])
+    assert list((tmp_path / "runs").iterdir()) == []
+
+
+def test_run_folder_is_created_only_on_start_and_removed_on_failure(tmp_path):
+    folder = common.RunFolder(tmp_path, "train", "Env-v0", 3)
+    assert folder.path.name.startswith("train__Env-v0__3__") and not folder.path.exists()
+    with pytest.raises(ValueError), folder.starting():
+        (folder / "config.json").write_text("{}")
+        raise ValueError
+    assert not folder.path.exists()
+    with folder.starting():
+        pass
+    assert folder.path.is_dir()
+    assert common.RunFolder(tmp_path, "train", "Env-v0", 3).path != folder.path  # no clash
+
+
+def test_config_overrides_round_trip():
+    from torchgpvi.presets import PENDULUM
+
+    changed = PENDULUM.replace(gamma=0.9, nu_dynamics=0.3, value_points=7)
+    ov = common.config_overrides(changed, PENDULUM)
+    assert ov == {"gamma": 0.9, "dynamics": {"nu": 0.3}, "value": {"preload": 7}}
+    assert PENDULUM.replace(**ov) == changed
+    assert common.config_overrides(PENDULUM, PENDULUM) == {}
+
+
+def test_progress_prints_plain_lines_without_a_terminal():
+    out = io.StringIO()
+    p = common.Progress(4, "step", stream=out)
+    assert p.bar is None and p.eta() == "?"
+    p.update(2)
+    p.status(eval_error=1.0)
+    p.line("episode 1")
+    p.close()
+    assert out.getvalue() == "episode 1\n"
+
+
+def test_dispatcher_lists_commands_and_rejects_unknown_ones(capsys):
+    assert cli.main(["--help"]) == 0
+    listing = capsys.readouterr().out
+    for words in ("train pendulum", "train blimp", "reproduce pendulum", "bench"):
+        assert f"torchgpvi {words}" in listing
+    assert cli.main(["train", "rocket"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "unknown command 'train rocket'" in err and "\n" not in err
+
+
+def test_help_shows_defaults_choices_and_units():
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "COLUMNS": "200"}
+    out = subprocess.run(
+        [sys.executable, "-m", "torchgpvi.cli", "train", "pendulum", "--help"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=env,
+    )
+    assert out.returncode == 0, out.stderr
+    text = out.stdout
+    for piece in (
+        "--seed",
+        "--device",
+        "--logdir",
+        "(default: 10)",  # --episodes
+        "{grid,gradient}",  # --agent.actions.selection
+        "{posterior,none}",
+        "N m",  # units
+        "5 s",
+        "--agent.dynamics.nu",
+    ):
+        assert piece in text, piece

@@ -1,0 +1,114 @@
+"""``torchgpvi bench``: the pendulum agent's step time on this machine, with installed code only.
+
+It learns online on the paper's pendulum for ``--warm-steps`` steps (the support sets grow to
+their working sizes), then times ``--steps`` further control steps (``act`` + ``observe``, one
+backup sweep each; hyperparameter rounds excluded, as in ``benchmarks/run.py``) and one greedy
+``act``; median and 90th percentile in ms, printed and written to ``<run folder>/results.json``.
+The full benchmark suite (sweeps at the paper's sizes, the loop reference, GP kernels) is
+``make bench`` in a source checkout (``benchmarks/``, not installed).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from torchgpvi.cli.common import (
+    Progress,
+    RunArgs,
+    RunFolder,
+    check_device,
+    check_min,
+    check_writable_dir,
+    run_command,
+    write_json,
+)
+
+__all__ = ["Bench", "main", "run"]
+
+ENV = "PaperPendulum-v0"
+
+
+@dataclass(frozen=True)
+class Bench(RunArgs):
+    """Time the pendulum agent's control step (act + observe) on this machine."""
+
+    warm_steps: int = 150
+    """online steps before timing, 3 episodes of 50 (>= 1)"""
+    steps: int = 50
+    """timed control steps (>= 1)"""
+    threads: int = 1
+    """torch CPU threads (>= 1)"""
+
+
+def check(args: Bench) -> None:
+    """Every check that can fail, before any work."""
+    check_min(args.seed, "--seed", 0, "a seed")
+    check_min(args.warm_steps, "--warm-steps", 1, "online steps before timing")
+    check_min(args.steps, "--steps", 1, "timed steps")
+    check_min(args.threads, "--threads", 1, "torch threads")
+    check_device(args.device)
+    check_writable_dir(args.logdir, "--logdir")
+
+
+def run(args: Bench) -> int:
+    """The command's body (after parsing)."""
+    check(args)
+    import numpy as np
+    import torch
+
+    from torchgpvi._bench import machine, measure, table
+    from torchgpvi.envs import PaperPendulum
+    from torchgpvi.presets import pendulum_agent
+
+    torch.set_num_threads(args.threads)
+    folder = RunFolder(args.logdir, args.name or "bench", ENV, args.seed)
+    with folder.starting():
+        agent = pendulum_agent(args.seed, device=args.device, train_every=10**9)
+    env = PaperPendulum()
+    progress = Progress(args.warm_steps + args.steps, "step", args.progress)
+    obs, _ = env.reset(seed=args.seed)
+    state = {"s": np.asarray(obs, dtype=np.float64)}
+
+    def step() -> None:
+        s = state["s"]
+        a = agent.act(s)
+        s1, _, _, truncated, _ = env.step(a)
+        agent.observe(s, a, s1)
+        state["s"] = env.reset()[0] if truncated else s1
+        progress.update(1)
+
+    try:
+        for _ in range(args.warm_steps):
+            step()
+        timing = measure(step, args.steps, warmup=0, device=args.device)
+    finally:
+        progress.close()
+    act = measure(lambda: agent.act(state["s"], explore=False), 20, device=args.device)
+    rows = [
+        ["act + observe", f"{1e3 * timing.median:.2f}", f"{1e3 * timing.p90:.2f}"],
+        ["greedy act", f"{1e3 * act.median:.2f}", f"{1e3 * act.p90:.2f}"],
+    ]
+    print(table(["pendulum agent step", "median ms", "p90 ms"], rows))
+    print(f"support sets: |D^d| {len(agent.dynamics)}, |D^v| {len(agent.value)}")
+    write_json(
+        folder / "results.json",
+        {
+            "args": dataclasses.asdict(args),
+            "machine": machine(args.device),
+            "step_ms": 1e3 * timing.median,
+            "step_ms_p90": 1e3 * timing.p90,
+            "act_ms": 1e3 * act.median,
+            "act_ms_p90": 1e3 * act.p90,
+            "n_dynamics": len(agent.dynamics),
+            "n_value": len(agent.value),
+        },
+    )
+    print(f"run folder: {folder.path}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``torchgpvi bench [OPTIONS]`` (``--help`` lists them)."""
+    return run_command("torchgpvi bench", Bench, run, argv)

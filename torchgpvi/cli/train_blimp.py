@@ -1,0 +1,224 @@
+"""``torchgpvi train blimp``: the paper's blimp experiments, online altitude learning (Fig. 3)
+and re-learning after a +10 g loss of buoyancy (Fig. 4, with and without the eq. 9 projection).
+
+The run folder ``<logdir>/<name>__Blimp__<seed>__<time>/`` holds ``config.json``,
+``results.json``, the checkpoints ``agent_seed<k>.pt``, the figures of the first seed
+(``fig3_learning.csv``/``.png``, ``fig4_mass_change.csv``/``.png``; PNGs with matplotlib) and
+one TensorBoard run per seed (``seed<k>/``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import statistics
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from torchgpvi.cli.common import (
+    CLIError,
+    Progress,
+    RunArgs,
+    RunFolder,
+    check_device,
+    check_min,
+    check_writable_dir,
+    check_writable_file,
+    config_overrides,
+    run_command,
+    write_json,
+)
+from torchgpvi.config import AgentConfig
+from torchgpvi.presets import BLIMP
+
+__all__ = ["TrainBlimp", "main", "run"]
+
+ENV = "Blimp"
+
+
+@dataclass(frozen=True)
+class TrainBlimp(RunArgs):
+    """The paper's blimp experiments: learn altitude control online (Fig. 3), then re-learn
+    after a +10 g loss of buoyancy (Fig. 4), with and without the eq. 9 projection."""
+
+    repeats: int = 1
+    """run seeds seed .. seed+repeats-1 (>= 1); results are medians over them"""
+    out: str | None = None
+    """folder of the figures and checkpoints (None: the run folder)"""
+    results: str | None = None
+    """the measured numbers as JSON (None: <run folder>/results.json)"""
+    duration: float = 300.0
+    """simulated seconds of online learning, Fig. 3 (s, > 0)"""
+    start_h: float = 0.6
+    """start altitude of the learning (m)"""
+    eval_steps: int = 240
+    """steps of the final greedy, noise-free evaluation run (0.5 s each, >= 1)"""
+    adaptation_duration: float = 120.0
+    """simulated seconds of each Fig. 4 flight (s)"""
+    change_time: float = 40.0
+    """time of the mass change within a Fig. 4 flight (s, < adaptation-duration)"""
+    mass_change: float = 0.010
+    """added mass (kg)"""
+    agent: AgentConfig = BLIMP
+    """the agent: the blimp preset (torchgpvi.presets.BLIMP; state (d, v) in m, m/s, thrust
+    command in [-1, 1]); any field can be changed; --agent.seed is replaced by --seed"""
+
+
+def check(args: TrainBlimp) -> None:
+    """Every check that can fail, before any work (:class:`CLIError`)."""
+    check_min(args.seed, "--seed", 0, "a seed")
+    check_min(args.repeats, "--repeats", 1, "the number of seeds")
+    check_min(args.eval_steps, "--eval-steps", 1, "evaluation steps")
+    for flag, v in (
+        ("--duration", args.duration),
+        ("--adaptation-duration", args.adaptation_duration),
+    ):
+        if not v > 0:
+            raise CLIError(f"{flag} {v}: must be > 0 (simulated seconds)")
+    if not 0 <= args.change_time < args.adaptation_duration:
+        raise CLIError(
+            f"--change-time {args.change_time}: must lie in [0, --adaptation-duration "
+            f"{args.adaptation_duration})"
+        )
+    check_device(args.device)
+    if args.device != "cpu":
+        raise CLIError(
+            f"--device {args.device}: the blimp experiments run on cpu only (two 2-D GPs of a "
+            "few hundred points); use --device cpu"
+        )
+    check_writable_dir(args.logdir, "--logdir")
+    if args.out is not None:
+        check_writable_dir(args.out, "--out")
+    if args.results is not None:
+        check_writable_file(args.results, "--results")
+
+
+def _median(values: list[Any]) -> Any:
+    if all(isinstance(v, dict) for v in values):
+        return {k: _median([v[k] for v in values]) for k in values[0]}
+    if all(isinstance(v, (int, float)) for v in values):
+        finite = [float(v) for v in values if not math.isnan(float(v))]
+        return statistics.median(finite) if len(finite) == len(values) else math.nan
+    return values[0]
+
+
+def run(args: TrainBlimp) -> int:
+    """The command's body (after parsing)."""
+    check(args)
+    import torch
+
+    from torchgpvi import plots
+    from torchgpvi.experiments import blimp as experiment
+    from torchgpvi.logging import TensorBoardLogger
+
+    torch.set_num_threads(1)
+    folder = RunFolder(args.logdir, args.name or "train", ENV, args.seed)
+    overrides = config_overrides(args.agent, BLIMP)
+    overrides.pop("seed", None)
+    config = args.agent.replace(seed=args.seed)
+    plain = {**dataclasses.asdict(args), "agent": config.to_dict(), "run_dir": str(folder.path)}
+    seeds = list(range(args.seed, args.seed + args.repeats))
+    with folder.starting():
+        from torchgpvi.presets import blimp_config
+
+        blimp_config(**overrides)  # a bad setting fails here, before any flight
+        out = folder.path if args.out is None else Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        write_json(folder / "config.json", plain)
+    results = args.results or folder / "results.json"
+    images = plots.available()
+    progress = Progress(len(seeds), "seed", args.progress)
+    online, adaptation = [], []
+    try:
+        for seed in seeds:
+            logger = TensorBoardLogger(folder / f"seed{seed}")
+            try:
+                res3 = experiment.run_online_learning(
+                    out / f"agent_seed{seed}.pt",
+                    seed=seed,
+                    duration_s=args.duration,
+                    start_h=args.start_h,
+                    eval_steps=args.eval_steps,
+                    agent_overrides=overrides,
+                    logger=logger,
+                )
+                res4 = experiment.run_adaptation(
+                    out / f"agent_seed{seed}.pt",
+                    seed=seed,
+                    duration_s=args.adaptation_duration,
+                    change_time_s=args.change_time,
+                    mass_change_kg=args.mass_change,
+                    logger=logger,
+                )
+                s3, s4 = res3.summary(), res4.summary()
+                logger.record_hparams(
+                    {**{k: v for k, v in plain.items() if v is not None}, "seed": seed},
+                    {
+                        "hparams/steady_state_error_m": s3["steady_state_error_m"],
+                        "hparams/settling_time_s": s3["settling_time_s"],
+                        "hparams/recovery_s": s4["recovery_s"],
+                    },
+                )
+                logger.dump(0)
+            finally:
+                logger.close()
+            online.append(s3)
+            adaptation.append(s4)
+            if seed == args.seed:
+                experiment.write_csv(out / "fig3_learning.csv", experiment.fig3_columns(res3))
+                experiment.write_csv(out / "fig4_mass_change.csv", experiment.fig4_columns(res4))
+                if images:
+                    import matplotlib.pyplot as plt
+
+                    for name, fig in (
+                        ("fig3_learning.png", plots.fig3_figure(res3)),
+                        ("fig4_mass_change.png", plots.fig4_figure(res4)),
+                    ):
+                        fig.savefig(out / name, dpi=120)
+                        plt.close(fig)
+            progress.update(1)
+            progress.status(steady_m=f"{s3['steady_state_error_m']:.3f}")
+            progress.line(
+                f"seed {seed}: steady-state error {s3['steady_state_error_m']:.4f} m (last "
+                f"{s3['steady_state_window_s']:.0f} s), settled (20-s mean |d| <= "
+                f"{s3['settling_band_m']} m) after {s3['settling_time_s']:.1f} s, DP "
+                f"{s3['baseline_steady_state_error_m']:.4f} m, |D^d| {s3['n_dynamics']}, |D^v| "
+                f"{s3['n_value']}, value update {1e3 * s3['value_update_s']:.1f} ms; recovery "
+                f"(|d| <= {s4['band_m']} m for {s4['hold_s']:.0f} s) {s4['recovery_s']:.1f} s "
+                f"with eq. 9, {s4['recovery_s_without_projection']:.1f} s without, "
+                f"{s4['recovery_s_frozen']:.1f} s frozen; IAE after the change "
+                f"{s4['iae_ms']['projection']:.2f} / {s4['iae_ms']['no_projection']:.2f} / "
+                f"{s4['iae_ms']['frozen']:.2f} m s  ETA {progress.eta()}"
+            )
+    finally:
+        progress.close()
+    m3, m4 = _median(online), _median(adaptation)
+    if args.repeats > 1:
+        print(
+            f"median over seeds {seeds}: steady-state error {m3['steady_state_error_m']:.4f} m, "
+            f"settled after {m3['settling_time_s']:.1f} s, recovery {m4['recovery_s']:.1f} s "
+            f"with eq. 9, {m4['recovery_s_without_projection']:.1f} s without; IAE "
+            f"{m4['iae_ms']['projection']:.2f} / {m4['iae_ms']['no_projection']:.2f} / "
+            f"{m4['iae_ms']['frozen']:.2f} m s",
+            flush=True,
+        )
+    write_json(
+        results,
+        {
+            "seeds": seeds,
+            "settings": plain,
+            "online": {**m3, "per_seed": online},
+            "adaptation": {**m4, "per_seed": adaptation},
+        },
+    )
+    print(
+        f"run folder: {folder.path}; figures in {out}" + ("" if images else " (CSV only, no PNG)")
+    )
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``torchgpvi train blimp [OPTIONS]`` (``--help`` lists them)."""
+    return run_command("torchgpvi train blimp", TrainBlimp, run, argv)

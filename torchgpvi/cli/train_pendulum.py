@@ -1,0 +1,186 @@
+"""``torchgpvi train pendulum``: learn the paper's pendulum swing-up online, with TensorBoard.
+
+The run folder ``<logdir>/<name>__PaperPendulum-v0__<seed>__<time>/`` holds ``config.json``
+(written before learning starts), ``results.json`` (after every episode), the checkpoint
+``agent.pt`` (after every episode) and the TensorBoard events; ``--results`` and
+``--checkpoint`` put those two elsewhere.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from torchgpvi.cli.common import (
+    CLIError,
+    Progress,
+    RunArgs,
+    RunFolder,
+    check_device,
+    check_min,
+    check_writable_dir,
+    check_writable_file,
+    config_overrides,
+    run_command,
+    write_json,
+)
+from torchgpvi.config import AgentConfig
+from torchgpvi.presets import PENDULUM
+
+__all__ = ["TrainPendulum", "main", "run"]
+
+ENV = "PaperPendulum-v0"
+WITHIN = 1.10
+"""The HParams metric ``hparams/episodes_to_1.10x`` counts episodes until this x the optimum."""
+
+
+@dataclass(frozen=True)
+class TrainPendulum(RunArgs):
+    """Learn the paper's under-powered pendulum swing-up online (Algorithm 1) and evaluate it
+    against the DP optimum after every episode; TensorBoard logs in the run folder."""
+
+    episodes: int = 10
+    """learning episodes, 5 s (50 steps at 10 Hz) each (>= 1)"""
+    results: str | None = None
+    """per-episode results JSON (None: <run folder>/results.json)"""
+    checkpoint: str | None = None
+    """agent checkpoint, saved atomically after every episode (None: <run folder>/agent.pt)"""
+    images: bool = True
+    """log the value/policy map (torque in N m) and the evaluation trajectory every episode
+    (needs matplotlib: pip install torchgpvi[plot])"""
+    agent: AgentConfig = PENDULUM
+    """the agent: the pendulum preset (torchgpvi.presets.PENDULUM); any field can be changed,
+    e.g. --agent.dynamics.nu 0.1 (rad, rad/s and N m: the distance mixes state and torque) or
+    --agent.actions.selection gradient; --agent.seed is replaced by --seed"""
+
+
+def check(args: TrainPendulum) -> None:
+    """Every check that can fail, before any work (:class:`CLIError`)."""
+    check_min(args.seed, "--seed", 0, "a seed")
+    check_min(args.episodes, "--episodes", 1, "the number of learning episodes")
+    check_device(args.device)
+    check_writable_dir(args.logdir, "--logdir")
+    if args.results is not None:
+        check_writable_file(args.results, "--results")
+    if args.checkpoint is not None:
+        check_writable_file(args.checkpoint, "--checkpoint")
+    if args.agent.state_dim != 2 or args.agent.action_dim != 1:
+        raise CLIError("--agent.state-dim: the pendulum has a 2-D state and a 1-D torque")
+
+
+def episodes_within(errors: Sequence[float], optimum: float, factor: float = WITHIN) -> int:
+    """The first 1-based episode whose error is at most ``factor x optimum`` (``len + 1`` if
+    none is)."""
+    for i, e in enumerate(errors, 1):
+        if e <= factor * optimum:
+            return i
+    return len(errors) + 1
+
+
+def run(args: TrainPendulum) -> int:
+    """The command's body (after parsing)."""
+    check(args)
+    import torch
+
+    from torchgpvi import plots
+    from torchgpvi.envs import PaperPendulum
+    from torchgpvi.evaluation import PENDULUM_OPTIMUM, pendulum_evaluator
+    from torchgpvi.logging import TensorBoardLogger
+    from torchgpvi.presets import pendulum_agent
+    from torchgpvi.training import EpisodeRecord, train
+
+    torch.set_num_threads(1)
+    folder = RunFolder(args.logdir, args.name or "train", ENV, args.seed)
+    results = args.results or folder / "results.json"
+    ck = args.checkpoint or folder / "agent.pt"
+    config = args.agent.replace(seed=args.seed)
+    plain = {**dataclasses.asdict(args), "agent": config.to_dict(), "run_dir": str(folder.path)}
+    with folder.starting():
+        logger = TensorBoardLogger(folder.path)
+        try:
+            overrides = config_overrides(config, PENDULUM)
+            overrides.pop("seed", None)
+            agent = pendulum_agent(args.seed, device=args.device, logger=logger, **overrides)
+        except BaseException:
+            logger.close()
+            raise
+        write_json(folder / "config.json", plain)
+    env = PaperPendulum()
+    images = args.images and plots.available()
+    steps_per_episode = env.max_steps
+    progress = Progress(args.episodes * steps_per_episode, "step", args.progress)
+    records: list[EpisodeRecord] = []
+
+    def save_results() -> None:
+        errors = [r.eval_error for r in records]
+        write_json(
+            results,
+            {
+                "optimal_error": PENDULUM_OPTIMUM,
+                "config": plain,
+                "episodes_to_1.10x": episodes_within(errors, PENDULUM_OPTIMUM),
+                "episodes": [r.as_dict() for r in records],
+            },
+        )
+
+    def on_episode(rec: EpisodeRecord) -> None:
+        records.append(rec)
+        if images:
+            import matplotlib.pyplot as plt
+
+            fig = plots.value_and_policy_figure(agent, bounds=((-math.pi, math.pi), (-8.0, 8.0)))
+            logger.record_image("images/value_and_policy", fig)
+            plt.close(fig)
+            fig = plots.trajectory_figure(
+                rec.eval_states, title=f"evaluation after episode {rec.episode}"
+            )
+            logger.record_image("images/evaluation_trajectory", fig)
+            plt.close(fig)
+            logger.dump(rec.total_steps)
+        agent.save(ck)
+        save_results()
+        ratio = rec.eval_error / PENDULUM_OPTIMUM
+        progress.status(eval_error=f"{rec.eval_error:.1f}", x_opt=f"{ratio:.2f}")
+        progress.line(
+            f"episode {rec.episode:3d}/{args.episodes}  eval error {rec.eval_error:8.1f} "
+            f"({ratio:5.2f} x opt)  |D^d| {rec.n_dynamics:4d}  |D^v| {rec.n_value:4d}  "
+            f"{rec.mean_step_ms:6.1f} ms/step  ETA {progress.eta()}"
+        )
+
+    try:
+        train(
+            env,
+            agent,
+            args.episodes,
+            evaluate=pendulum_evaluator,
+            seed=args.seed,
+            logger=logger,
+            on_episode=on_episode,
+            on_step=lambda t: progress.update(1),
+        )
+        errors = [r.eval_error for r in records]
+        hp = {k: v for k, v in plain.items() if v is not None}
+        logger.record_hparams(
+            hp,
+            {
+                "hparams/last_eval_error": errors[-1],
+                "hparams/last_error_ratio": errors[-1] / PENDULUM_OPTIMUM,
+                "hparams/episodes_to_1.10x": episodes_within(errors, PENDULUM_OPTIMUM),
+            },
+        )
+        logger.dump(records[-1].total_steps)
+    finally:
+        progress.close()
+        agent.close()
+    print(
+        f"run folder: {folder.path}  (results, checkpoint, TensorBoard: "
+        f"tensorboard --logdir {args.logdir})"
+    )
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``torchgpvi train pendulum [OPTIONS]`` (``--help`` lists them)."""
+    return run_command("torchgpvi train pendulum", TrainPendulum, run, argv)
