@@ -33,6 +33,11 @@ def reward() -> QuadraticReward:
     return QuadraticReward([1.0, 0.1], periodic=[0])
 
 
+def reward_mc(env: gym.Env) -> QuadraticReward:
+    goal = env.get_wrapper_attr("to_state")([0.45, 0.0])  # the goal position, scaled
+    return QuadraticReward([1.0, 0.0], target=goal)
+
+
 def test_from_env_derives_sizes_bounds_and_scales_from_the_spaces():
     env = pendulum()
     agent = OnlineValueIteration.from_env(env, reward(), seed=3, value_points=20, background=False)
@@ -167,11 +172,10 @@ def test_learn_is_deterministic_for_a_seed():
 
 def test_mountain_car_with_a_scaled_observation_and_a_goal_reward():
     env = ScaleObservation(gym.make("MountainCarContinuous-v0"))
-    goal = env.get_wrapper_attr("to_state")([0.45, 0.0])
-    agent = OnlineValueIteration.from_env(
-        env, QuadraticReward([1.0, 0.0], target=goal), value_points=10, **TINY
-    )
+    agent = OnlineValueIteration.from_env(env, reward_mc(env), value_points=10, **TINY)
     assert agent.config.state_low == (-1.0, -1.0) and agent.config.periodic == ()
+    small = OnlineValueIteration.from_env(env, reward_mc(env), capacity_value=25, background=False)
+    assert small.config.value.preload == 25 == len(small.value)  # the preload fits the budget
     assert agent.config.dynamics.nu == pytest.approx(NU_FRACTION * 2.0)
     agent.learn(env, 12, seed=0)
     a, _ = agent.predict(np.zeros((3, 2)))

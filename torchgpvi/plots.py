@@ -7,7 +7,9 @@ installed, so callers can skip figures without it.
 * the pendulum experiments: :func:`learning_curve_figure` (Fig. 1), :func:`angle_figure`
   (Fig. 2);
 * the blimp experiments: :func:`fig3_figure` (learning online), :func:`fig4_figure` (the mass
-  change).
+  change);
+* Gymnasium's own envs: :func:`gym_curves_figure` (return over environment steps, with the
+  published model-free figures).
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ __all__ = [
     "angle_figure",
     "fig3_figure",
     "fig4_figure",
+    "gym_curves_figure",
 ]
 
 
@@ -291,4 +294,50 @@ def fig4_figure(result: AdaptationResult) -> Any:
     )
     ax1.set_ylabel("thrust command")
     ax1.set_xlabel("time (s)")
+    return fig
+
+
+# ------------------------------------------------------------------ Gymnasium's own envs
+def gym_curves_figure(results: dict[str, Any], reference: dict[str, Any]) -> Any:
+    """One panel per task: the greedy return over environment steps (median, quartile band,
+    each seed thin) and the published model-free returns as horizontal lines.
+
+    Args:
+        results: ``{"tasks": {name: ...}}`` of ``benchmarks/gym_curves.py``.
+        reference: ``docs/data/gym_reference.json`` (cited figures).
+    """
+    from torchgpvi.experiments.gym_curves import curve_arrays
+    from torchgpvi.statistics import episode_quartiles
+
+    plt = _plt()
+    names = list(results["tasks"])
+    fig, axes = plt.subplots(1, len(names), figsize=(6 * len(names), 4), squeeze=False)
+    for ax, name in zip(axes[0], names):
+        task = results["tasks"][name]
+        steps, returns, seeds = curve_arrays(task)
+        q25, med, q75 = episode_quartiles(returns)
+        for row in returns:
+            ax.plot(steps, row, color="tab:blue", lw=0.5, alpha=0.4)
+        ax.plot(
+            steps,
+            med,
+            color="tab:blue",
+            marker="o",
+            ms=3,
+            label=f"torchgpvi, median of {len(seeds)} seeds",
+        )
+        ax.fill_between(steps, q25, q75, color="tab:blue", alpha=0.2, lw=0)
+        for i, r in enumerate(reference["tasks"].get(task["env_id"], [])):
+            ax.axhline(
+                r["mean_reward"],
+                color=f"C{i + 1}",
+                ls="--",
+                lw=0.8,
+                label=f"{r['algo']} (RL Zoo, after {r['n_timesteps']} steps)",
+            )
+        ax.set_xlabel("environment steps")
+        ax.set_ylabel("greedy episode return (env reward)")
+        ax.set_title(task["env_id"])
+        ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
     return fig

@@ -17,7 +17,8 @@ tuning; each is calibrated on the pendulum preset (:data:`torchgpvi.presets.PEND
 values ``docs/experiments.md`` measured) and overridden by any setting given:
 
 * a bounded observation box ``[low, high]`` becomes ``state_low`` / ``state_high`` and GP^v is
-  preloaded with ``value_points = 100 d`` states drawn in it (the pendulum: 200);
+  preloaded with ``value_points = 100 d`` states drawn in it (the pendulum: 200), at most
+  ``capacity_value`` when that is given;
 * ``nu`` of both support sets is ``0.032 x`` the smallest width of the state box and the action
   box (the pendulum: ``0.032 x 2 pi = 0.2``); with an unbounded box the config default stays;
 * GP^v's noise floor is ``(0.12 x (max r - min r))^2`` over the preloaded states (the
@@ -200,6 +201,9 @@ class SB3Mixin:
             reward,
             None if periodic is None else tuple(periodic),
         )
+        cap = settings.get("capacity_value")
+        if cap is not None and "value_points" in derived and "value_points" not in settings:
+            derived["value_points"] = min(derived["value_points"], int(cap))  # fits the budget
         derived.update(settings)
         agent = cls(reward, seed=seed, device=device, dtype=dtype, logger=logger, **derived)
         names = env_attr(env, "state_names")
