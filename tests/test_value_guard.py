@@ -48,6 +48,7 @@ def test_a_diverging_value_function_is_detected_reported_and_clipped():
     with pytest.warns(DivergenceWarning):
         for _ in range(200):
             agent.sweep()
+        assert agent.divergences > 1  # the deferred reports, when the host looks
     assert bool(torch.isfinite(agent.value.targets).all())
     assert float(agent.value.targets.abs().max()) <= 1.001 * _bound(agent)
 
@@ -67,6 +68,7 @@ def test_non_finite_targets_are_not_applied(monkeypatch):
     monkeypatch.setattr(agent.q_function, "backup", poisoned)
     with pytest.warns(DivergenceWarning, match="not applied"):
         assert agent.sweep() == 1.0
+        assert agent.divergences == 1  # reported when the host looks
     assert torch.equal(agent.value.targets, before)
 
 
@@ -94,11 +96,18 @@ def test_guard_on_known_numbers():
     guard = ValueGuard(GuardConfig(), (-2.0, 1.0), 0.5)
     log = MemoryLogger()
     ir = torch.tensor([[-3.0, 0.5]])
-    out = guard.check(torch.tensor([-5.0, 0.0, 3.0, 1.0]), ir, log)
+    out = guard.check(torch.tensor([-5.0, 0.0, 3.0, 1.0]), ir, torch.zeros(4))
     assert torch.equal(out.values, torch.tensor([-4.0, 0.0, 2.0, 1.0]))
     assert out.clipped_fraction == 0.5 and guard.divergence_bound == 60.0
+    assert not out.diverged
     unbounded = ValueGuard(GuardConfig(bounds=False), (-2.0, 1.0), 0.5)
-    with pytest.warns(DivergenceWarning):
-        out = unbounded.check(torch.tensor([-100.0, 10.0]), ir, log)
+    out = unbounded.check(torch.tensor([-100.0, 10.0]), ir, torch.zeros(2))
     assert torch.equal(out.values, torch.tensor([-60.0, 10.0])) and out.clipped_fraction == 0.5
+    assert out.diverged and out.peak == 100.0 and unbounded.divergences == 0  # not looked at
+    unbounded.defer(out)
+    with pytest.warns(DivergenceWarning, match="100"):
+        unbounded.flush(log)
     assert unbounded.divergences == 1
+    # a non-finite sweep keeps the previous targets
+    out = unbounded.check(torch.tensor([float("nan"), 1.0]), ir, torch.tensor([7.0, 8.0]))
+    assert torch.equal(out.values, torch.tensor([7.0, 8.0])) and out.clipped_fraction == 1.0

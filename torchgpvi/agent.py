@@ -32,7 +32,7 @@ import torch
 from torch import nn
 
 from torchgpvi import _validation as V
-from torchgpvi import checkpoint
+from torchgpvi import checkpoint, settings
 from torchgpvi.anytime import AnytimeMixin, LearnerStats
 from torchgpvi.config import AgentConfig
 from torchgpvi.errors import CheckpointError, InputValidationError, TorchGPVIError
@@ -239,7 +239,8 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
 
     @property
     def divergences(self) -> int:
-        """Sweeps the value guard found diverging."""
+        """Sweeps the value guard found diverging (reporting any not yet reported)."""
+        self.guard.flush(self.logger)
         return self.guard.divergences
 
     def _make_grid(self) -> torch.Tensor:
@@ -282,22 +283,26 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
 
     # ---------------------------------------------------------------- act
     def greedy_action(self, state: torch.Tensor) -> torch.Tensor:
-        """eq. 2 for one state (``d``) -> ``da`` (grid argmax, optionally refined by gradient)."""
-        with torch.no_grad():
-            q, _ = self.q_function(state.unsqueeze(0), self.action_grid)  # p
-            a = self.action_grid[q.argmax()]
+        """eq. 2 for one state (``d``) -> ``da`` (grid argmax, optionally refined by gradient).
+
+        No host sync: the state was validated at the boundary, so the internal calls skip
+        their input checks."""
         acts = self.config.actions
-        if acts.selection == "gradient":
-            a, _ = refine_actions(
-                self.q_function,
-                state.unsqueeze(0),
-                a.unsqueeze(0),
-                self.action_low,
-                self.action_high,
-                steps=acts.gradient_steps,
-                lr=acts.gradient_lr,
-            )
-            a = a[0]
+        with settings.validate_inputs(False):
+            with torch.no_grad():
+                q, _ = self.q_function(state.unsqueeze(0), self.action_grid)  # p
+                a = self.action_grid[q.argmax()]
+            if acts.selection == "gradient":
+                a, _ = refine_actions(
+                    self.q_function,
+                    state.unsqueeze(0),
+                    a.unsqueeze(0),
+                    self.action_low,
+                    self.action_high,
+                    steps=acts.gradient_steps,
+                    lr=acts.gradient_lr,
+                )
+                a = a[0]
         return a
 
     def act(self, state: object, explore: bool = True) -> np.ndarray:
@@ -349,7 +354,8 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
         # eq. 8 backups of all value targets (line 13)
         clipped = 0.0
         for _ in range(self.config.sweeps):
-            clipped = self.sweep()
+            clipped = float(self.sweep())
+        self.guard.flush(self.logger)
         t["sweep"] = time.perf_counter()
         self.num_steps += 1
         # hyperparameters (lines 9 and 14)
@@ -363,12 +369,16 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
         self.logger.record("value/clipped_fraction", clipped)
         return StepInfo(added_d, added_v, clipped, timings)
 
-    def sweep(self) -> float:
+    def sweep(self) -> torch.Tensor:
         """One eq. 8 backup of every GP^v target over the action grid, checked by the value
         guard (:mod:`torchgpvi.value_guard`: bounds, divergence).
 
+        No host sync in the default ``divergence="warn"`` mode: a diverging sweep is clipped on
+        the device and reported when the host next looks (:attr:`divergences`, or the end of
+        :meth:`observe`). With ``"raise"`` it is checked at once (one sync) and raises.
+
         Returns:
-            the fraction of targets clipped (1.0 if the sweep was not applied).
+            0-dim tensor, the fraction of targets clipped (1 if the sweep was not applied).
 
         Raises:
             DivergenceError: with ``divergence="raise"`` when the sweep diverges (the targets
@@ -379,13 +389,16 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
                 "sweep: the background learner sweeps in this mode (see wait_learning())"
             )
         if len(self.value) == 0:
-            return 0.0
-        with torch.no_grad():
+            return torch.zeros((), dtype=self._dtype, device=self._device)
+        with torch.no_grad(), settings.validate_inputs(False):  # internal tensors: no checks
             res = self.q_function.backup(self.value.inputs, self.action_grid)
-            out = self.guard.check(res.values, res.expected_reward, self.logger)
-            if out.values is not None:
-                self.value.set_targets(out.values.unsqueeze(-1))
-                self.last_backup = res
+            out = self.guard.check(res.values, res.expected_reward, self.value.targets[:, 0])
+            if self.config.guard.divergence == "raise":
+                self.guard.report(out, self.logger)
+            else:
+                self.guard.defer(out)
+            self.value.set_targets(out.values.unsqueeze(-1))
+            self.last_backup = res
         return out.clipped_fraction
 
     def backup_spectral_radius(self) -> float:

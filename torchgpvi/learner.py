@@ -216,6 +216,7 @@ def _learner_main(payload: dict[str, Any], inbox: Any, outbox: Any) -> None:
             reported = len(agent.trainer_errors)
             now = time.monotonic()
             if flush or moved or errs or (extra and now - last_pub >= _PUBLISH_EVERY_S):
+                agent.guard.flush(agent.logger)  # free-time sweeps' divergences, counted
                 pub = _publication(agent, transitions, sweeps, errs, sweep_ms, published)
                 outbox.put(("flushed" if flush else "published", pub))
                 last_pub = now

@@ -31,20 +31,30 @@ __all__ = ["GuardedValues", "ValueGuard"]
 
 @dataclass(frozen=True)
 class GuardedValues:
-    """What the guard made of one sweep.
+    """What the guard made of one sweep (tensors on the models' device: no host sync).
 
     Attributes:
-        values: ``m`` targets to apply, or ``None`` if the sweep must not be applied.
-        clipped_fraction: fraction of targets clipped by the bounds or the divergence bound
-            (1.0 when the sweep is not applied).
+        values: ``m`` targets to apply (the previous targets where the sweep was not finite).
+        clipped_fraction: 0-dim, the fraction of targets clipped by the bounds or the
+            divergence bound (1 when the sweep is not applied).
+        diverged: 0-dim bool, whether the sweep diverged.
+        finite: 0-dim bool, whether every backed-up value was finite.
+        peak: 0-dim, the largest ``|V|`` of the backup (after the bounds, before the clip).
     """
 
-    values: torch.Tensor | None
-    clipped_fraction: float
+    values: torch.Tensor
+    clipped_fraction: torch.Tensor
+    diverged: torch.Tensor
+    finite: torch.Tensor
+    peak: torch.Tensor
 
 
 class ValueGuard:
     """Checks each sweep's targets (see the module docs).
+
+    The checks are tensor operations on the models' device; the host looks at their outcome
+    only in :meth:`report` (once per sweep in the deterministic mode, once per publication in
+    the learner), so a sweep itself never waits for the device.
 
     Args:
         config: the guard's settings.
@@ -60,8 +70,18 @@ class ValueGuard:
         lo, hi = reward_bounds
         self.low = lo / (1.0 - self.gamma)
         self.high = hi / (1.0 - self.gamma)
-        self.reward_scale = 0.0  # the largest |I_R| seen in any backup
-        self.divergences = 0  # sweeps found diverging
+        self._scale: torch.Tensor | float = 0.0  # the largest |I_R| seen in any backup
+        self.divergences = 0  # sweeps found diverging (reported)
+        self._pending: list[GuardedValues] = []  # checked, not yet looked at by the host
+
+    @property
+    def reward_scale(self) -> float:
+        """The largest ``|I_R|`` seen in any backup so far."""
+        return float(self._scale)
+
+    @reward_scale.setter
+    def reward_scale(self, value: float) -> None:
+        self._scale = float(value)
 
     @property
     def divergence_bound(self) -> float:
@@ -69,37 +89,59 @@ class ValueGuard:
         return self.config.divergence_factor * max(self.reward_scale, 1e-12) / (1.0 - self.gamma)
 
     def check(
-        self, values: torch.Tensor, expected_reward: torch.Tensor, logger: Logger
+        self, values: torch.Tensor, expected_reward: torch.Tensor, previous: torch.Tensor
     ) -> GuardedValues:
-        """Guard one sweep.
+        """Guard one sweep (no host sync).
 
         Args:
             values: ``m`` backed-up values ``max_a Q``.
             expected_reward: ``m x p`` the sweep's ``I_R`` terms.
-            logger: receives ``value/diverged``.
-
-        Raises:
-            DivergenceError: with ``divergence="raise"``, when the sweep diverges.
+            previous: ``m`` the targets before the sweep (kept if it is not finite).
         """
-        frac = 0.0
+        frac = values.new_zeros(())
         if self.config.bounds:
             clipped = (values < self.low) | (values > self.high)
-            frac = float(clipped.double().mean())
+            frac = clipped.to(values.dtype).mean()
             values = values.clamp(self.low, self.high)
         ir_max = expected_reward.abs().max()
-        v_max = values.abs().max()
-        if bool(torch.isfinite(ir_max)):
-            self.reward_scale = max(self.reward_scale, float(ir_max))
-        bound = self.divergence_bound
-        finite = bool(torch.isfinite(values).all())
-        if finite and not float(v_max) > bound:
-            return GuardedValues(values, frac)
-        self._diverged(float(v_max), bound, finite, logger)
-        if not finite:
-            return GuardedValues(None, 1.0)
+        scale = torch.as_tensor(self._scale, dtype=values.dtype, device=values.device)
+        scale = torch.where(torch.isfinite(ir_max), torch.maximum(scale, ir_max), scale)
+        self._scale = scale
+        bound = self.config.divergence_factor * scale.clamp_min(1e-12) / (1.0 - self.gamma)
+        finite = torch.isfinite(values).all()
         over = values.abs() > bound
-        frac = max(frac, float(over.double().mean()))
-        return GuardedValues(values.clamp(-bound, bound), frac)
+        diverged = ~finite | over.any()
+        frac = torch.where(
+            finite, torch.maximum(frac, over.to(values.dtype).mean()), torch.ones_like(frac)
+        )
+        out = torch.where(finite, torch.minimum(values.abs(), bound) * values.sign(), previous)
+        out = torch.where(over | ~finite, out, values)  # untouched where in bounds: bit-exact
+        peak = torch.where(finite, values.abs().max(), torch.full_like(frac, float("inf")))
+        return GuardedValues(out, frac, diverged, finite, peak)
+
+    def report(self, guarded: GuardedValues, logger: Logger) -> None:
+        """Count and report a diverged sweep now (one host sync; the ``"raise"`` mode uses
+        this before the targets are applied).
+
+        Raises:
+            DivergenceError: with ``divergence="raise"``, when the sweep diverged.
+        """
+        if bool(guarded.diverged):
+            self._diverged(float(guarded.peak), self.divergence_bound, bool(guarded.finite), logger)
+
+    def defer(self, guarded: GuardedValues) -> None:
+        """Keep a checked sweep for :meth:`flush` (no host sync)."""
+        self._pending.append(guarded)
+
+    def flush(self, logger: Logger) -> None:
+        """Count and report the deferred sweeps that diverged (one host sync for all)."""
+        pending, self._pending = self._pending, []
+        if not pending:
+            return
+        flags = torch.stack([g.diverged for g in pending]).tolist()
+        for g, bad in zip(pending, flags):
+            if bad:
+                self.report(g, logger)
 
     def _diverged(self, v_max: float, bound: float, finite: bool, logger: Logger) -> None:
         self.divergences += 1
@@ -125,5 +167,5 @@ class ValueGuard:
         return {"reward_scale": self.reward_scale, "divergences": self.divergences}
 
     def load_state_dict(self, state: dict[str, float | int]) -> None:
-        self.reward_scale = float(state["reward_scale"])
+        self._scale = float(state["reward_scale"])
         self.divergences = int(state["divergences"])
