@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 
@@ -25,7 +26,13 @@ def wrap_periodic(
     """
     if len(periodic) == 0:
         return x
-    idx = torch.as_tensor(list(periodic), device=x.device, dtype=torch.long)
-    mask = torch.zeros(x.shape[-1], dtype=torch.bool, device=x.device)
-    mask[idx] = True
-    return torch.where(mask, wrap_angle(x, period), x)
+    return torch.where(_mask(x.shape[-1], tuple(periodic), x.device), wrap_angle(x, period), x)
+
+
+@functools.lru_cache(maxsize=64)
+def _mask(d: int, periodic: tuple[int, ...], device: torch.device) -> torch.Tensor:
+    """``d`` bool mask of the periodic coordinates, built once per device (no host-to-device
+    copy per call)."""
+    mask = torch.zeros(d, dtype=torch.bool)
+    mask[list(periodic)] = True
+    return mask.to(device)
