@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Learning curves on Gymnasium's MountainCarContinuous-v0 and Pendulum-v1 (seeds x steps).
 
-    python benchmarks/gym_curves.py --json docs/data/gym_curves.json      # 3 seeds per task
+    python benchmarks/gym_curves.py --tasks Pendulum-v1 --json docs/data/gym_pendulum.json
     python benchmarks/gym_curves.py --tasks Pendulum-v1 --seeds 0 --steps 400 --eval-every 200
 
 Each seed learns through ``OnlineValueIteration.from_env`` + ``learn`` and is evaluated greedily

@@ -5,12 +5,14 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from pathlib import Path
 
 import pytest
 
 from benchmarks import render_gym_curves
 from torchgpvi.experiments.gym_curves import TASKS, curve_arrays, markdown_tables, run_curve
 
+ROOT = Path(__file__).resolve().parents[2]
 TINY = {"capacity_dynamics": 20, "capacity_value": 30, "hyper_steps": 3, "background": False}
 
 
@@ -38,7 +40,7 @@ def test_run_curve_evaluates_at_the_step_counts(results):
 
 
 def test_tables_come_from_the_results(results, tmp_path):
-    reference = json.loads(open("docs/data/gym_reference.json").read())
+    reference = json.loads((ROOT / "docs" / "data" / "gym_reference.json").read_text())
     text = markdown_tables(results, reference)
     steps, returns, seeds = curve_arrays(results["tasks"]["Pendulum-v1"])
     assert seeds == [0, 1] and list(steps) == [0, 4, 8]
