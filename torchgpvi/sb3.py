@@ -40,6 +40,7 @@ import torch
 from gymnasium import spaces
 
 from torchgpvi import _validation as V
+from torchgpvi import settings as numerics
 from torchgpvi.errors import InputValidationError
 from torchgpvi.rewards import Reward
 from torchgpvi.rollout import Step, rollout
@@ -320,13 +321,15 @@ class SB3Mixin:
         x = V.as_tensor(observation, "observation", ndim=(1, 2), last_dim=cfg.state_dim, **kw)
         single = x.ndim == 1
         s = wrap_periodic(x.reshape(-1, cfg.state_dim), cfg.periodic)  # n x d
-        with torch.no_grad():
+        with numerics.validate_inputs(False), torch.no_grad():  # checked at the boundary
             q, _ = self.q_function(s.unsqueeze(1), self.action_grid.unsqueeze(0))  # n x p
             a = self.action_grid[q.argmax(dim=-1)]  # n x da
             if not deterministic and cfg.epsilon > 0:
-                gkw = {"generator": self.generator, **kw}
-                coin = torch.rand(s.shape[0], 1, **gkw) < cfg.epsilon
-                u = torch.rand(s.shape[0], cfg.action_dim, **gkw)
+                # drawn where the agent's generator lives (the CPU), then moved
+                gkw = {"generator": self.generator, "dtype": self.dtype}
+                gkw["device"] = self.generator.device
+                coin = torch.rand(s.shape[0], 1, **gkw).to(self.device) < cfg.epsilon
+                u = torch.rand(s.shape[0], cfg.action_dim, **gkw).to(self.device)
                 rand = self.action_low + u * (self.action_high - self.action_low)
                 a = torch.where(coin, rand, a)
         out = a.cpu().numpy()
