@@ -81,9 +81,16 @@ def _pendulum_reward(env: gym.Env) -> Reward:
     return QuadraticReward([1.0, 0.1], periodic=[0])
 
 
-_BUDGET = {"capacity_dynamics": 300, "capacity_value": 400, "train_every": 50, "hyper_steps": 30}
+_BUDGET = {
+    "capacity_dynamics": 300,
+    "capacity_value": 400,
+    "train_every": 50,
+    "hyper_steps": 30,
+    "background": False,
+}
 """Compute budgets (not tuned for learning): capped support sets, a hyperparameter round every
-50 steps of 30 Adam steps (the pendulum preset's every 10 of 50 cost 85% of a step here)."""
+50 steps of 30 Adam steps (the pendulum preset's every 10 of 50 cost 85% of a step here); the
+learning in ``observe`` (``background=False``), so that a seed reproduces its curve."""
 
 MOUNTAIN_CAR = GymTask(
     name="MountainCarContinuous-v0",
