@@ -109,7 +109,9 @@ def test_a_learner_failure_is_surfaced_once_and_control_goes_on(agent):
 
 def test_a_killed_learner_is_reported(agent):
     os.kill(agent.learner.pid, signal.SIGKILL)
-    agent.learner._proc.join(10)
+    deadline = time.time() + 10
+    while agent.learner.alive and time.time() < deadline:
+        time.sleep(0.05)
     with pytest.warns(TorchGPVIWarning, match="learner failed"):
         agent.observe(*transitions(7, 1)[0])
     assert "exit code" in agent.learner_errors[0]
@@ -118,9 +120,12 @@ def test_a_killed_learner_is_reported(agent):
 
 def test_close_is_idempotent_and_stops_the_process():
     with pendulum_agent(0, background=True, **SMALL) as agent:
-        proc = agent.learner._proc
-        assert proc.is_alive()
-    assert not proc.is_alive() and agent.learner is None
+        learner = agent.learner
+        assert learner.alive
+        pid = learner.pid
+    assert agent.learner is None and not learner.alive
+    with pytest.raises(ProcessLookupError):  # the process is gone
+        os.kill(pid, 0)
     agent.close()
 
 

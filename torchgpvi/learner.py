@@ -353,7 +353,7 @@ class BackgroundLearner:
                     msg.trainer_errors = newest.trainer_errors + msg.trainer_errors
                 newest = msg
                 self.learned = msg.transitions
-        if newest is None and self.failed is None and not self.closed and not self._proc.is_alive():
+        if self.failed is None and not self.closed and not self._proc.is_alive():
             self.failed = f"the learner process ended (exit code {self._proc.exitcode})"
         return newest
 
