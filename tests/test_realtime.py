@@ -77,3 +77,17 @@ def test_the_background_agent_on_the_real_clock_reports_its_learner():
         )
         assert ep.sweeps >= 0 and np.all(ep.steps_behind >= 0)
         assert np.isfinite(ep.value_age_ms[-1])
+
+
+def test_train_on_the_wall_clock_records_and_logs_the_realtime_figures():
+    from torchgpvi.logging import MemoryLogger
+    from torchgpvi.training import train
+
+    log = MemoryLogger()
+    agent = pendulum_agent(0, background=False, value_points=10, n_actions=5)
+    recs = train(PaperPendulum(max_steps=5), agent, 2, hz=50.0, logger=log, seed=0)
+    assert [r.steps for r in recs] == [5, 5]
+    assert all(r.realtime is not None and r.realtime["steps"] == 5 for r in recs)
+    assert recs[0].as_dict()["realtime"]["hz"] == 50.0
+    tags = set(log.scalars)
+    assert {"realtime/act_ms_p99", "realtime/missed_deadlines"} <= tags

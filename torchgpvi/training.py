@@ -23,6 +23,7 @@ import numpy as np
 
 from torchgpvi.agent import OnlineValueIteration
 from torchgpvi.logging import Logger, NullLogger, log_models
+from torchgpvi.realtime import run_realtime
 from torchgpvi.rollout import ObsToState, rollout
 from torchgpvi.wrappers import env_attr
 
@@ -45,6 +46,8 @@ class EpisodeRecord:
         n_dynamics, n_value: support-set sizes after the episode.
         mean_step_ms, max_step_ms: wall time of ``act`` + ``observe``.
         eval_states: the evaluation trajectory (``T x d``), if any.
+        realtime: the episode's :meth:`~torchgpvi.realtime.RealtimeEpisode.summary` when it
+            ran on the wall clock (``hz``), else ``None``.
     """
 
     episode: int
@@ -57,6 +60,7 @@ class EpisodeRecord:
     max_step_ms: float
     total_steps: int = 0
     eval_states: np.ndarray | None = field(default=None, repr=False)
+    realtime: dict[str, float] | None = None
 
     def as_dict(self) -> dict[str, float | int]:
         return {
@@ -69,6 +73,7 @@ class EpisodeRecord:
             "n_value": self.n_value,
             "mean_step_ms": self.mean_step_ms,
             "max_step_ms": self.max_step_ms,
+            **({"realtime": self.realtime} if self.realtime is not None else {}),
         }
 
 
@@ -83,6 +88,7 @@ def train(
     logger: Logger | None = None,
     on_episode: Callable[[EpisodeRecord], None] | None = None,
     on_step: Callable[[int], None] | None = None,
+    hz: float | None = None,
 ) -> list[EpisodeRecord]:
     """Algorithm 1 over ``episodes`` episodes, evaluating after each.
 
@@ -98,6 +104,11 @@ def train(
         on_episode: called with each :class:`EpisodeRecord`.
         on_step: called after each step with the 1-based step index in the episode (progress
             bars).
+        hz: run each episode on the wall clock at ``hz`` ticks per second
+            (:func:`~torchgpvi.realtime.run_realtime`; ``realtime/*`` scalars: act and observe
+            latencies, missed deadlines, sweeps per step, value age); ``None``: as fast as
+            possible. Before each evaluation a background learner is waited for
+            (``wait_learning``: the environment is being reset then).
 
     Returns:
         One record per episode.
@@ -106,13 +117,13 @@ def train(
     agent_logger, agent.logger = agent.logger, logger  # per-step tags go to the same place
     try:
         return _train(
-            env, agent, episodes, evaluate, obs_to_state, seed, logger, on_episode, on_step
+            env, agent, episodes, evaluate, obs_to_state, seed, logger, on_episode, on_step, hz
         )
     finally:
         agent.logger = agent_logger
 
 
-def _train(env, agent, episodes, evaluate, obs_to_state, seed, logger, on_episode, on_step):
+def _train(env, agent, episodes, evaluate, obs_to_state, seed, logger, on_episode, on_step, hz):
     records = []
     total = 0
     state_names = env_attr(env, "state_names", getattr(agent, "state_names", None))
@@ -122,14 +133,20 @@ def _train(env, agent, episodes, evaluate, obs_to_state, seed, logger, on_episod
     if action_names is not None and len(action_names) != agent.config.action_dim:
         action_names = None
     for ep in range(1, episodes + 1):
-        traj = rollout(
-            env,
-            agent.act,
-            learner=agent,
-            seed=seed if ep == 1 else None,
-            obs_to_state=obs_to_state,
-            on_step=None if on_step is None else (lambda step: on_step(step.t + 1)),
-        )
+        hook = None if on_step is None else (lambda step: on_step(step.t + 1))
+        first = seed if ep == 1 else None
+        rt = None
+        if hz is None:
+            traj = rollout(
+                env, agent.act, learner=agent, seed=first, obs_to_state=obs_to_state, on_step=hook
+            )
+        else:
+            res = run_realtime(env, agent, hz, seed=first, obs_to_state=obs_to_state, on_step=hook)
+            traj, rt = res.trajectory, res.summary()
+            for k, v in rt.items():
+                logger.record(f"realtime/{k}", v)
+        if hasattr(agent, "wait_learning"):
+            agent.wait_learning()
         ret, times = traj.episode_return, traj.step_ms
         total += len(traj)
         err, states = evaluate(agent) if evaluate is not None else (math.nan, None)
@@ -144,6 +161,7 @@ def _train(env, agent, episodes, evaluate, obs_to_state, seed, logger, on_episod
             mean_step_ms=float(np.mean(times)) if len(times) else math.nan,
             max_step_ms=float(np.max(times)) if len(times) else math.nan,
             eval_states=states,
+            realtime=rt,
         )
         records.append(rec)
         logger.record("charts/episode_return", ret)
