@@ -15,7 +15,7 @@ from torchgpvi.envs import PaperPendulum
 from torchgpvi.presets import pendulum_agent
 from torchgpvi.rewards import QuadraticReward
 from torchgpvi.rollout import greedy, rollout
-from torchgpvi.testing import DTYPES, devices
+from torchgpvi.testing import DTYPES, agent_state, assert_same_state, devices
 from torchgpvi.value_iteration import refine_actions
 
 
@@ -30,25 +30,6 @@ def trained():
     agent = pendulum_agent(3, background=False, value_points=40)
     run(agent, 60, seed=3)
     return agent
-
-
-def snapshot(agent: OnlineValueIteration):
-    return (
-        agent.dynamics.inputs.clone(),
-        agent.dynamics.targets.clone(),
-        agent.value.inputs.clone(),
-        agent.value.targets.clone(),
-        {k: v.clone() for k, v in agent.state_dict().items() if isinstance(v, torch.Tensor)},
-        agent.generator.get_state().clone(),
-        agent.num_steps,
-    )
-
-
-def assert_same(a, b):
-    for x, y in zip(a[:4], b[:4]):
-        assert torch.equal(x, y)
-    assert a[4].keys() == b[4].keys() and all(torch.equal(a[4][k], b[4][k]) for k in a[4])
-    assert torch.equal(a[5], b[5]) and a[6] == b[6]
 
 
 def test_backup_matches_monte_carlo(trained):
@@ -129,10 +110,10 @@ def test_same_seed_same_run():
 def test_bad_input_raises_naming_the_argument_and_changes_nothing(call, name):
     agent = pendulum_agent(4, background=False, value_points=20)
     run(agent, 12, seed=4)
-    before = snapshot(agent)
+    before = agent_state(agent)
     with pytest.raises(ValueError, match=name):
         call(agent)
-    assert_same(before, snapshot(agent))
+    assert_same_state(before, agent_state(agent))
 
 
 def test_works_on_gymnasiums_own_pendulum():

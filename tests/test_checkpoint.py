@@ -15,30 +15,12 @@ from torchgpvi.envs import PaperPendulum
 from torchgpvi.errors import CheckpointError
 from torchgpvi.presets import blimp_agent, pendulum_agent
 from torchgpvi.rollout import rollout
+from torchgpvi.testing import agent_state, assert_same_state
 
 
 def run(agent, steps, seed=0, env=None):
     traj = rollout(env or PaperPendulum(), agent.act, learner=agent, max_steps=steps, seed=seed)
     return traj.actions, traj.states[-1]
-
-
-def snapshot(agent):
-    return (
-        agent.dynamics.inputs.clone(),
-        agent.dynamics.targets.clone(),
-        agent.value.inputs.clone(),
-        agent.value.targets.clone(),
-        {k: v.clone() for k, v in agent.state_dict().items() if isinstance(v, torch.Tensor)},
-        agent.generator.get_state().clone(),
-        agent.num_steps,
-    )
-
-
-def assert_same(a, b):
-    for x, y in zip(a[:4], b[:4]):
-        assert torch.equal(x, y)
-    assert a[4].keys() == b[4].keys() and all(torch.equal(a[4][k], b[4][k]) for k in a[4])
-    assert torch.equal(a[5], b[5]) and a[6] == b[6]
 
 
 def test_save_load_round_trip_mid_run(tmp_path):
@@ -49,7 +31,7 @@ def test_save_load_round_trip_mid_run(tmp_path):
     path = tmp_path / "agent.pt"
     agent.save(path)
     loaded = OnlineValueIteration.load(path)
-    assert_same(snapshot(agent), snapshot(loaded))
+    assert_same_state(agent_state(agent), agent_state(loaded))
     assert loaded.config == agent.config
     # the loaded agent continues exactly as the original: same exploration draws, same learning.
     # (Factors are derived state: the original's were extended incrementally and differ from a

@@ -24,6 +24,8 @@ from torchgpvi.gp.exact import GaussianProcess
 
 __all__ = [
     "DTYPES",
+    "agent_state",
+    "assert_same_state",
     "naive_posterior",
     "random_gp",
     "DYNAMICS_HYPER",
@@ -187,3 +189,26 @@ def scenario_agent(
     agent.value.set_targets(v.unsqueeze(-1))
     agent.sweep()  # factors warm
     return agent, s
+
+
+# ------------------------------------------------------------------ agent state
+def agent_state(agent) -> tuple:
+    """Copies of everything an agent's behaviour depends on: support inputs and targets of both
+    GPs, every tensor of its ``state_dict``, its generator's state and its step counter."""
+    return (
+        agent.dynamics.inputs.clone(),
+        agent.dynamics.targets.clone(),
+        agent.value.inputs.clone(),
+        agent.value.targets.clone(),
+        {k: v.clone() for k, v in agent.state_dict().items() if isinstance(v, torch.Tensor)},
+        agent.generator.get_state().clone(),
+        agent.num_steps,
+    )
+
+
+def assert_same_state(a: tuple, b: tuple) -> None:
+    """Assert two :func:`agent_state` results are equal bit for bit."""
+    for x, y in zip(a[:4], b[:4]):
+        assert torch.equal(x, y)
+    assert a[4].keys() == b[4].keys() and all(torch.equal(a[4][k], b[4][k]) for k in a[4])
+    assert torch.equal(a[5], b[5]) and a[6] == b[6]
