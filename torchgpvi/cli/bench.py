@@ -2,8 +2,9 @@
 
 It learns online on the paper's pendulum for ``--warm-steps`` steps (the support sets grow to
 their working sizes), then times ``--steps`` further control steps (``act`` + ``observe``, one
-backup sweep each; hyperparameter rounds excluded, as in ``benchmarks/run.py``) and one greedy
-``act``; median and 90th percentile in ms, printed and written to ``<run folder>/results.json``.
+backup sweep each, in this thread: ``background=False``; hyperparameter rounds excluded, as in
+``benchmarks/run.py``) and one greedy ``act``; median and 90th percentile in ms, printed and
+written to ``<run folder>/results.json``.
 The full benchmark suite (sweeps at the paper's sizes, the loop reference, GP kernels) is
 ``make bench`` in a source checkout (``benchmarks/``, not installed).
 """
@@ -65,7 +66,8 @@ def run(args: Bench) -> int:
     torch.set_num_threads(args.threads)
     folder = RunFolder(args.logdir, args.name or "bench", ENV, args.seed)
     with folder.starting():
-        agent = pendulum_agent(args.seed, device=args.device, train_every=10**9)
+        # the work of one step in this thread (background=False): the backup sweep is timed
+        agent = pendulum_agent(args.seed, device=args.device, train_every=10**9, background=False)
     env = PaperPendulum()
     progress = Progress(args.warm_steps + args.steps, "step", args.progress)
     obs, _ = env.reset(seed=args.seed)
