@@ -113,7 +113,7 @@ def soak(
                 tick()
             first = False
         counts["warnings"] = len(caught)
-    agent.wait_learning()
+    agent.wait_learning()  # the learner catches up (it may lag a free-running loop)
     targets_finite = bool(torch.isfinite(agent.value.targets).all()) and bool(
         torch.isfinite(agent.dynamics.targets).all()
     )
@@ -127,6 +127,10 @@ def soak(
         "divergences": agent.divergences,
         "trainer_errors": len(agent.trainer_errors),
         "hyperparameter_rounds": agent.dynamics.n_trained + agent.value.n_trained,
+        "n_dynamics_final": len(agent.dynamics),
+        "n_value_final": len(agent.value),
+        "learner_errors": len(agent.learner_errors),
+        "transitions_dropped": agent.learner.dropped if agent.learner is not None else 0,
         "rss_start_mb": rss0,
         "rss_peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "rss_growth_after_warmup_mb": full[-1]["rss_mb"] - full[0]["rss_mb"],

@@ -11,15 +11,17 @@ def _healthy(s: dict[str, object]) -> None:
     assert s["exceptions"] == 0, s["first_exception"]
     assert s["non_finite_actions"] == 0
     assert s["targets_finite"]
-    assert s["trainer_errors"] == 0
+    assert s["trainer_errors"] == 0 and s["learner_errors"] == 0
     assert s["hyperparameter_rounds"] > 0  # the background trainer did publish
 
 
-def test_short_soak_with_evictions_and_background_training():
+def test_short_soak_with_evictions_and_the_background_learner():
     out = soak(300, window=100, capacity_dynamics=40, capacity_value=30, progress=False)
-    _healthy(out["summary"])
-    assert [w["n_dynamics"] for w in out["windows"]][-1] == 40
-    assert [w["n_value"] for w in out["windows"]][-1] == 30
+    s = out["summary"]
+    _healthy(s)
+    # once the learner has caught up, both sets are at their budgets (evicting since)
+    assert s["n_dynamics_final"] == 40 and s["n_value_final"] == 30
+    assert s["transitions_dropped"] == 0
 
 
 @pytest.mark.slow

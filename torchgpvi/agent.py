@@ -412,24 +412,11 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
         self.hyper.train_round()
 
     def log_models(self) -> None:
-        """Record support-set sizes and hyperparameters to the logger (no dump)."""
-        lg = self.logger
-        for name, gp in (("dynamics", self.dynamics), ("value", self.value)):
-            lg.record(f"support/{name}", len(gp))
-            if len(gp) == 0:
-                continue
-            if name == "value":
-                lg.record("value/target_min", gp.targets.min())
-                lg.record("value/target_max", gp.targets.max())
-            h = gp.hyperparameters()
-            for i in range(h.lengthscale.shape[0]):
-                for j in range(h.lengthscale.shape[1]):
-                    lg.record(f"hyper/{name}/out{i}/lengthscale{j}", h.lengthscale[i, j])
-                lg.record(f"hyper/{name}/out{i}/signal_var", h.outputscale[i])
-                lg.record(f"hyper/{name}/out{i}/noise_var", h.noise[i])
-            if len(gp) >= 2:
-                with torch.no_grad():
-                    lg.record(f"hyper/{name}/mll", gp.gp.mll())
+        """Record support-set sizes and hyperparameters to the logger (no dump; tags named
+        after the coordinates: :func:`torchgpvi.logging.log_models`)."""
+        from torchgpvi.logging import log_models
+
+        log_models(self, self.logger)
 
     # -------------------------------------------------------- checkpoints
     def save(self, path: str | os.PathLike[str]) -> None:

@@ -286,6 +286,7 @@ class SB3Mixin:
         finally:
             if bar is not None:
                 bar.close()
+        self.wait_learning()  # type: ignore[attr-defined]  # returns with the learner caught up
         return self  # type: ignore[return-value]
 
     def predict(
