@@ -37,6 +37,7 @@ def _reject(capsys, tmp_path, argv, expected, command=("train", "pendulum")):
         (["--device", "mps"], "use --device cpu"),
         (["--episodes", "0"], "--episodes 0: must be >= 1"),
         (["--episodes", "-1"], "--episodes -1: must be >= 1"),
+        (["--realtime", "0"], "--realtime 0.0: a control rate must be > 0 Hz"),
         (["--seed", "-3"], "--seed -3: must be >= 0"),
         (["--agent.gamma", "1.5"], "gamma: must lie in [0.0, 1.0)"),
         (["--agent.state-dim", "3"], "expected 3 values each"),

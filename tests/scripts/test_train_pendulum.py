@@ -22,7 +22,7 @@ ROOT = Path(__file__).resolve().parents[2]
 def test_train_pendulum_cli_writes_the_run_folder(tmp_path):
     cmd = [sys.executable, str(ROOT / "scripts" / "train_pendulum.py"), "--episodes", "2"]
     cmd += ["--seed", "5", "--agent.value.preload", "30", "--logdir", str(tmp_path / "runs")]
-    cmd += ["--no-progress"]
+    cmd += ["--no-progress", "--deterministic"]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env, cwd=tmp_path)
     assert out.returncode == 0, out.stderr
@@ -70,3 +70,19 @@ def test_train_pendulum_cli_writes_the_run_folder(tmp_path):
     agent = OnlineValueIteration.load(run / "agent.pt")
     assert agent.num_steps == 100 and len(agent.dynamics) >= 1
     assert torch.isfinite(agent.value.targets).all()
+
+
+def test_the_default_run_is_the_real_time_agent_on_the_wall_clock(tmp_path):
+    cmd = [sys.executable, str(ROOT / "scripts" / "train_pendulum.py"), "--episodes", "1"]
+    cmd += ["--realtime", "40", "--agent.value.preload", "20", "--no-images", "--no-progress"]
+    cmd += ["--logdir", str(tmp_path / "runs")]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert "missed" in out.stdout and "act/observe p99" in out.stdout
+    (run,) = (tmp_path / "runs").iterdir()
+    data = json.loads((run / "results.json").read_text())
+    rt = data["episodes"][0]["realtime"]
+    assert rt["hz"] == 40.0 and rt["steps"] == 50
+    assert {"act_ms_p99", "observe_ms_p99", "missed_deadlines", "sweeps_per_step"} <= rt.keys()
+    assert data["config"]["agent"]["background"] is True

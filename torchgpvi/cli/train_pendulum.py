@@ -43,6 +43,12 @@ class TrainPendulum(RunArgs):
 
     episodes: int = 10
     """learning episodes, 5 s (50 steps at 10 Hz) each (>= 1)"""
+    realtime: float | None = 10.0
+    """control rate in Hz on the wall clock (the paper's pendulum: 10): every tick gets an action
+    while the agent's learner process learns in the background; None steps as fast as possible"""
+    deterministic: bool = False
+    """the synchronous, bit-for-bit reproducible run: learning inside each step (no learner
+    process, no wall clock); what CI and the tests use"""
     results: str | None = None
     """per-episode results JSON (None: <run folder>/results.json)"""
     checkpoint: str | None = None
@@ -60,6 +66,10 @@ def check(args: TrainPendulum) -> None:
     """Every check that can fail, before any work (:class:`CLIError`)."""
     check_min(args.seed, "--seed", 0, "a seed")
     check_min(args.episodes, "--episodes", 1, "the number of learning episodes")
+    if args.realtime is not None and not args.realtime > 0:
+        raise CLIError(
+            f"--realtime {args.realtime}: a control rate must be > 0 Hz (or None: no clock)"
+        )
     check_device(args.device)
     check_writable_dir(args.logdir, "--logdir")
     if args.results is not None:
@@ -79,6 +89,16 @@ def episodes_within(errors: Sequence[float], optimum: float, factor: float = WIT
     return len(errors) + 1
 
 
+def _realtime_text(rec) -> str:
+    rt = rec.realtime
+    if rt is None:
+        return ""
+    return (
+        f"  act/observe p99 {rt['act_ms_p99']:.1f}/{rt['observe_ms_p99']:.1f} ms  "
+        f"missed {rt['missed_deadlines']}  sweeps/step {rt['sweeps_per_step']:.1f}"
+    )
+
+
 def run(args: TrainPendulum) -> int:
     """The command's body (after parsing)."""
     check(args)
@@ -96,6 +116,9 @@ def run(args: TrainPendulum) -> int:
     results = args.results or folder / "results.json"
     ck = args.checkpoint or folder / "agent.pt"
     config = args.agent.replace(seed=args.seed)
+    if args.deterministic:
+        config = config.replace(background=False)
+    hz = None if args.deterministic else args.realtime
     plain = {**dataclasses.asdict(args), "agent": config.to_dict(), "run_dir": str(folder.path)}
     with folder.starting():
         logger = TensorBoardLogger(folder.path)
@@ -146,7 +169,7 @@ def run(args: TrainPendulum) -> int:
         progress.line(
             f"episode {rec.episode:3d}/{args.episodes}  eval error {rec.eval_error:8.1f} "
             f"({ratio:5.2f} x opt)  |D^d| {rec.n_dynamics:4d}  |D^v| {rec.n_value:4d}  "
-            f"{rec.mean_step_ms:6.1f} ms/step  ETA {progress.eta()}"
+            f"{rec.mean_step_ms:6.1f} ms/step{_realtime_text(rec)}  ETA {progress.eta()}"
         )
 
     try:
@@ -159,6 +182,7 @@ def run(args: TrainPendulum) -> int:
             logger=logger,
             on_episode=on_episode,
             on_step=lambda t: progress.update(1),
+            hz=hz,
         )
         errors = [r.eval_error for r in records]
         hp = {k: v for k, v in plain.items() if v is not None}
