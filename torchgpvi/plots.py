@@ -216,7 +216,8 @@ def angle_figure(traces: AngleTraces) -> Any:
 
     For display the angle is unwrapped (see :func:`_continuous`): 0 is upright, ``+-pi`` (and
     ``+-3 pi``) hanging down, so that a swing-up is one continuous curve that ends near 0. The
-    CSV of :func:`write_angle_csv` holds the wrapped angle the error squares.
+    CSV of :func:`~torchgpvi.experiments.pendulum.write_angle_csv` holds the wrapped angle the
+    error squares.
 
     Returns:
         A matplotlib ``Figure`` (needs matplotlib).

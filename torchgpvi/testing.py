@@ -154,7 +154,8 @@ def scenario_agent(
     :data:`DYNAMICS_HYPER`; GP^v has :data:`VALUE_HYPER` and targets ``r(s) / (1 - gamma)``.
 
     Returns:
-        ``(agent, states)``: the agent and the ``n_dynamics x 2`` states of its dynamics data.
+        (tuple[OnlineValueIteration, numpy.ndarray]): ``(agent, states)``, the agent and the
+            ``n_dynamics x 2`` states of its dynamics data.
     """
     import numpy as np
 

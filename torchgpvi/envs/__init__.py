@@ -1,13 +1,9 @@
 """Gymnasium environments of the paper, registered by id when this package is imported.
 
-========================================  ====================================================
-id                                        environment
-========================================  ====================================================
-``torchgpvi/PaperPendulum-v0``            :class:`~torchgpvi.envs.pendulum.PaperPendulum`
-``torchgpvi/BlimpAltitude-v0``            :class:`~torchgpvi.envs.blimp.Blimp`, no mass change
-``torchgpvi/BlimpMassChange-v0``          :class:`~torchgpvi.envs.blimp.Blimp` with +10 g at
-                                          40 s (the paper's Sec. VII-C experiment)
-========================================  ====================================================
+* ``torchgpvi/PaperPendulum-v0``: :class:`~torchgpvi.envs.pendulum.PaperPendulum`;
+* ``torchgpvi/BlimpAltitude-v0``: :class:`~torchgpvi.envs.blimp.Blimp`, no mass change;
+* ``torchgpvi/BlimpMassChange-v0``: :class:`~torchgpvi.envs.blimp.Blimp` with +10 g at 40 s
+  (the paper's Sec. VII-C experiment).
 
 Each spec carries ``max_episode_steps`` (the env's own ``max_steps`` default: 50 for the
 pendulum, 240 for the blimp), and every env renders with ``render_mode="rgb_array"``. The ids

@@ -8,15 +8,12 @@ Each task is an env the project does not ship, an observation wrapper from
 environment steps on fixed evaluation seeds, scoring with the env's *own* reward, so the curve
 reads on the same axes as model-free results (episode return over environment steps).
 
-==========================  ===============================================  ======================
-task                        wrapper and reward                               budget per seed
-==========================  ===============================================  ======================
-``MountainCarContinuous``   :class:`~torchgpvi.wrappers.ScaleObservation`;  ``MOUNTAIN_CAR.steps``
-                            ``-(x - x_goal)^2`` on the scaled position
-``Pendulum``                :class:`~torchgpvi.wrappers.CosSinToAngle`;     ``PENDULUM_V1.steps``
-                            ``-(th^2 + 0.1 th_dot^2)`` (the env's cost
-                            without the action term)
-==========================  ===============================================  ======================
+The tasks (wrapper and reward; budget per seed):
+
+* ``MountainCarContinuous``: :class:`~torchgpvi.wrappers.ScaleObservation`;
+  ``-(x - x_goal)^2`` on the scaled position; ``MOUNTAIN_CAR.steps``.
+* ``Pendulum``: :class:`~torchgpvi.wrappers.CosSinToAngle`; ``-(th^2 + 0.1 th_dot^2)`` (the
+  env's cost without the action term); ``PENDULUM_V1.steps``.
 """
 
 from __future__ import annotations

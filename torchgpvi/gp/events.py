@@ -4,15 +4,14 @@ Every change of a :class:`~torchgpvi.gp.GaussianProcess` (and so of an
 :class:`~torchgpvi.gp.OnlineGP`, whose changes all go through its GP) is announced to its
 listeners as one :class:`Change`, synchronously, in the thread that made it:
 
-==================  ===========================================================================
-``"append"``        ``count`` points were appended after the existing ones
-``"evict"``         the ``count`` oldest points were removed (oldest-first eviction)
-``"remove"``        the ``count`` points at the positions ``indices`` (ascending, positions in
-                    the set *before* the removal) were removed; the rest keep their order
-``"targets"``       the targets changed, the inputs did not
-``"hyperparameters"``  new hyperparameters (``set_hyperparameters``, ``fit``, ``load_state_dict``)
-``"reset"``         the data were replaced wholesale (``set_train_data``, a device/dtype move)
-==================  ===========================================================================
+* ``"append"``: ``count`` points were appended after the existing ones;
+* ``"evict"``: the ``count`` oldest points were removed (oldest-first eviction);
+* ``"remove"``: the ``count`` points at the positions ``indices`` (ascending, positions in the
+  set *before* the removal) were removed; the rest keep their order;
+* ``"targets"``: the targets changed, the inputs did not;
+* ``"hyperparameters"``: new hyperparameters (``set_hyperparameters``, ``fit``,
+  ``load_state_dict``);
+* ``"reset"``: the data were replaced wholesale (``set_train_data``, a device/dtype move).
 
 Listeners are held weakly when they are bound methods, so a cache that is dropped stops
 listening by itself.
