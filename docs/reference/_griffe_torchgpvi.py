@@ -1,15 +1,15 @@
-"""A griffe extension for the API reference: reads two docstring habits of torchgpvi.
+"""A griffe extension for the API reference: reads the docstring habits of torchgpvi.
 
-The docstrings are Google style, with two habits that Google style (and so mkdocstrings) lacks;
-this extension translates them before mkdocstrings renders a docstring, so the source stays as
-written (it reads the same in ``help()``) and the reference still checks every name:
+The docstrings are Google style, with habits from Sphinx that Google style (and so mkdocstrings)
+lacks; this extension translates them before mkdocstrings renders a docstring, so the source
+stays as written (it reads the same in ``help()``) and the reference still checks every name:
 
 * Sphinx roles (``:class:`~torchgpvi.gp.GaussianProcess```, ``:func:`rollout```,
   ``:meth:`Logger.record```) become autorefs cross-references. A name is resolved in the scope of
   the object whose docstring holds it (its members, its module's imports, its parents), then to
   the object's canonical path. A name inside torchgpvi becomes a link, so a name the reference
-  does not document fails the strict build; a name outside it (``torch.Tensor``) or private to
-  it stays code.
+  does not document fails the strict build; a name outside it (``torch.Tensor``), private to it
+  or found in no scope (a mixin's ``:meth:`act```) stays code.
 * Two reST habits: ``text::`` before a literal block reads ``text:``, an escaped space after
   inline code is dropped.
 * Grouped arguments: an ``Args:`` entry ``low, high: bounds`` documents each name; it becomes
