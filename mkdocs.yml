@@ -15,11 +15,6 @@ exclude_docs: |
   data/
   reference/_*.py
 
-validation:
-  links:
-    # docs/api.md links ../torchgpvi/testing.py (outside docs/); back to warn once it links
-    # reference/testing.md.
-    not_found: info
 
 nav:
   - Home: index.md
