@@ -14,7 +14,7 @@ import math
 import pytest
 import torch
 
-from torchgpvi.gp import GaussianProcess
+from torchgpvi.gp import GaussianProcess, moments
 from torchgpvi.testing import DTYPES, devices, naive_posterior, random_gp, tolerances
 
 N_MC = 100_000
@@ -164,3 +164,46 @@ def test_cuda_matches_cpu(gen):
         gpu = gp_cuda.expected_mean(mu.cuda(), var.cuda())
     assert gpu.device.type == "cuda"
     assert torch.allclose(gpu.cpu(), cpu, atol=1e-10)
+
+
+@pytest.mark.parametrize("periodic", [(), (0,)])
+def test_cached_support_features_follow_every_change(gen, periodic):
+    """The support side of the fast path is cached on the factor (act and the sweeps reuse
+    it); after new targets (kept), appended, dropped and removed points (recomputed) every
+    prediction still matches the dense reference."""
+    gp = random_gp(gen, 2, 2, n=20, periodic=periodic)
+    x = torch.rand(7, 2, generator=gen, dtype=torch.float64) * 4 - 2
+    var = 0.1 + 0.2 * torch.rand(7, 2, generator=gen, dtype=torch.float64)
+
+    def check():
+        with torch.no_grad():
+            f = gp.factor()
+            # the cached path against the same formulas computed from scratch
+            uncached_k = moments.se_cross_kernel(
+                x, f.X, f.lengthscale, f.outputscale, **f.kernel_kwargs
+            )
+            torch.testing.assert_close(f.cross_kernel(x), uncached_k, rtol=1e-12, atol=1e-14)
+            uncached_m = moments.expected_mean(
+                x, var, f.X, f.alpha, f.lengthscale, f.outputscale, **f.kernel_kwargs
+            )
+            torch.testing.assert_close(gp.expected_mean(x, var), uncached_m, rtol=1e-12, atol=1e-12)
+            # and the posterior against dense algebra on the GP's current data (stale
+            # features would be off by O(1); the tolerance is round-off behind a solve)
+            mean, v = gp.predict(x)
+            ref_m, ref_v = naive_posterior(gp, x)
+            torch.testing.assert_close(mean, ref_m, rtol=1e-5, atol=1e-6)
+            torch.testing.assert_close(v, ref_v, rtol=1e-5, atol=1e-6)
+        return f.support_features()
+
+    first = check()
+    with torch.no_grad():  # the cached factor (in grad mode each call builds a graph)
+        assert gp.factor().support_features() is first  # computed once per factor
+    gp.set_targets(torch.randn(20, 2, generator=gen, dtype=torch.float64))
+    assert check() is first  # same inputs: the features carry over
+    gp.append_data(torch.rand(3, 2, generator=gen, dtype=torch.float64), torch.zeros(3, 2))
+    appended = check()
+    assert appended is not first and appended.num_data == 23
+    gp.drop_first(2)
+    assert check().num_data == 21
+    gp.remove_data([0, 5])
+    assert check().num_data == 19

@@ -440,8 +440,9 @@ class GaussianProcess(SEKernelGP, ChangeSource):
         c = self.factor()
         per = c.kernel_kwargs
         args = (c.X, c.alpha, c.lengthscale, c.outputscale)
-        if moments._fast_path(m):  # blocks its own temporaries
-            return self._out(moments.expected_mean(m, vt, *args, **per), batch)
+        if moments._fast_path(m):  # blocks its own temporaries; support side cached
+            out = moments.expected_mean(m, vt, *args, **per, features=c.support_features())
+            return self._out(out, batch)
         (out,) = chunked(lambda ms, vs: (moments.expected_mean(ms, vs, *args, **per),), m, vt)
         return self._out(out, batch)
 

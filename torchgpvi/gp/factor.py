@@ -69,6 +69,7 @@ class Factor:
     period: float = 2 * math.pi
     n_images: int = 1
     key: tuple = field(default=(), compare=False)
+    _memo: dict = field(init=False, default_factory=dict, compare=False, repr=False)
 
     # ------------------------------------------------------------ properties
     @property
@@ -196,8 +197,24 @@ class Factor:
         return self._with(L, max(self.jitter, jitter), X, targets, key)
 
     def retargeted(self, X: torch.Tensor, targets: torch.Tensor, key: tuple) -> Factor:
-        """The same factor with new targets ``k x n`` (``alpha`` re-solved, ``O(k n^2)``)."""
-        return self._with(self.L, self.jitter, X, targets, key)
+        """The same factor with new targets ``k x n`` (``alpha`` re-solved, ``O(k n^2)``); the
+        inputs are the same, so the cached :meth:`support_features` carry over."""
+        out = self._with(self.L, self.jitter, X, targets, key)
+        out._memo.update(self._memo)
+        return out
+
+    def support_features(self) -> moments.SupportFeatures:
+        """:func:`~torchgpvi.gp.moments.support_features` of :attr:`X`, computed on first use
+        and kept (a factor is immutable; the features depend on the inputs alone, so new targets
+        keep them). Shared by every prediction from this factor, ``act``'s included."""
+        if self.X.requires_grad:  # differentiated w.r.t. the inputs: not cached
+            return moments.support_features(self.X, self.periodic, self.period, self.n_images)
+        f = self._memo.get("features")
+        if f is None:
+            with torch.no_grad():
+                f = moments.support_features(self.X, self.periodic, self.period, self.n_images)
+            self._memo["features"] = f
+        return f
 
     def _with(
         self, L: torch.Tensor, jitter: float, X: torch.Tensor, targets: torch.Tensor, key: tuple
@@ -212,15 +229,33 @@ class Factor:
 
     def cross_kernel(self, x: torch.Tensor, start: int = 0) -> torch.Tensor:
         """``k(x, X[start:])``: ``q x d`` -> ``k x q x (n - start)``."""
-        X = self.X if start == 0 else self.X[:, start:]
+        if start == 0:
+            return moments.se_cross_kernel(
+                x,
+                self.X,
+                self.lengthscale,
+                self.outputscale,
+                **self.kernel_kwargs,
+                features=self._features(x),
+            )
         return moments.se_cross_kernel(
-            x, X, self.lengthscale, self.outputscale, **self.kernel_kwargs
+            x, self.X[:, start:], self.lengthscale, self.outputscale, **self.kernel_kwargs
         )
+
+    def _features(self, x: torch.Tensor) -> moments.SupportFeatures | None:
+        """The cached support features where the fast path will use them (float64)."""
+        return self.support_features() if moments._fast_path(x) else None
 
     def expected_kernel(self, mu: torch.Tensor, var: torch.Tensor) -> torch.Tensor:
         """``E_{x ~ N(mu, diag var)}[k(x, X)]`` (eq. 8): ``q x d``, ``q x d`` -> ``k x q x n``."""
         return moments.expected_kernel(
-            mu, var, self.X, self.lengthscale, self.outputscale, **self.kernel_kwargs
+            mu,
+            var,
+            self.X,
+            self.lengthscale,
+            self.outputscale,
+            **self.kernel_kwargs,
+            features=self._features(mu),
         )
 
     def posterior(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -34,15 +34,19 @@ free and are checked against finite differences in the tests.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
 
 __all__ = [
+    "SupportFeatures",
     "expected_kernel",
     "periodic_kxx",
     "expected_mean",
     "expected_moments",
     "se_cross_kernel",
+    "query_features",
+    "support_features",
 ]
 
 
@@ -72,17 +76,33 @@ def _wrap(x: torch.Tensor, period: float) -> torch.Tensor:
     return x - period * torch.floor(x / period + 0.5)
 
 
-def _image_features(
-    mu: torch.Tensor,
-    var: torch.Tensor | None,
+@dataclass(frozen=True)
+class SupportFeatures:
+    """The support side of the product form (see :func:`support_features`).
+
+    Attributes:
+        Bt: ``b x (3d + 1) x K n`` support rows ``[1, y, y^2, 1]`` per image (image-major),
+            transposed and contiguous, so a query block multiplies it directly.
+        center: ``b x 1 x d`` the shift of the centred coordinates (0 on periodic ones).
+        images: ``K``, images per support point.
+        num_data: ``n``.
+    """
+
+    Bt: torch.Tensor
+    center: torch.Tensor
+    images: int
+    num_data: int
+
+
+def support_features(
     X: torch.Tensor,
-    ell: torch.Tensor,
-    sf2: torch.Tensor,
-    periodic: tuple[int, ...],
-    period: float,
-    n_images: int,
-) -> tuple[torch.Tensor, torch.Tensor, int]:
-    """Features whose product is the log of every image's kernel term (the fast path).
+    periodic: tuple[int, ...] = (),
+    period: float = 2 * math.pi,
+    n_images: int = 1,
+) -> SupportFeatures:
+    """The support-side features of the fast path, which depend on ``X`` alone (not on the
+    hyperparameters or the queries): computed once per support set and reused by every query
+    (:meth:`~torchgpvi.gp.factor.Factor.support_features` caches them).
 
     With the periodic coordinates of queries and support wrapped to ``[-P/2, P/2)`` the raw
     difference ``mu - y`` lies in ``(-P, P/2)`` for ``y >= 0`` and in ``(-P/2, P)`` for
@@ -90,24 +110,18 @@ def _image_features(
     ``-M - 1 <= m <= M`` (``y < 0``), contain the ``2M + 1`` images of the *wrapped* difference
     that define the kernel, plus one farther image that lies within the kernel's stated
     truncation bound (``2M + 2`` terms per pair and periodic coordinate). Each image term is then
-    ``exp(a_q . b_i)``: a query row ``a = [-w x^2 / 2, w x, -w / 2, log c]`` against a support row
-    ``b = [1, y, y^2, 1]`` per coordinate (``w = 1 / (ell^2 + var)``, centred coordinates), so all
-    terms come from one matrix product and one ``exp``.
+    ``exp(a_q . b_i)``: a query row ``a = [-w x^2 / 2, w x, -w / 2, log c]``
+    (:func:`query_features`) against a support row ``b = [1, y, y^2, 1]`` per coordinate
+    (``w = 1 / (ell^2 + var)``, centred coordinates), so all terms come from one matrix product
+    and one ``exp``.
 
-    Returns:
-        ``(A, B, K)``: ``b x q x (3d + 1)``, ``b x K n x (3d + 1)`` (image-major) and ``K``.
+    Args:
+        X: ``b x n x d`` support inputs.
+        periodic, period, n_images: see :func:`expected_kernel`.
     """
     b, n, d = X.shape
-    q = mu.shape[0]
-    ell2 = ell.square().unsqueeze(1)  # b x 1 x d
-    w = (1.0 / ell2).expand(b, q, d) if var is None else 1.0 / (ell2 + var.unsqueeze(0))
-    log_c = torch.log(sf2).view(b, 1, 1).expand(b, q, 1)
-    if var is not None:
-        log_c = log_c + 0.5 * torch.log(ell2 * w).sum(-1, keepdim=True)
     per = list(periodic)
     if per:
-        mu = mu.clone()
-        mu[:, per] = _wrap(mu[:, per], period)
         X = X.clone()
         X[..., per] = _wrap(X[..., per], period)
     center = (
@@ -117,9 +131,7 @@ def _image_features(
     )
     if per:
         center[..., per] = 0.0
-    x = mu.unsqueeze(0) - center  # b x q x d
     y = X - center  # b x n x d
-    A = torch.cat([-0.5 * w * x.square(), w * x, -0.5 * w, log_c], dim=-1)
     K = 1
     if per:
         # per support point and periodic coordinate the offsets -M - [y < 0] ... M + 1 - [y < 0]
@@ -134,8 +146,35 @@ def _image_features(
         m = base.unsqueeze(1) + offsets.view(1, K, 1, d)  # b x K x n x d image index
         y = (y.unsqueeze(1) - period * m).reshape(b, K * n, d)
     ones = torch.ones_like(y[..., :1])
-    B = torch.cat([ones.expand_as(y), y, y.square(), ones], dim=-1)
-    return A, B, K
+    B = torch.cat([ones.expand_as(y), y, y.square(), ones], dim=-1)  # b x K n x (3d + 1)
+    return SupportFeatures(B.transpose(-1, -2).contiguous(), center, K, n)
+
+
+def query_features(
+    mu: torch.Tensor,
+    var: torch.Tensor | None,
+    features: SupportFeatures,
+    ell: torch.Tensor,
+    sf2: torch.Tensor,
+    periodic: tuple[int, ...] = (),
+    period: float = 2 * math.pi,
+) -> torch.Tensor:
+    """The query rows ``a = [-w x^2 / 2, w x, -w / 2, log c]`` of the fast path (see
+    :func:`support_features`): ``q x d`` queries (``var``: ``q x d`` or ``None``), ``b x d``
+    lengthscales and ``b`` signal variances -> ``b x q x (3d + 1)``."""
+    b = features.center.shape[0]
+    q, d = mu.shape
+    ell2 = ell.square().unsqueeze(1)  # b x 1 x d
+    w = (1.0 / ell2).expand(b, q, d) if var is None else 1.0 / (ell2 + var.unsqueeze(0))
+    log_c = torch.log(sf2).view(b, 1, 1).expand(b, q, 1)
+    if var is not None:
+        log_c = log_c + 0.5 * torch.log(ell2 * w).sum(-1, keepdim=True)
+    if periodic:
+        per = list(periodic)
+        mu = mu.clone()
+        mu[:, per] = _wrap(mu[:, per], period)
+    x = mu.unsqueeze(0) - features.center  # b x q x d
+    return torch.cat([-0.5 * w * x.square(), w * x, -0.5 * w, log_c], dim=-1)
 
 
 # Exponents below this are clamped: exp() of them would be a subnormal number or underflow,
@@ -180,6 +219,7 @@ def expected_kernel(
     periodic: tuple[int, ...] = (),
     period: float = 2 * math.pi,
     n_images: int = 1,
+    features: SupportFeatures | None = None,
 ) -> torch.Tensor:
     """``E_{x ~ N(mu, diag var)}[k(x, X)]`` for the SE-ARD kernel (eq. 8).
 
@@ -193,6 +233,8 @@ def expected_kernel(
         periodic: indices of periodic coordinates (wrapped-Gaussian form, see module docs).
         period: their period.
         n_images: ``M``, images on each side.
+        features: :func:`support_features` of ``X`` (with these ``periodic``, ``period``,
+            ``n_images``), if already computed.
 
     Returns:
         ``b x q x n`` expected kernel values.
@@ -200,9 +242,10 @@ def expected_kernel(
     b, n, d = X.shape
     q = mu.shape[0]
     if _fast_path(mu):
-        A, B, K = _image_features(mu, var, X, ell, sf2, periodic, period, n_images)
-        out = torch.exp(torch.matmul(A, B.transpose(-1, -2)).clamp_min(_LOG_TINY))  # b x q x Kn
-        return out.view(b, q, K, n).sum(2) if K > 1 else out
+        f = features if features is not None else support_features(X, periodic, period, n_images)
+        A = query_features(mu, var, f, ell, sf2, periodic, period)
+        out = torch.exp(torch.matmul(A, f.Bt).clamp_min(_LOG_TINY))  # b x q x Kn
+        return out.view(b, q, f.images, n).sum(2) if f.images > 1 else out
     ell2 = ell.square().unsqueeze(1)  # b x 1 x d
     if var is None:
         inv_scale = (1.0 / ell2).expand(b, q, d)
@@ -274,9 +317,11 @@ def se_cross_kernel(
     periodic: tuple[int, ...] = (),
     period: float = 2 * math.pi,
     n_images: int = 1,
+    features: SupportFeatures | None = None,
 ) -> torch.Tensor:
-    """Plain SE cross-covariance ``k(x, X)``: ``q x d`` and ``b x n x d`` -> ``b x q x n``."""
-    return expected_kernel(x, None, X, ell, sf2, periodic, period, n_images)
+    """Plain SE cross-covariance ``k(x, X)``: ``q x d`` and ``b x n x d`` -> ``b x q x n``
+    (``features``: see :func:`expected_kernel`)."""
+    return expected_kernel(x, None, X, ell, sf2, periodic, period, n_images, features)
 
 
 def expected_mean(
@@ -289,25 +334,27 @@ def expected_mean(
     periodic: tuple[int, ...] = (),
     period: float = 2 * math.pi,
     n_images: int = 1,
+    features: SupportFeatures | None = None,
 ) -> torch.Tensor:
     """``E_{x ~ N(mu, diag var)}[sum_i beta_i k(x, x_i)]``: the moment-matched GP mean.
 
     Args:
         mu: ``q x d``; var: ``q x d`` or ``None``.
         X: ``b x n x d``; beta: ``b x n``; ell: ``b x d``; sf2: ``b``.
-        periodic, period, n_images: see :func:`expected_kernel`.
+        periodic, period, n_images, features: see :func:`expected_kernel`.
 
     Returns:
         ``q x b``.
     """
     if _fast_path(mu):
-        A, B, K = _image_features(mu, var, X, ell, sf2, periodic, period, n_images)
-        Bt = B.transpose(-1, -2)  # b x (3d + 1) x K n
+        f = features if features is not None else support_features(X, periodic, period, n_images)
+        A = query_features(mu, var, f, ell, sf2, periodic, period)
+        Bt, K = f.Bt, f.images  # b x (3d + 1) x K n
         bk = beta.unsqueeze(1).expand(-1, K, -1).reshape(beta.shape[0], -1, 1)  # b x K n x 1
         if torch.is_grad_enabled() and (A.requires_grad or Bt.requires_grad or bk.requires_grad):
             e = torch.exp(torch.matmul(A, Bt).clamp_min(_LOG_TINY))  # b x q x K n
             return torch.matmul(e, bk).squeeze(-1).transpose(0, 1)
-        return _sum_exp_products(A, Bt.contiguous(), bk).transpose(0, 1)
+        return _sum_exp_products(A, Bt, bk).transpose(0, 1)
     kq = expected_kernel(mu, var, X, ell, sf2, periodic, period, n_images)  # b x q x n
     return torch.matmul(kq, beta.unsqueeze(-1)).squeeze(-1).transpose(0, 1)
 
