@@ -54,12 +54,14 @@ def run_seed(seed: int, episodes: int, hz: float, background: bool, **overrides)
                 "rss_mb": rss_mb(),
                 "act_ms": res.act_ms.tolist(),
                 "observe_ms": res.observe_ms.tolist(),
+                "adopt_ms": res.adopt_ms.tolist(),
             }
             rows.append(row)
             print(
                 f"seed {seed} ep {ep:3d}: error {err:7.1f} ({err / PENDULUM_OPTIMUM:.3f}x)  "
                 f"act p50/p99 {row['act_ms_p50']:.2f}/{row['act_ms_p99']:.2f} ms  "
                 f"observe p50/p99 {row['observe_ms_p50']:.2f}/{row['observe_ms_p99']:.2f} ms  "
+                f"adopt p99 {row['adopt_ms_p99']:.2f} ms  "
                 f"missed {row['missed_deadlines']}  sweeps/step {row['sweeps_per_step']:.1f}  "
                 f"age p50 {row['value_age_ms_p50']:.0f} ms  |D^d| {row['n_dynamics']} "
                 f"|D^v| {row['n_value']}  sweep {row['sweep_ms']:.1f} ms  RSS {row['rss_mb']:.0f}",
@@ -88,6 +90,7 @@ def summarise(rows: list[dict], episodes: int) -> tuple[list[dict], dict]:
         )
     act = np.concatenate([r["act_ms"] for r in rows])
     obs = np.concatenate([r["observe_ms"] for r in rows])
+    adp = np.concatenate([r["adopt_ms"] for r in rows])
     all_e = np.array([r["eval_error"] for r in rows if r["episode"] >= 5])
     overall = {
         "steps": int(act.size),
@@ -97,6 +100,9 @@ def summarise(rows: list[dict], episodes: int) -> tuple[list[dict], dict]:
         "observe_ms_p50": float(np.percentile(obs, 50)),
         "observe_ms_p99": float(np.percentile(obs, 99)),
         "observe_ms_max": float(obs.max()),
+        "adopt_ms_p50": float(np.percentile(adp, 50)),
+        "adopt_ms_p99": float(np.percentile(adp, 99)),
+        "adopt_ms_max": float(adp.max()),
         "missed_deadlines": int(sum(r["missed_deadlines"] for r in rows)),
         "sweeps_per_step_median": float(np.median([r["sweeps_per_step"] for r in rows])),
         "fraction_within_1_10_from_ep5": float((all_e <= 1.10 * PENDULUM_OPTIMUM).mean())
@@ -145,7 +151,9 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"act p50/p99/max {overall['act_ms_p50']:.2f}/{overall['act_ms_p99']:.2f}/"
         f"{overall['act_ms_max']:.2f} ms; observe p50/p99/max {overall['observe_ms_p50']:.2f}/"
-        f"{overall['observe_ms_p99']:.2f}/{overall['observe_ms_max']:.2f} ms; missed deadlines "
+        f"{overall['observe_ms_p99']:.2f}/{overall['observe_ms_max']:.2f} ms; adopt (slack) "
+        f"p50/p99/max {overall['adopt_ms_p50']:.2f}/{overall['adopt_ms_p99']:.2f}/"
+        f"{overall['adopt_ms_max']:.2f} ms; missed deadlines "
         f"{overall['missed_deadlines']} of {overall['steps']}; sweeps per step (median) "
         f"{overall['sweeps_per_step_median']:.1f}"
     )

@@ -76,6 +76,15 @@ def test_act_and_observe_never_wait_and_the_learner_keeps_sweeping(agent):
     assert torch.isfinite(agent.value.targets).all()
     with pytest.raises(TorchGPVIError, match="sweep"):
         agent.sweep()
+    # observe(adopt=False) only records: the models in use change at adopt_published()
+    before = agent.learner_stats.adopted
+    agent.observe(*transitions(4, 1)[0], adopt=False)
+    assert agent.learner_stats.adopted == before and agent.num_steps == 32
+    deadline = time.monotonic() + 60
+    while agent.learner_stats.transitions < 32 and time.monotonic() < deadline:
+        time.sleep(0.05)
+        agent.adopt_published()
+    assert agent.learner_stats.transitions == 32 and agent.learner_stats.adopted > before
 
 
 def test_a_learner_failure_is_surfaced_once_and_control_goes_on(agent):

@@ -6,7 +6,9 @@ import math
 
 import numpy as np
 import pytest
+import torch
 
+from torchgpvi.anytime import LearnerStats
 from torchgpvi.envs import PaperPendulum
 from torchgpvi.errors import InputValidationError
 from torchgpvi.presets import pendulum_agent
@@ -57,15 +59,63 @@ def test_ticks_on_the_clock_and_a_missed_deadline_is_counted():
     assert ep.missed_deadlines == 1
     np.testing.assert_allclose(ep.late_ms, [0, 0, 0, 70, 0, 0, 0, 0], atol=1e-6)
     np.testing.assert_allclose(ep.act_ms, 20.0, atol=1e-6)
+    np.testing.assert_allclose(ep.adopt_ms, 0.0)  # deterministic: nothing to adopt
     assert ep.observe_ms[3] == pytest.approx(150.0) and np.allclose(np.delete(ep.observe_ms, 3), 30)
     s = ep.summary()
     assert s["missed_deadlines"] == 1 and s["act_ms_p50"] == pytest.approx(20.0)
     assert math.isnan(ep.sweeps) and len(ep.trajectory) == 8
 
 
-def test_bad_rate_is_rejected():
+class BackgroundFake(SlowAgent):
+    """A background agent: observe only records (5 ms), adoption in the slack costs 40 ms, and
+    60 ms at step ``slow`` (then the tick runs late)."""
+
+    def __init__(self, clock: FakeClock, slow: int) -> None:
+        super().__init__(clock, slow)
+        self.learner = object()
+        self.learner_stats = LearnerStats(published=clock.t)
+        self.adopt_flags: list[bool] = []
+        self.adoptions = 0
+
+    def observe(self, s, a, s1, adopt=True):
+        self.adopt_flags.append(adopt)
+        self.clock.t += 0.005
+        self.num_steps += 1
+        self.steps += 1
+
+    def adopt_published(self):
+        self.clock.t += 0.080 if self.adoptions == self.slow else 0.040
+        self.adoptions += 1
+        self.learner_stats.transitions = self.num_steps
+        return True
+
+
+def test_background_adoption_runs_in_the_slack_and_counts_towards_the_deadline():
+    clock = FakeClock()
+    agent = BackgroundFake(clock, slow=2)
+    torch.set_num_threads(2)
+    try:
+        ep = run_realtime(
+            PaperPendulum(), agent, 10.0, max_steps=5, seed=0, clock=clock, sleep=clock.sleep
+        )
+        assert torch.get_num_threads() == 2  # the loop's one thread is restored
+    finally:
+        torch.set_num_threads(1)
+    assert agent.adopt_flags == [False] * 5  # observe only records; adoption is separate
+    np.testing.assert_allclose(ep.observe_ms, 5.0, atol=1e-6)
+    np.testing.assert_allclose(ep.adopt_ms, [40, 40, 80, 40, 40], atol=1e-6)
+    # tick 2: 20 + 5 + 80 ms of work = 105 ms > 100 ms: one missed deadline, 5 ms late
+    np.testing.assert_allclose(ep.late_ms, [0, 0, 5, 0, 0], atol=1e-6)
+    s = ep.summary()
+    assert s["adopt_ms_max"] == pytest.approx(80.0) and s["missed_deadlines"] == 1
+    assert ep.sweeps == 0.0
+
+
+def test_bad_rate_and_threads_are_rejected():
     with pytest.raises(InputValidationError, match="hz"):
         run_realtime(PaperPendulum(), SlowAgent(FakeClock(), 0), 0.0, max_steps=1)
+    with pytest.raises(InputValidationError, match="threads"):
+        run_realtime(PaperPendulum(), SlowAgent(FakeClock(), 0), 10.0, max_steps=1, threads=0)
 
 
 def test_the_background_agent_on_the_real_clock_reports_its_learner():

@@ -322,12 +322,20 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
         return self.greedy_action(s).detach().cpu().numpy()
 
     # ------------------------------------------------------------ observe
-    def observe(self, state: object, action: object, next_state: object) -> StepInfo:
+    def observe(
+        self, state: object, action: object, next_state: object, *, adopt: bool = True
+    ) -> StepInfo:
         """Lines 3-14 of Algorithm 1 for one transition.
+
+        In background mode the transition is only queued for the learner, and (``adopt``) the
+        learner's newest models are adopted (:meth:`adopt_published`); a real-time loop passes
+        ``adopt=False`` and adopts in the tick's slack instead.
 
         Args:
             state: ``d`` state ``s_t``; action: ``da`` action ``a_t`` (within the bounds);
             next_state: ``d`` observed ``s_{t+1}``.
+            adopt: background mode: also adopt what the learner published (ignored in the
+                deterministic mode, where ``observe`` learns itself).
 
         Raises:
             InputValidationError: naming the bad argument; the agent is unchanged then.
@@ -336,7 +344,7 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
         a = self._action(action)
         s1 = self._state(next_state, "next_state")
         if self.learner is not None:
-            return self.record_transition(s, a, s1)
+            return self.record_transition(s, a, s1, adopt)
         t = {"start": time.perf_counter()}
         # GP^d: add or project (lines 3-8); the target is the wrapped state change
         added_d = self.dynamics.observe(

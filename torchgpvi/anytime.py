@@ -57,16 +57,19 @@ class AnytimeMixin:
     learner_stats: LearnerStats
     learner_errors: list[str]
 
-    def record_transition(self, s: torch.Tensor, a: torch.Tensor, s1: torch.Tensor) -> Any:
-        """Background mode's observe: queue the (validated, ``d``/``da``/``d``) transition and
-        adopt what was published; returns a ``StepInfo`` with the timings."""
+    def record_transition(
+        self, s: torch.Tensor, a: torch.Tensor, s1: torch.Tensor, adopt: bool = True
+    ) -> Any:
+        """Background mode's observe: queue the (validated, ``d``/``da``/``d``) transition and,
+        if ``adopt``, adopt what was published; returns a ``StepInfo`` with the timings."""
         from torchgpvi.agent import StepInfo
 
         t0 = time.perf_counter()
         self.learner.send(*(x.detach().cpu().numpy() for x in (s, a, s1)))  # type: ignore[union-attr]
         self.num_steps += 1
         t1 = time.perf_counter()
-        self.adopt_published()
+        if adopt:
+            self.adopt_published()
         t2 = time.perf_counter()
         timings = {"send": 1e3 * (t1 - t0), "adopt": 1e3 * (t2 - t1), "total": 1e3 * (t2 - t0)}
         for k, v in timings.items():
@@ -74,7 +77,11 @@ class AnytimeMixin:
         return StepInfo(None, None, 0.0, timings)
 
     def adopt_published(self, pub: Publication | None = None) -> bool:
-        """Adopt the learner's newest publication (or ``pub``); report a failure once.
+        """Adopt the learner's newest publication (or ``pub``) and prepare it for ``act`` (the
+        support-side features of both GPs, :meth:`~torchgpvi.gp.factor.Factor.support_features`,
+        are computed here rather than in the next ``act``); report a failure once. Never
+        blocks. :func:`~torchgpvi.realtime.run_realtime` calls it in each tick's slack, after
+        ``observe(..., adopt=False)``.
 
         Returns:
             whether new models were adopted.
@@ -89,6 +96,10 @@ class AnytimeMixin:
                 adopt(self.dynamics, pub.dynamics)
             if pub.value is not None:
                 adopt(self.value, pub.value)
+            with torch.no_grad():
+                for ogp in (self.dynamics, self.value):
+                    if len(ogp):
+                        ogp.gp.factor().support_features()
             self.guard.divergences, self.guard.reward_scale = pub.divergences, pub.reward_scale
             st = self.learner_stats
             st.transitions, st.sweeps, st.published = pub.transitions, pub.sweeps, pub.time

@@ -2,16 +2,21 @@
 
 :func:`run_realtime` steps an environment at ``hz`` ticks per second through the one episode loop
 (:func:`~torchgpvi.rollout.rollout`): at tick ``k`` (wall time ``t_0 + k / hz``) the policy acts on
-the latest state, the environment steps, the learner records the transition, and the loop sleeps
-until the next tick. A tick whose act + step + observe ends after the next tick's time is a
-*missed deadline*; the loop then starts the next tick at once (it does not try to catch up by
+the latest state, the environment steps, the learner records the transition, the agent adopts what
+its learner published (in the tick's slack, off the act-to-actuation path), and the loop sleeps
+until the next tick. A tick whose act + step + observe + adoption ends after the next tick's time
+is a *missed deadline*; the loop then starts the next tick at once (it does not try to catch up by
 skipping ticks, so the episode keeps its number of steps).
 
 With the background agent (``AgentConfig.background``) ``act`` answers from the latest published
 models and ``observe`` only queues the transition, so both stay short while the learner uses the
-rest of each period; :class:`RealtimeEpisode` records what that looked like: act and observe
-latencies, missed deadlines, sweeps the learner ran per step and the age of the values each
-action came from.
+rest of each period; :class:`RealtimeEpisode` records what that looked like: act, observe and
+adoption latencies, missed deadlines, sweeps the learner ran per step and the age of the values
+each action came from.
+
+The loop runs torch with ``threads`` intra-op threads (default 1, restored afterwards): the
+learner process has the other cores, and a second control thread waiting on a busy core made
+every ``act`` ten times slower on a 2-core CPU (``docs/performance.md``).
 """
 
 from __future__ import annotations
@@ -24,8 +29,9 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import torch
 
-from torchgpvi._validation import check_positive
+from torchgpvi._validation import check_int, check_positive
 from torchgpvi.rollout import ObsToState, Step, Trajectory, rollout
 
 __all__ = ["RealtimeEpisode", "run_realtime"]
@@ -40,6 +46,8 @@ class RealtimeEpisode:
             observe).
         hz: the tick rate.
         act_ms, observe_ms: ``T`` latencies of ``act`` and ``observe`` (ms).
+        adopt_ms: ``T`` time spent adopting the learner's publications in each tick's slack
+            (ms; 0 in the deterministic mode).
         late_ms: ``T`` how far each tick's work ran past the next tick (ms; 0 when in time).
         value_age_ms: ``T`` age of the values each action came from (ms; ``nan`` in the
             deterministic mode, where they are always current).
@@ -51,6 +59,7 @@ class RealtimeEpisode:
     hz: float
     act_ms: np.ndarray
     observe_ms: np.ndarray
+    adopt_ms: np.ndarray
     late_ms: np.ndarray
     value_age_ms: np.ndarray
     steps_behind: np.ndarray
@@ -82,6 +91,9 @@ class RealtimeEpisode:
             "observe_ms_p50": pct(self.observe_ms, 50),
             "observe_ms_p99": pct(self.observe_ms, 99),
             "observe_ms_max": pct(self.observe_ms, 100),
+            "adopt_ms_p50": pct(self.adopt_ms, 50),
+            "adopt_ms_p99": pct(self.adopt_ms, 99),
+            "adopt_ms_max": pct(self.adopt_ms, 100),
             "missed_deadlines": self.missed_deadlines,
             "sweeps_per_step": self.sweeps_per_step,
             "value_age_ms_p50": pct(self.value_age_ms, 50),
@@ -104,6 +116,7 @@ def run_realtime(
     clock: Callable[[], float] = time.perf_counter,
     sleep: Callable[[float], None] = time.sleep,
     on_step: Callable[[Step], None] | None = None,
+    threads: int | None = 1,
 ) -> RealtimeEpisode:
     """One episode of ``agent`` in ``env`` at ``hz`` ticks per second of wall time.
 
@@ -118,16 +131,20 @@ def run_realtime(
         learn: pass every transition to ``agent.observe``.
         clock, sleep: the wall clock (seconds) and how to wait (tests pass fakes).
         on_step: called with each :class:`~torchgpvi.rollout.Step`.
+        threads: torch intra-op threads during the episode (``None``: leave as set).
 
     Returns:
         The :class:`RealtimeEpisode`.
 
     Raises:
-        InputValidationError: naming ``hz``.
+        InputValidationError: naming ``hz`` or ``threads``.
     """
     period = 1.0 / check_positive(hz, "hz")
+    if threads is not None:
+        check_int(threads, "threads", minimum=1)
     act_ms: list[float] = []
     observe_ms: list[float] = []
+    adopt_ms: list[float] = []
     late_ms: list[float] = []
     ages: list[float] = []
     behind: list[int] = []
@@ -159,24 +176,39 @@ def run_realtime(
     class _Recorder:
         def observe(self, s: np.ndarray, a: np.ndarray, s1: np.ndarray) -> Any:
             t0 = clock()
-            out = agent.observe(s, a, s1) if learn else None
+            if not learn:
+                out = None
+            elif background:
+                out = agent.observe(s, a, s1, adopt=False)
+            else:
+                out = agent.observe(s, a, s1)
+            t1 = clock()
+            if background:  # the slack: adopt the learner's newest models for the next act
+                agent.adopt_published()
             now = clock()
-            observe_ms.append(1e3 * (now - t0))
+            observe_ms.append(1e3 * (t1 - t0))
+            adopt_ms.append(1e3 * (now - t1))
             nxt = state["tick"] + period
             late_ms.append(max(0.0, 1e3 * (now - nxt)))
             state["tick"] = max(nxt, now) if now > nxt else nxt
             return out
 
-    traj = rollout(
-        env,
-        policy,
-        learner=_Recorder(),
-        max_steps=max_steps,
-        seed=seed,
-        options=options,
-        obs_to_state=obs_to_state,
-        on_step=on_step,
-    )
+    saved_threads = torch.get_num_threads()
+    if threads is not None:
+        torch.set_num_threads(threads)
+    try:
+        traj = rollout(
+            env,
+            policy,
+            learner=_Recorder(),
+            max_steps=max_steps,
+            seed=seed,
+            options=options,
+            obs_to_state=obs_to_state,
+            on_step=on_step,
+        )
+    finally:
+        torch.set_num_threads(saved_threads)
     if background:
         agent.adopt_published()
         sweeps = float(agent.learner_stats.sweeps - sweeps0)
@@ -187,6 +219,7 @@ def run_realtime(
         hz=float(hz),
         act_ms=np.asarray(act_ms),
         observe_ms=np.asarray(observe_ms),
+        adopt_ms=np.asarray(adopt_ms),
         late_ms=np.asarray(late_ms),
         value_age_ms=np.asarray(ages),
         steps_behind=np.asarray(behind),

@@ -94,7 +94,8 @@ def _realtime_text(rec) -> str:
     if rt is None:
         return ""
     return (
-        f"  act/observe p99 {rt['act_ms_p99']:.1f}/{rt['observe_ms_p99']:.1f} ms  "
+        f"  act/observe/adopt p99 {rt['act_ms_p99']:.1f}/{rt['observe_ms_p99']:.1f}/"
+        f"{rt['adopt_ms_p99']:.1f} ms  "
         f"missed {rt['missed_deadlines']}  sweeps/step {rt['sweeps_per_step']:.1f}"
     )
 
