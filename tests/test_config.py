@@ -152,8 +152,10 @@ def test_plain_data_round_trip(cfg):
 def test_presets_hold_the_measured_defaults():
     """The values docs/experiments.md measured (one place: the preset configs)."""
     assert PENDULUM.gamma == 0.995 and PENDULUM.periodic == (0,)
-    assert PENDULUM.dynamics == DynamicsConfig(nu=0.2)
-    assert PENDULUM.value == ValueConfig(nu=0.2, noise_floor=30.0, preload=200)
+    assert PENDULUM.dynamics == DynamicsConfig(nu=0.2, budget=150, eviction="informative")
+    assert PENDULUM.value == ValueConfig(
+        nu=0.2, budget=250, eviction="informative", noise_floor=30.0, preload=200
+    )
     assert PENDULUM.actions == ActionConfig((-5.0,), (5.0,), grid_points=21)
     assert PENDULUM.state_low == (-math.pi, -6.0) and PENDULUM.state_high == (math.pi, 6.0)
     assert BLIMP.gamma == 0.9 and BLIMP.sweeps == 3 and BLIMP.value.preload == 100

@@ -45,13 +45,15 @@ PENDULUM = AgentConfig(
     gamma=0.995,
     epsilon=0.1,
     sweeps=1,
-    dynamics=DynamicsConfig(nu=0.2),
-    value=ValueConfig(nu=0.2, noise_floor=30.0, preload=200),
+    dynamics=DynamicsConfig(nu=0.2, budget=150, eviction="informative"),
+    value=ValueConfig(nu=0.2, budget=250, eviction="informative", noise_floor=30.0, preload=200),
     training=TrainingConfig(every=10, steps=50),
 )
 """The agent for :class:`~torchgpvi.envs.PaperPendulum` (|a| <= 5 N m, reward ``-(phi^2 +
 omega^2)``): 200 value states preloaded in ``[-pi, pi) x [-6, 6] rad/s``, ``nu = 0.2`` for both
-support sets, GP^v's noise floor 30, ``gamma = 0.995`` (``docs/experiments.md``)."""
+support sets, GP^v's noise floor 30, ``gamma = 0.995`` (``docs/experiments.md``). Budgets of 150
+GP^d and 250 GP^v points with informative eviction keep the cost flat however long the agent
+lives; on the 10-seed curve they beat oldest-first from episode 6 (``docs/performance.md``)."""
 
 BLIMP = AgentConfig(
     state_dim=2,
