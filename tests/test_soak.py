@@ -16,12 +16,23 @@ def _healthy(s: dict[str, object]) -> None:
 
 
 def test_short_soak_with_evictions_and_the_background_learner():
-    out = soak(300, window=100, capacity_dynamics=40, capacity_value=30, progress=False)
+    out = soak(300, window=100, hz=None, capacity_dynamics=40, capacity_value=30, progress=False)
     s = out["summary"]
     _healthy(s)
     # once the learner has caught up, both sets are at their budgets (evicting since)
     assert s["n_dynamics_final"] == 40 and s["n_value_final"] == 30
     assert s["transitions_dropped"] == 0
+
+
+def test_short_soak_on_the_wall_clock_reports_latencies_per_window():
+    out = soak(60, window=30, hz=40.0, capacity_dynamics=20, capacity_value=30, progress=False)
+    s = out["summary"]
+    assert s["exceptions"] == 0 and s["non_finite_actions"] == 0 and s["targets_finite"]
+    assert s["trainer_errors"] == 0
+    assert [w["end_step"] for w in out["windows"]] == [30, 60]
+    for w in out["windows"]:
+        assert 0 < w["act_ms_p99"] < 1e3 and 0 <= w["adopt_ms_p99"] and w["missed"] >= 0
+    assert s["hz"] == 40.0 and s["missed_deadlines"] >= 0 and s["learner_errors"] == 0
 
 
 @pytest.mark.slow
