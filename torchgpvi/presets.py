@@ -63,7 +63,7 @@ BLIMP = AgentConfig(
     gamma=0.9,
     epsilon=0.1,
     sweeps=3,
-    dynamics=DynamicsConfig(nu=0.04, projection="posterior"),
+    dynamics=DynamicsConfig(nu=0.04, budget=100, eviction="informative", projection="posterior"),
     value=ValueConfig(nu=0.5, preload=100),
     training=TrainingConfig(every=10, steps=50),
 )
@@ -72,7 +72,10 @@ state is ``(d, v)`` in m, m/s with ``d = h* - h``). From the paper (Sec. VII-B):
 value states, ``nu_dynamics = 0.04``, 41 thrust commands, ``epsilon = 0.1``. Measured here:
 ``gamma = 0.9`` and ``sweeps = 3`` (0.97 or one sweep per step learn more slowly and leave larger
 altitude offsets), value states uniform in ``d in [-1, 2] m`` and ``|v| <= 0.5 m/s`` (0.8 m/s left
-offsets of 0.2 m), ``nu_value = 0.5`` so that GP^v keeps (nearly) the paper's 100 points."""
+offsets of 0.2 m), ``nu_value = 0.5`` so that GP^v keeps (nearly) the paper's 100 points, and a
+GP^d budget of 100 points with informative eviction (unbounded, GP^d grew to 239-423 points in
+300 s; the paper used 69; over seeds 0-2 the steady-state error after 300 s was 0.035 m median
+at 100 points against 0.052 m unbounded, 0.043 m at 150 and 0.104 m at 69)."""
 
 
 def pendulum_config(**overrides: Any) -> AgentConfig:

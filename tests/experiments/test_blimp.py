@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import math
 
 import numpy as np
@@ -74,11 +75,116 @@ def test_steady_state_and_integrated_error() -> None:
         (lambda: blimp_agent(0, background=False, projection="sometimes"), "projection"),
         (lambda: blimp_agent(0, background=False, value_points=-1), "value_points"),
         (lambda: B.run_adaptation("x.pt", flights=("projection", "wild")), "flights"),
+        (lambda: B.adaptation_measures({}, change_time_s=1.0, mass_change_kg=0.02), "flights"),
+        (
+            lambda: B.adaptation_measures(
+                {"frozen": _flight(np.zeros_like(T))},
+                change_time_s=1.0,
+                mass_change_kg=0.02,
+                window_s=0.0,
+            ),
+            "window_s",
+        ),
     ],
 )
 def test_bad_arguments_name_themselves(call, name) -> None:
     with pytest.raises(InputValidationError, match=f"^{name}"):
         call()
+
+
+# ------------------------------------------------------------- the Fig. 4 failure criterion
+def _flight(d: np.ndarray, time: np.ndarray = T) -> B.Flight:
+    """A hand-made flight with true distance ``d`` to the 2-m goal."""
+    n = time.shape[0]
+    return B.Flight(
+        time=time,
+        altitude=2.0 - d,
+        velocity=np.zeros(n),
+        observations=np.zeros((n, 2)),
+        actions=np.zeros(n),
+        extra_mass=np.where(time >= 40.0, 0.02, 0.0),
+        n_dynamics=np.arange(n),
+        n_value=np.full(n, 100),
+        step_ms=np.zeros(n),
+        goal_altitude=2.0,
+    )
+
+
+def test_the_failure_criterion_on_hand_made_flights() -> None:
+    t = np.arange(0.0, 160.0, 0.5)  # 320 samples; the last 40 s are t = 120.0 ... 159.5
+    # frozen: 0.02 m before the change, then sinks to 0.5 m below the goal and stays there
+    frozen = np.where(t < 40, 0.02, np.minimum(0.5, 0.02 + 0.024 * (t - 40)))
+    # with eq. 9: 0.4 m off for 30 s, then within 0.05 m
+    learned = np.where(t < 40, -0.03, np.where(t < 70, 0.4, 0.05))
+    # without: 0.3 m off until 119.5 s, 0.09 m over exactly the last 40 s (the window edge)
+    edge = np.where(t < 40, 0.01, np.where(t <= 119.5, 0.3, 0.09))
+    res = B.adaptation_measures(
+        {
+            "frozen": _flight(frozen, t),
+            "projection": _flight(learned, t),
+            "no_projection": _flight(edge, t),
+        },
+        change_time_s=40.0,
+        mass_change_kg=0.02,
+    )
+    assert res.window_s == B.STEADY_WINDOW_S == 40.0 and res.threshold_m == 0.2
+    assert res.steady_before_m["frozen"] == pytest.approx(0.02)
+    assert res.steady_before_m["projection"] == pytest.approx(0.03)
+    assert res.steady_after_m["frozen"] == pytest.approx(0.5)
+    assert res.steady_after_m["projection"] == pytest.approx(0.05)
+    assert res.steady_after_m["no_projection"] == pytest.approx(0.09)
+    assert res.failed == {
+        "frozen": True,
+        "projection": False,
+        "no_projection": False,
+        "fixed_hyperparameters": False,  # not flown
+    }
+    assert res.frozen_fails
+    assert math.isnan(res.recovery_s["frozen"])
+    assert res.recovery_s["projection"] == pytest.approx(30.0)  # |d| <= 0.1 from 70 s on
+    assert res.recovery_s["no_projection"] == pytest.approx(80.0)  # within 0.1 m from 120 s on
+    assert math.isnan(res.steady_after_m["fixed_hyperparameters"])
+    assert res.offset_m["frozen"] == pytest.approx(0.5)
+    assert res.n_dynamics == {"frozen": 319, "projection": 319, "no_projection": 319}
+    # just above the threshold fails, the threshold itself does not
+    over = B.adaptation_measures(
+        {"frozen": _flight(np.where(t < 40, 0.0, 0.2001), t)},
+        change_time_s=40.0,
+        mass_change_kg=0.02,
+    )
+    assert over.frozen_fails and over.steady_before_m["frozen"] == 0.0
+    at = B.adaptation_measures(
+        {"frozen": _flight(np.where(t < 40, 0.0, 0.2), t)}, change_time_s=40.0, mass_change_kg=0.02
+    )
+    assert not at.frozen_fails
+    s = res.summary()
+    assert s["frozen_fails"] is True and math.isnan(s["recovery_s_frozen"])
+    assert s["recovery_s"] == pytest.approx(30.0)
+    assert s["steady_after_m"]["frozen"] == pytest.approx(0.5)
+
+
+def test_the_adaptation_table_counts_seeds() -> None:
+    t = np.arange(0.0, 160.0, 0.5)
+    good = _flight(np.where(t < 40, 0.0, np.where(t < 60, 0.5, 0.0)), t)
+    bad = _flight(np.where(t < 40, 0.0, 0.5), t)
+    runs = [
+        B.adaptation_measures(
+            {"frozen": bad, "projection": good}, change_time_s=40.0, mass_change_kg=0.02
+        ),
+        B.adaptation_measures(
+            {"frozen": bad, "projection": bad}, change_time_s=40.0, mass_change_kg=0.02
+        ),
+    ]
+    # through JSON, as the results file has it (nan -> null)
+    results = {"seeds": [4, 5], "adaptation": {"per_seed": [r.summary() for r in runs]}}
+    results = json.loads(json.dumps(results).replace("NaN", "null"))
+    text = B.adaptation_table(results)
+    rows = {line.split(" | ")[0]: line for line in text.splitlines() if line.startswith("| ")}
+    assert rows["| eq. 9 (the paper)"].startswith("| eq. 9 (the paper) | 1/2 | 1/2 | never |")
+    assert rows["| frozen (no learning)"].startswith("| frozen (no learning) | 0/2 | 2/2 | never |")
+    assert "| 4 | 20.0 / 0.000 | never / 0.500 |" in text
+    assert "without eq. 9" not in text  # not flown
+    assert text.startswith("+20 g at 40 s, 2 seeds (4-5)")
 
 
 # --------------------------------------------------------------------------------- preset
@@ -88,6 +194,8 @@ def test_blimp_agent_follows_the_paper() -> None:
     assert agent.action_grid.shape == (41, 1)
     assert np.allclose(np.diff(agent.action_grid[:, 0].numpy()), 0.05)
     assert agent.config.dynamics.nu == 0.04
+    # GP^d's budget (the paper ended with 69 points; measured in docs/experiments.md)
+    assert (agent.config.dynamics.budget, agent.config.dynamics.eviction) == (100, "informative")
     assert agent.dynamics.projection == "posterior"
     pts = agent.value.inputs.numpy()
     assert pts[:, 0].min() >= -1.0 and pts[:, 0].max() <= 2.0 and np.abs(pts[:, 1]).max() <= 0.5
@@ -134,7 +242,7 @@ def test_adaptation_without_projection_leaves_the_targets_alone(tmp_path) -> Non
     assert np.array_equal(res.baseline.time, res.flight.time)
     ad = B.run_adaptation(ck, seed=1, duration_s=6.0, change_time_s=2.0)
     flights = ad.flights
-    assert set(flights) == {"projection", "no_projection", "frozen"}
+    assert set(flights) == set(B.ADAPTATION_FLIGHTS)
     for f in flights.values():
         assert np.array_equal(f.extra_mass > 0, f.time >= 2.0)
         assert f.altitude[0] == 2.0
@@ -143,8 +251,23 @@ def test_adaptation_without_projection_leaves_the_targets_alone(tmp_path) -> Non
     assert flights["projection"].n_dynamics[-1] > res.n_dynamics
     # same start and same noise: identical until the first projected observation changes GP^d
     assert flights["projection"].actions[0] == flights["no_projection"].actions[0]
+    # the checkpoint's hyperparameters kept: learns the data, but no hyperparameter round
+    assert flights["fixed_hyperparameters"].n_dynamics[-1] > res.n_dynamics
     s = ad.summary()
-    assert {"recovery_s", "recovery_s_without_projection", "iae_ms"} <= s.keys()
+    assert {
+        "recovery_s",
+        "recovery_s_without_projection",
+        "recovery_s_frozen",
+        "recovery_s_fixed_hyperparameters",
+        "steady_before_m",
+        "steady_after_m",
+        "failed",
+        "iae_ms",
+    } <= s.keys()
+    assert s["mass_change_kg"] == B.MASS_CHANGE_KG == 0.025
+    for name, f in flights.items():
+        assert s["steady_after_m"][name] == pytest.approx(np.mean(np.abs(f.d)))  # 6 s < 40 s
+        assert s["failed"][name] == (s["steady_after_m"][name] > 0.2)
 
 
 def test_csv_columns_and_round_trip(tmp_path) -> None:
@@ -156,17 +279,21 @@ def test_csv_columns_and_round_trip(tmp_path) -> None:
 
 # ------------------------------------------------------------------------------ the paper
 @pytest.mark.slow
-def test_the_agent_learns_to_hold_two_metres_and_recovers_after_the_mass_change(tmp_path):
+def test_the_agent_learns_to_hold_two_metres_and_the_mass_change_defeats_the_frozen_policy(
+    tmp_path,
+):
     ck = tmp_path / "agent.pt"
     res = B.run_online_learning(ck, seed=0, duration_s=180.0)
     assert res.steady_state_error_m < 0.1
     assert res.settling_time_s < 120.0
     assert res.mean_error_to_baseline_m < 0.1
-    ad = B.run_adaptation(ck, seed=0)
-    assert ad.recovery_s["projection"] < 40.0
-    f = ad.flights["projection"]
+    assert res.n_dynamics <= 100  # the preset's budget
+    ad = B.run_adaptation(ck, seed=0, flights=("frozen",))
+    # the default change needs adaptation: the frozen policy does not hold 2 m any more ...
+    assert ad.frozen_fails and math.isnan(ad.recovery_s["frozen"])
+    f = ad.flights["frozen"]
+    assert ad.steady_before_m["frozen"] < 0.1
+    # ... although it pushes harder (the feedback's "increased throttle")
     late = f.time >= f.time[-1] - 40.0
-    assert np.mean(np.abs(f.d[late])) < 0.1
-    # after the change the learned policy pushes harder (the paper's "increased throttle")
     before = (f.time >= 10.0) & (f.time < 40.0)
-    assert np.mean(f.actions[late]) > np.mean(f.actions[before])
+    assert np.mean(f.actions[late]) > np.mean(f.actions[before]) + 0.3

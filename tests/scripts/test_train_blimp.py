@@ -53,8 +53,23 @@ def test_train_blimp_cli_writes_results_figures_and_logs(tmp_path):
         assert key in online
     assert online["steady_state_error_m"] >= 0.0 and online["n_value"] >= 100
     assert 0 < online["value_update_s"] < 1.0
-    assert {"recovery_s", "recovery_s_without_projection", "iae_ms"} <= adapt.keys()
-    assert set(adapt["iae_ms"]) == {"projection", "no_projection", "frozen"}
+    assert {
+        "recovery_s",
+        "recovery_s_without_projection",
+        "recovery_s_frozen",
+        "recovery_s_fixed_hyperparameters",
+        "steady_before_m",
+        "steady_after_m",
+        "failed",
+        "iae_ms",
+    } <= adapt.keys()
+    flights = {"projection", "no_projection", "frozen", "fixed_hyperparameters"}
+    assert set(adapt["iae_ms"]) == set(adapt["steady_after_m"]) == flights
+    assert adapt["mass_change_kg"] == 0.025 and adapt["threshold_m"] == 0.2
+    # the per-seed lists, in seed order
+    assert adapt["by_seed"]["recovery_s_frozen"] == [adapt["per_seed"][0]["recovery_s_frozen"]]
+    assert online["by_seed"]["steady_state_error_m"] == [online["steady_state_error_m"]]
+    assert adapt["by_seed"]["steady_after_m"]["frozen"] == [adapt["steady_after_m"]["frozen"]]
     assert _header(out / "fig3_learning.csv")[:6] == [
         "time_s",
         "altitude_m",
@@ -93,11 +108,35 @@ def test_train_blimp_without_matplotlib_writes_csv_only(tmp_path, monkeypatch, c
     per_seed = [s["steady_state_error_m"] for s in data["online"]["per_seed"]]
     assert len(per_seed) == 2
     assert data["online"]["steady_state_error_m"] == pytest.approx(sum(per_seed) / 2)
-    rec = [s["recovery_s"] for s in data["adaptation"]["per_seed"]]
+    by_seed = data["adaptation"]["by_seed"]
+    assert by_seed["recovery_s"] == [s["recovery_s"] for s in data["adaptation"]["per_seed"]]
+    assert len(by_seed["recovery_s_frozen"]) == len(by_seed["recovery_s_without_projection"]) == 2
+    assert data["online"]["by_seed"]["steady_state_error_m"] == per_seed
+    after = by_seed["steady_after_m"]["frozen"]
+    assert by_seed["failed"]["frozen"] == [a > 0.2 for a in after]
+    assert data["adaptation"]["failed"]["frozen"] == sum(a > 0.2 for a in after)
+    rec = by_seed["recovery_s"]
     if None in rec:  # not recovered within the tiny flight: the median is undefined too
         assert data["adaptation"]["recovery_s"] is None
     else:
         assert math.isclose(data["adaptation"]["recovery_s"], sum(rec) / 2)
+
+
+def test_train_blimp_prints_the_table_of_a_results_file(tmp_path, capsys):
+    results = tmp_path / "r.json"
+    argv = ["--seed", "2", "--logdir", str(tmp_path / "l"), "--out", str(tmp_path / "o")]
+    argv += ["--flights", "frozen", "projection", "--results", str(results), *TINY]
+    assert train_blimp.main(argv) == 0
+    capsys.readouterr()
+    assert train_blimp.main(["--table", str(results)]) == 0
+    text = capsys.readouterr().out
+    data = json.loads(results.read_text())
+    after = data["adaptation"]["steady_after_m"]["frozen"]
+    assert "| frozen (no learning) | " in text and "| 2 | " in text
+    assert f"{after:.3f} ({after:.3f}-{after:.3f})" in text
+    assert "without eq. 9" not in text  # not flown
+    assert train_blimp.main(["--table", str(tmp_path / "missing.json")]) == 2
+    assert capsys.readouterr().err.startswith("torchgpvi train blimp: error: --table")
 
 
 def test_train_blimp_rejects_a_change_after_the_flight(tmp_path, capsys):

@@ -1,5 +1,13 @@
 """``torchgpvi train blimp``: the paper's blimp experiments, online altitude learning (Fig. 3)
-and re-learning after a +10 g loss of buoyancy (Fig. 4, with and without the eq. 9 projection).
+and re-learning after a loss of buoyancy (Fig. 4: +25 g at 40 s, a change the frozen policy does
+not recover from; with and without the eq. 9 projection, frozen, and with eq. 9 but the
+checkpoint's hyperparameters).
+
+``results.json`` (rewritten after every seed) holds the medians over seeds (``nan`` where a seed
+is ``nan``; for a yes/no measure, the number of seeds with yes), ``per_seed`` (one summary per
+seed) and ``by_seed`` (the same numbers as lists in seed order, e.g.
+``adaptation.by_seed.recovery_s_frozen``); ``--table FILE`` prints the Fig. 4 table of such a
+file and flies nothing.
 
 The run folder ``<logdir>/<name>__Blimp__<seed>__<time>/`` holds ``config.json``,
 ``results.json``, the checkpoints ``agent_seed<k>.pt``, the figures of the first seed
@@ -15,7 +23,7 @@ import statistics
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from torchgpvi.cli.common import (
     CLIError,
@@ -31,17 +39,27 @@ from torchgpvi.cli.common import (
     write_json,
 )
 from torchgpvi.config import AgentConfig
+from torchgpvi.experiments.blimp import (
+    ADAPTATION_DURATION_S,
+    ADAPTATION_FLIGHTS,
+    CHANGE_TIME_S,
+    FAIL_THRESHOLD_M,
+    MASS_CHANGE_KG,
+    STEADY_WINDOW_S,
+)
 from torchgpvi.presets import BLIMP
 
 __all__ = ["TrainBlimp", "main", "run"]
 
 ENV = "Blimp"
 
+Flight = Literal["projection", "no_projection", "frozen", "fixed_hyperparameters"]
+
 
 @dataclass(frozen=True)
 class TrainBlimp(RunArgs):
     """The paper's blimp experiments: learn altitude control online (Fig. 3), then re-learn
-    after a +10 g loss of buoyancy (Fig. 4), with and without the eq. 9 projection."""
+    after a loss of buoyancy (Fig. 4), with and without the eq. 9 projection, and frozen."""
 
     repeats: int = 1
     """run seeds seed .. seed+repeats-1 (>= 1); results are medians over them"""
@@ -55,12 +73,20 @@ class TrainBlimp(RunArgs):
     """start altitude of the learning (m)"""
     eval_steps: int = 240
     """steps of the final greedy, noise-free evaluation run (0.5 s each, >= 1)"""
-    adaptation_duration: float = 120.0
+    adaptation_duration: float = ADAPTATION_DURATION_S
     """simulated seconds of each Fig. 4 flight (s)"""
-    change_time: float = 40.0
+    change_time: float = CHANGE_TIME_S
     """time of the mass change within a Fig. 4 flight (s, < adaptation-duration)"""
-    mass_change: float = 0.010
-    """added mass (kg)"""
+    mass_change: float = MASS_CHANGE_KG
+    """added mass (kg, > 0)"""
+    steady_window: float = STEADY_WINDOW_S
+    """the steady-state errors before and after the change average |d| over this many seconds"""
+    fail_threshold: float = FAIL_THRESHOLD_M
+    """a Fig. 4 flight fails when its steady-state error after the change exceeds this (m)"""
+    flights: tuple[Flight, ...] = ADAPTATION_FLIGHTS  # type: ignore[assignment]
+    """the Fig. 4 flights"""
+    table: str | None = None
+    """print the Fig. 4 table of this results file (written by --results) and fly nothing"""
     agent: AgentConfig = BLIMP
     """the agent: the blimp preset (torchgpvi.presets.BLIMP; state (d, v) in m, m/s, thrust
     command in [-1, 1]); any field can be changed; --agent.seed is replaced by --seed"""
@@ -74,9 +100,15 @@ def check(args: TrainBlimp) -> None:
     for flag, v in (
         ("--duration", args.duration),
         ("--adaptation-duration", args.adaptation_duration),
+        ("--steady-window", args.steady_window),
     ):
         if not v > 0:
             raise CLIError(f"{flag} {v}: must be > 0 (simulated seconds)")
+    for flag, v in (("--mass-change", args.mass_change), ("--fail-threshold", args.fail_threshold)):
+        if not v > 0:
+            raise CLIError(f"{flag} {v}: must be > 0")
+    if not args.flights:
+        raise CLIError("--flights: name at least one flight")
     if not 0 <= args.change_time < args.adaptation_duration:
         raise CLIError(
             f"--change-time {args.change_time}: must lie in [0, --adaptation-duration "
@@ -98,14 +130,72 @@ def check(args: TrainBlimp) -> None:
 def _median(values: list[Any]) -> Any:
     if all(isinstance(v, dict) for v in values):
         return {k: _median([v[k] for v in values]) for k in values[0]}
+    if all(isinstance(v, bool) for v in values):
+        return sum(values)
     if all(isinstance(v, (int, float)) for v in values):
         finite = [float(v) for v in values if not math.isnan(float(v))]
         return statistics.median(finite) if len(finite) == len(values) else math.nan
     return values[0]
 
 
+def _write_results(
+    path: str | Path,
+    seeds: list[int],
+    settings: dict[str, Any],
+    online: list[dict[str, Any]],
+    adaptation: list[dict[str, Any]],
+) -> None:
+    """The results file of the seeds done so far (rewritten after every seed, so that an
+    interrupted run keeps what it measured)."""
+    write_json(
+        path,
+        {
+            "seeds": seeds,
+            "settings": settings,
+            "online": {**_median(online), "per_seed": online, "by_seed": _by_seed(online)},
+            "adaptation": {
+                **_median(adaptation),
+                "per_seed": adaptation,
+                "by_seed": _by_seed(adaptation),
+            },
+        },
+    )
+
+
+def _by_seed(values: list[Any]) -> Any:
+    """Per-seed summaries -> the same keys with lists (nested dicts stay dicts)."""
+    if all(isinstance(v, dict) for v in values):
+        return {k: _by_seed([v[k] for v in values]) for k in values[0]}
+    return list(values)
+
+
+def _plotted(result: Any) -> Any:
+    """``result`` with the flights that :func:`torchgpvi.plots.fig4_figure` draws (it has no
+    style for ``fixed_hyperparameters`` yet; that flight is in the CSV and the JSON)."""
+    keep = ("projection", "no_projection", "frozen")
+    return dataclasses.replace(
+        result, flights={k: v for k, v in result.flights.items() if k in keep}
+    )
+
+
+def _print_table(path: str) -> int:
+    import json
+
+    from torchgpvi.experiments.blimp import adaptation_table
+
+    try:
+        data = json.loads(Path(path).read_text())
+        text = adaptation_table(data)
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise CLIError(f"--table {path}: not a results file of this command ({exc})") from exc
+    print(text)
+    return 0
+
+
 def run(args: TrainBlimp) -> int:
     """The command's body (after parsing)."""
+    if args.table is not None:
+        return _print_table(args.table)
     check(args)
     import torch
 
@@ -150,6 +240,9 @@ def run(args: TrainBlimp) -> int:
                     duration_s=args.adaptation_duration,
                     change_time_s=args.change_time,
                     mass_change_kg=args.mass_change,
+                    window_s=args.steady_window,
+                    threshold_m=args.fail_threshold,
+                    flights=args.flights,
                     logger=logger,
                 )
                 s3, s4 = res3.summary(), res4.summary()
@@ -166,6 +259,7 @@ def run(args: TrainBlimp) -> int:
                 logger.close()
             online.append(s3)
             adaptation.append(s4)
+            _write_results(results, seeds[: len(online)], plain, online, adaptation)
             if seed == args.seed:
                 experiment.write_csv(out / "fig3_learning.csv", experiment.fig3_columns(res3))
                 experiment.write_csv(out / "fig4_mass_change.csv", experiment.fig4_columns(res4))
@@ -174,7 +268,7 @@ def run(args: TrainBlimp) -> int:
 
                     for name, fig in (
                         ("fig3_learning.png", plots.fig3_figure(res3)),
-                        ("fig4_mass_change.png", plots.fig4_figure(res4)),
+                        ("fig4_mass_change.png", plots.fig4_figure(_plotted(res4))),
                     ):
                         fig.savefig(out / name, dpi=120)
                         plt.close(fig)
@@ -188,9 +282,11 @@ def run(args: TrainBlimp) -> int:
                 f"{s3['n_value']}, value update {1e3 * s3['value_update_s']:.1f} ms; recovery "
                 f"(|d| <= {s4['band_m']} m for {s4['hold_s']:.0f} s) {s4['recovery_s']:.1f} s "
                 f"with eq. 9, {s4['recovery_s_without_projection']:.1f} s without, "
-                f"{s4['recovery_s_frozen']:.1f} s frozen; IAE after the change "
-                f"{s4['iae_ms']['projection']:.2f} / {s4['iae_ms']['no_projection']:.2f} / "
-                f"{s4['iae_ms']['frozen']:.2f} m s  ETA {progress.eta()}"
+                f"{s4['recovery_s_frozen']:.1f} s frozen, "
+                f"{s4['recovery_s_fixed_hyperparameters']:.1f} s with fixed hyperparameters; "
+                f"steady-state error after the change (last {s4['window_s']:.0f} s) "
+                + " / ".join(f"{v:.3f}" for v in s4["steady_after_m"].values())
+                + f" m (frozen fails: {s4['frozen_fails']})  ETA {progress.eta()}"
             )
     finally:
         progress.close()
@@ -199,20 +295,12 @@ def run(args: TrainBlimp) -> int:
         print(
             f"median over seeds {seeds}: steady-state error {m3['steady_state_error_m']:.4f} m, "
             f"settled after {m3['settling_time_s']:.1f} s, recovery {m4['recovery_s']:.1f} s "
-            f"with eq. 9, {m4['recovery_s_without_projection']:.1f} s without; IAE "
-            f"{m4['iae_ms']['projection']:.2f} / {m4['iae_ms']['no_projection']:.2f} / "
-            f"{m4['iae_ms']['frozen']:.2f} m s",
+            f"with eq. 9, {m4['recovery_s_without_projection']:.1f} s without, "
+            f"{m4['recovery_s_frozen']:.1f} s frozen; steady-state error after the change "
+            + " / ".join(f"{v:.3f}" for v in m4["steady_after_m"].values())
+            + " m",
             flush=True,
         )
-    write_json(
-        results,
-        {
-            "seeds": seeds,
-            "settings": plain,
-            "online": {**m3, "per_seed": online},
-            "adaptation": {**m4, "per_seed": adaptation},
-        },
-    )
     print(
         f"run folder: {folder.path}; figures in {out}" + ("" if images else " (CSV only, no PNG)")
     )

@@ -8,9 +8,17 @@
   the error to the baseline is ``|h_agent(t) - h_DP(t)|`` (m), step by step.
 * **Fig. 4, re-learning after a loss of buoyancy** (:func:`run_adaptation`): the learned agent
   (a checkpoint of the Fig. 3 agent) starts at rest at the goal altitude; ``mass_change`` kg are
-  added at ``change_time`` s. Three flights from the same checkpoint and the same seed: learning
-  with the eq. 9 projection of GP^d (the paper), learning without it (observations that are not
-  added to the support set are dropped), and the frozen policy (no learning).
+  added at ``change_time`` s (default :data:`MASS_CHANGE_KG` at :data:`CHANGE_TIME_S`, chosen so
+  that the frozen policy fails). Flights from the same checkpoint and the same seed
+  (:data:`ADAPTATION_FLIGHTS`): learning with the eq. 9 projection of GP^d (the paper), learning
+  without it (observations that are not added to the support set are dropped), the frozen policy
+  (no learning), and learning with eq. 9 but GP^d's and GP^v's hyperparameters kept at the
+  checkpoint's (no hyperparameter rounds).
+* **The failure criterion** (:func:`adaptation_measures`): a flight *fails* when its
+  steady-state error, the mean ``|d|`` over the last ``window_s`` (default
+  :data:`STEADY_WINDOW_S`) of the flight, exceeds ``threshold_m`` (default
+  :data:`FAIL_THRESHOLD_M`). The experiment can tell learning from no learning only when the
+  frozen flight fails (:attr:`AdaptationResult.frozen_fails`).
 
 A flight (:func:`fly`) is one continuous :func:`~torchgpvi.rollout.rollout`. The measures, all
 on the true (noise-free) state ``d = h* - h``, are in :mod:`torchgpvi.statistics`
@@ -64,6 +72,14 @@ __all__ = [
     "value_update_seconds",
     "run_online_learning",
     "run_adaptation",
+    "adaptation_measures",
+    "adaptation_table",
+    "ADAPTATION_FLIGHTS",
+    "MASS_CHANGE_KG",
+    "CHANGE_TIME_S",
+    "ADAPTATION_DURATION_S",
+    "STEADY_WINDOW_S",
+    "FAIL_THRESHOLD_M",
     "write_csv",
     "fig3_columns",
     "fig4_columns",
@@ -227,30 +243,67 @@ def run_online_learning(
     )
 
 
-def _load(checkpoint: str | os.PathLike[str], projection: str = "posterior"):
-    return OnlineValueIteration.load(checkpoint, projection=projection)
+def _load(checkpoint: str | os.PathLike[str]) -> OnlineValueIteration:
+    return OnlineValueIteration.load(checkpoint)
+
+
+MASS_CHANGE_KG: float = 0.025
+"""The default added mass (kg): +25 g, so that holding 2 m needs a thrust of about 0.89 instead of
+0.08. Chosen so that the frozen policy fails (steady-state error above :data:`FAIL_THRESHOLD_M`):
+at the +10 g first tried it recovered as fast as the learning flights, at +20 g and +22 g it
+still held within 0.2 m on one of three checkpoints (``docs/experiments.md``)."""
+CHANGE_TIME_S: float = 40.0
+"""When the mass is added (s; the paper's 40 s)."""
+ADAPTATION_DURATION_S: float = 160.0
+"""Length of each Fig. 4 flight (s): 120 s after the change."""
+STEADY_WINDOW_S: float = 40.0
+"""The stretch (s) over which the steady-state errors before and after the change are averaged."""
+FAIL_THRESHOLD_M: float = 0.2
+"""A flight whose steady-state error after the change exceeds this (m) has failed."""
+
+ADAPTATION_FLIGHTS: tuple[str, ...] = (
+    "projection",
+    "no_projection",
+    "frozen",
+    "fixed_hyperparameters",
+)
+"""The Fig. 4 flights: learning with eq. 9, learning without it (``projection="none"``), no
+learning, and learning with eq. 9 while both GPs keep the checkpoint's hyperparameters."""
+
+_FLIGHT_SETTINGS: dict[str, tuple[dict[str, Any], bool]] = {
+    "projection": ({"projection": "posterior"}, True),
+    "no_projection": ({"projection": "none"}, True),
+    "frozen": ({"projection": "posterior"}, False),
+    "fixed_hyperparameters": ({"projection": "posterior", "train_every": 10**9}, True),
+}
 
 
 @dataclass(frozen=True)
 class AdaptationResult:
     """Fig. 4: re-learning after the mass change, from one learned checkpoint.
 
-    The ``*_s`` measures are :func:`recovery_time` after ``change_time_s`` (``nan`` if the
-    blimp does not recover within the flight); ``iae_*`` are :func:`integrated_error` from the
-    change to the end (m s); ``offset_*`` the mean ``d`` over the last 20 s (m, positive =
-    below the goal).
+    Every ``dict`` attribute maps a flight name (of :data:`ADAPTATION_FLIGHTS`) to its measure;
+    flights that were not flown give ``nan`` (``False`` in ``failed``). All measures are on the
+    true state ``d = h* - h`` (m).
 
     Attributes:
-        flights: ``{"projection", "no_projection", "frozen"}`` flights (learning with eq. 9,
-            learning without it, no learning).
+        flights: the flights flown, by name.
         change_time_s, mass_change_kg: the change.
         band_m, tight_band_m, hold_s: the recovery tolerances and the hold time.
-        recovery_s: per flight, back within ``band_m``.
-        recovery_tight_s: per flight, back within ``tight_band_m``.
-        iae_ms: per flight, integrated ``|d|`` after the change (m s).
-        max_error_m: per flight, largest ``|d|`` after the change (m).
-        offset_m: per flight, mean ``d`` over the last 20 s (m).
-        n_dynamics: per flight, final GP^d support size.
+        window_s: the averaging stretch of the steady-state errors (s).
+        threshold_m: the failure threshold of ``steady_after_m`` (m).
+        recovery_s: :func:`recovery_time` after the change: seconds until ``|d| <= band_m``
+            holds for ``hold_s`` (``nan``: not within the flight).
+        recovery_tight_s: the same within ``tight_band_m``.
+        steady_before_m: mean ``|d|`` over the ``window_s`` before the change (from the start
+            if the change comes earlier; ``nan`` for a change at 0 s).
+        steady_after_m: mean ``|d|`` over the last ``window_s`` of the flight
+            (:func:`steady_state_error`).
+        failed: ``steady_after_m > threshold_m``.
+        iae_ms: integrated ``|d|`` after the change (m s).
+        max_error_m: largest ``|d|`` after the change (m).
+        offset_m: mean ``d`` over the last ``window_s`` (m, positive = below the goal).
+        n_dynamics: final GP^d support size.
     """
 
     flights: dict[str, Flight]
@@ -259,45 +312,144 @@ class AdaptationResult:
     band_m: float
     tight_band_m: float
     hold_s: float
+    window_s: float
+    threshold_m: float
     recovery_s: dict[str, float]
     recovery_tight_s: dict[str, float]
+    steady_before_m: dict[str, float]
+    steady_after_m: dict[str, float]
+    failed: dict[str, bool]
     iae_ms: dict[str, float]
     max_error_m: dict[str, float]
     offset_m: dict[str, float]
     n_dynamics: dict[str, int]
 
+    @property
+    def frozen_fails(self) -> bool:
+        """Whether the frozen flight failed: only then can the experiment tell adaptation from
+        none."""
+        return bool(self.failed["frozen"])
+
     def summary(self) -> dict[str, Any]:
-        """The scalar results (JSON-ready): ``recovery_s`` and ``recovery_s_without_projection``
-        (band ``band_m``), and every measure per flight."""
+        """The scalar results (JSON-ready): ``recovery_s``, ``recovery_s_without_projection``,
+        ``recovery_s_frozen`` and ``recovery_s_fixed_hyperparameters`` (band ``band_m``), the
+        settings of the change and the criterion, and every measure per flight."""
         out: dict[str, Any] = {
             "recovery_s": self.recovery_s["projection"],
             "recovery_s_without_projection": self.recovery_s["no_projection"],
             "recovery_s_frozen": self.recovery_s["frozen"],
+            "recovery_s_fixed_hyperparameters": self.recovery_s["fixed_hyperparameters"],
+            "frozen_fails": self.frozen_fails,
             "change_time_s": self.change_time_s,
             "mass_change_kg": self.mass_change_kg,
             "band_m": self.band_m,
             "tight_band_m": self.tight_band_m,
             "hold_s": self.hold_s,
+            "window_s": self.window_s,
+            "threshold_m": self.threshold_m,
         }
-        for name in ("recovery_tight_s", "iae_ms", "max_error_m", "offset_m", "n_dynamics"):
+        for name in (
+            "recovery_tight_s",
+            "steady_before_m",
+            "steady_after_m",
+            "failed",
+            "iae_ms",
+            "max_error_m",
+            "offset_m",
+            "n_dynamics",
+        ):
             out[name] = dict(getattr(self, name))
         return out
 
 
-ADAPTATION_FLIGHTS: tuple[str, ...] = ("projection", "no_projection", "frozen")
+def adaptation_measures(
+    flights: Mapping[str, Flight],
+    *,
+    change_time_s: float,
+    mass_change_kg: float,
+    band_m: float = 0.1,
+    tight_band_m: float = 0.05,
+    hold_s: float = 10.0,
+    window_s: float = STEADY_WINDOW_S,
+    threshold_m: float = FAIL_THRESHOLD_M,
+) -> AdaptationResult:
+    """The Fig. 4 measures of ``flights`` (the failure criterion and the recovery times).
+
+    Args:
+        flights: flights by name (a subset of :data:`ADAPTATION_FLIGHTS`), each through the
+            change at ``change_time_s``.
+        change_time_s: when the mass was added (s).
+        mass_change_kg: the added mass (kg; recorded only).
+        band_m, tight_band_m: recovery tolerances (m).
+        hold_s: how long (s) the blimp must stay within a band to count as recovered.
+        window_s: the stretch (s) of the steady-state errors before and after the change.
+        threshold_m: a flight fails when its steady-state error after the change exceeds this.
+
+    Returns:
+        The :class:`AdaptationResult`.
+
+    Raises:
+        InputValidationError: for a bad argument or an unknown flight name.
+    """
+    change_time_s = check_nonnegative(change_time_s, "change_time_s")
+    check_positive(band_m, "band_m")
+    check_positive(tight_band_m, "tight_band_m")
+    check_nonnegative(hold_s, "hold_s")
+    window_s = check_positive(window_s, "window_s")
+    threshold_m = check_positive(threshold_m, "threshold_m")
+    unknown = set(flights) - set(ADAPTATION_FLIGHTS)
+    if unknown or not flights:
+        raise InputValidationError(
+            f"flights: expected a non-empty subset of {ADAPTATION_FLIGHTS}, got {list(flights)}"
+        )
+
+    def per(fn: Callable[[Flight], float]) -> dict[str, float]:
+        return {n: (fn(flights[n]) if n in flights else math.nan) for n in ADAPTATION_FLIGHTS}
+
+    def before(f: Flight) -> float:
+        sel = (f.time >= change_time_s - window_s) & (f.time < change_time_s)
+        return float(np.mean(np.abs(f.d[sel]))) if sel.any() else math.nan
+
+    def after(f: Flight) -> np.ndarray:
+        return f.time > f.time[-1] - window_s
+
+    steady_after = per(lambda f: steady_state_error(f.time, f.d, window_s))
+    return AdaptationResult(
+        flights=dict(flights),
+        change_time_s=float(change_time_s),
+        mass_change_kg=float(mass_change_kg),
+        band_m=float(band_m),
+        tight_band_m=float(tight_band_m),
+        hold_s=float(hold_s),
+        window_s=float(window_s),
+        threshold_m=float(threshold_m),
+        recovery_s=per(lambda f: recovery_time(f.time, f.d, change_time_s, band_m, hold_s)),
+        recovery_tight_s=per(
+            lambda f: recovery_time(f.time, f.d, change_time_s, tight_band_m, hold_s)
+        ),
+        steady_before_m=per(before),
+        steady_after_m=steady_after,
+        failed={n: bool(n in flights and steady_after[n] > threshold_m) for n in steady_after},
+        iae_ms=per(lambda f: integrated_error(f.time, f.d, change_time_s)),
+        max_error_m=per(lambda f: float(np.max(np.abs(f.d[f.time >= change_time_s]), initial=0))),
+        offset_m=per(lambda f: float(np.mean(f.d[after(f)]))),
+        n_dynamics={n: int(f.n_dynamics[-1]) for n, f in flights.items()},
+    )
 
 
 def run_adaptation(
     checkpoint: str | os.PathLike[str],
     *,
     seed: int = 0,
-    duration_s: float = 120.0,
-    change_time_s: float = 40.0,
-    mass_change_kg: float = 0.010,
+    duration_s: float = ADAPTATION_DURATION_S,
+    change_time_s: float = CHANGE_TIME_S,
+    mass_change_kg: float = MASS_CHANGE_KG,
     start_h: float = 2.0,
     band_m: float = 0.1,
     tight_band_m: float = 0.05,
     hold_s: float = 10.0,
+    window_s: float = STEADY_WINDOW_S,
+    threshold_m: float = FAIL_THRESHOLD_M,
     env_kwargs: Mapping[str, Any] | None = None,
     flights: Sequence[str] = ADAPTATION_FLIGHTS,
     logger: Logger | None = None,
@@ -306,19 +458,20 @@ def run_adaptation(
 
     Every flight starts from the same checkpoint and the same environment seed (identical noise
     draws), at rest at ``start_h``; the agent keeps exploring (epsilon-greedy) in all flights.
+    The agent runs as saved (the deterministic agent of :func:`run_online_learning`).
 
     Args:
         checkpoint: an agent saved by :func:`run_online_learning` (or ``agent.save``).
         seed: seeds the environment.
         duration_s: simulated time (s) per flight.
         change_time_s: when the mass is added (s).
-        mass_change_kg: the added mass (kg; the paper's +10 g).
+        mass_change_kg: the added mass (kg).
         start_h: start altitude (m).
         band_m, tight_band_m: recovery tolerances (m).
         hold_s: how long (s) the blimp must stay within a band to count as recovered.
+        window_s, threshold_m: the failure criterion (see :func:`adaptation_measures`).
         env_kwargs: further :class:`~torchgpvi.envs.Blimp` arguments.
-        flights: which of ``"projection"``, ``"no_projection"``, ``"frozen"`` to fly (the
-            summary needs ``"projection"`` and ``"no_projection"``; missing ones give ``nan``).
+        flights: which of :data:`ADAPTATION_FLIGHTS` to fly (missing ones give ``nan``).
         logger: receives each flight's scalars under ``fig4_<flight>/``.
 
     Returns:
@@ -327,9 +480,6 @@ def run_adaptation(
     duration_s = check_positive(duration_s, "duration_s")
     change_time_s = check_nonnegative(change_time_s, "change_time_s")
     mass_change_kg = check_positive(mass_change_kg, "mass_change_kg")
-    check_positive(band_m, "band_m")
-    check_positive(tight_band_m, "tight_band_m")
-    check_nonnegative(hold_s, "hold_s")
     unknown = set(flights) - set(ADAPTATION_FLIGHTS)
     if unknown or not flights:
         raise InputValidationError(
@@ -348,13 +498,14 @@ def run_adaptation(
     for name in ADAPTATION_FLIGHTS:
         if name not in flights:
             continue
-        agent = _load(checkpoint, "none" if name == "no_projection" else "posterior")
+        overrides, learn = _FLIGHT_SETTINGS[name]
+        agent = OnlineValueIteration.load(checkpoint, **overrides)
         try:
             out[name] = fly(
                 env,
                 steps,
                 agent=agent,
-                learn=name != "frozen",
+                learn=learn,
                 seed=seed,
                 start_h=start_h,
                 logger=lg,
@@ -362,27 +513,107 @@ def run_adaptation(
             )
         finally:
             agent.close()
-
-    def per(fn: Callable[[Flight], float]) -> dict[str, float]:
-        return {n: (fn(out[n]) if n in out else math.nan) for n in ADAPTATION_FLIGHTS}
-
-    last = duration_s - 20.0
-    return AdaptationResult(
-        flights=out,
-        change_time_s=float(change_time_s),
-        mass_change_kg=float(mass_change_kg),
-        band_m=float(band_m),
-        tight_band_m=float(tight_band_m),
-        hold_s=float(hold_s),
-        recovery_s=per(lambda f: recovery_time(f.time, f.d, change_time_s, band_m, hold_s)),
-        recovery_tight_s=per(
-            lambda f: recovery_time(f.time, f.d, change_time_s, tight_band_m, hold_s)
-        ),
-        iae_ms=per(lambda f: integrated_error(f.time, f.d, change_time_s)),
-        max_error_m=per(lambda f: float(np.max(np.abs(f.d[f.time >= change_time_s]), initial=0))),
-        offset_m=per(lambda f: float(np.mean(f.d[f.time >= min(last, f.time[-1])]))),
-        n_dynamics={n: int(f.n_dynamics[-1]) for n, f in out.items()},
+    return adaptation_measures(
+        out,
+        change_time_s=change_time_s,
+        mass_change_kg=mass_change_kg,
+        band_m=band_m,
+        tight_band_m=tight_band_m,
+        hold_s=hold_s,
+        window_s=window_s,
+        threshold_m=threshold_m,
     )
+
+
+_FLIGHT_LABELS: dict[str, str] = {
+    "projection": "eq. 9 (the paper)",
+    "no_projection": "without eq. 9",
+    "frozen": "frozen (no learning)",
+    "fixed_hyperparameters": "eq. 9, hyperparameters kept",
+}
+
+
+def _median_inf(values: Sequence[float]) -> float:
+    """Median with ``nan`` (not recovered) counted as ``+inf``."""
+    x = np.array([math.inf if v is None or math.isnan(v) else float(v) for v in values])
+    return float(np.median(x)) if x.size else math.nan
+
+
+def _fmt_s(x: float) -> str:
+    return "never" if math.isinf(x) or math.isnan(x) else f"{x:.1f}"
+
+
+def adaptation_table(results: Mapping[str, Any]) -> str:
+    """The Fig. 4 table over seeds as Markdown, from a ``torchgpvi train blimp --results`` file.
+
+    One row per flight: how many seeds recovered (:func:`recovery_time` finite) and failed
+    (the criterion of :func:`adaptation_measures`), the median recovery time (a seed that does
+    not recover counts as infinitely late, so the median is "never" when half or more do not),
+    and the median (min-max) steady-state errors before and after the change and final GP^d
+    sizes; then one row per seed.
+
+    Args:
+        results: the parsed JSON (``seeds``, ``adaptation.per_seed``).
+    """
+    seeds = list(results["seeds"])
+    per_seed = list(results["adaptation"]["per_seed"])
+    if len(per_seed) != len(seeds) or not per_seed:
+        raise InputValidationError("results: adaptation.per_seed must hold one entry per seed")
+    first = per_seed[0]
+    names = [n for n in ADAPTATION_FLIGHTS if not _all_missing(per_seed, n)]
+
+    def col(key: str, name: str) -> list[float]:
+        return [math.nan if p[key][name] is None else float(p[key][name]) for p in per_seed]
+
+    def spread(values: list[float], digits: int = 3) -> str:
+        x = np.array(values, dtype=float)
+        return f"{np.median(x):.{digits}f} ({np.min(x):.{digits}f}-{np.max(x):.{digits}f})"
+
+    rec_key = {"projection": "recovery_s", "no_projection": "recovery_s_without_projection"}
+    lines = [
+        f"+{1e3 * first['mass_change_kg']:.0f} g at {first['change_time_s']:.0f} s, "
+        f"{len(seeds)} seeds ({seeds[0]}-{seeds[-1]}); recovered = |d| <= {first['band_m']} m for "
+        f"{first['hold_s']:.0f} s; steady-state error = mean |d| over {first['window_s']:.0f} s "
+        f"(before: the {first['window_s']:.0f} s before the change; after: the last "
+        f"{first['window_s']:.0f} s of the flight); failed = after > {first['threshold_m']} m",
+        "",
+        "| flight | recovered | failed | recovery (s), median | steady-state error before (m) "
+        "| after (m) | GP^d points at the end |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for n in names:
+        key = rec_key.get(n, f"recovery_s_{n}")
+        rec = [math.nan if p.get(key) is None else float(p[key]) for p in per_seed]
+        recovered = sum(not math.isnan(r) for r in rec)
+        failed = sum(bool(p["failed"][n]) for p in per_seed)
+        lines.append(
+            f"| {_FLIGHT_LABELS[n]} | {recovered}/{len(seeds)} | {failed}/{len(seeds)} | "
+            f"{_fmt_s(_median_inf(rec))} | {spread(col('steady_before_m', n))} | "
+            f"{spread(col('steady_after_m', n))} | "
+            f"{spread(col('n_dynamics', n), 0)} |"
+        )
+    lines += [
+        "",
+        "| seed | "
+        + " | ".join(f"{_FLIGHT_LABELS[n]}: recovery (s) / after (m)" for n in names)
+        + " |",
+        "|---" * (len(names) + 1) + "|",
+    ]
+    for seed, p in zip(seeds, per_seed):
+        cells = []
+        for n in names:
+            key = rec_key.get(n, f"recovery_s_{n}")
+            r = math.nan if p.get(key) is None else float(p[key])
+            cells.append(f"{_fmt_s(r)} / {float(p['steady_after_m'][n]):.3f}")
+        lines.append(f"| {seed} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _all_missing(per_seed: Sequence[Mapping[str, Any]], name: str) -> bool:
+    def missing(v: Any) -> bool:
+        return v is None or (isinstance(v, float) and math.isnan(v))
+
+    return all(missing(p["steady_after_m"].get(name)) for p in per_seed)
 
 
 # ------------------------------------------------------------------------------ CSV, figures
