@@ -134,3 +134,46 @@ def test_q_function_uses_the_value_gps_one_output():
     assert res.q.shape == (10, 5) and res.values.shape == (10,)
     assert torch.allclose(res.q, res.expected_reward + agent.q_function.gamma * ev[..., 0])
     assert not hasattr(agent.q_function, "value_low")
+
+
+@pytest.mark.parametrize("preset", ["pendulum", "blimp"])
+def test_the_lean_act_path_equals_the_q_function_while_the_models_change(preset):
+    """GridGreedy (act's grid argmax) against QFunction on the same models: periodic and
+    plain states, an empty GP^d (fallback), new data, new hyperparameters, float32."""
+    from torchgpvi.presets import blimp_agent
+    from torchgpvi.value_iteration import GridGreedy
+
+    make = pendulum_agent if preset == "pendulum" else blimp_agent
+    agent = make(3, background=False, value_points=30, train_every=7, hyper_steps=5)
+    lean = GridGreedy(agent.q_function)
+    rng = np.random.default_rng(3)
+    low, high = np.array(agent.config.state_low), np.array(agent.config.state_high)
+
+    def check():
+        grid = agent.action_grid
+        for _ in range(4):
+            s = torch.as_tensor(rng.uniform(low, high), dtype=agent.dtype)
+            with torch.no_grad():
+                ref = agent.q_function(s.unsqueeze(0), grid)[0]
+                got = lean(s, grid)
+            torch.testing.assert_close(got, ref, rtol=1e-10, atol=1e-9)
+            assert int(got.argmax()) == int(ref.argmax())
+
+    check()  # empty GP^d: the general path
+    for t in range(25):  # data, projections, two hyperparameter rounds
+        s = rng.uniform(low, high)
+        a = rng.uniform(agent.config.actions.low, agent.config.actions.high)
+        s1 = np.clip(s + rng.normal(0, 0.05, 2), low, high)
+        agent.observe(s, a, s1)
+        if t % 6 == 5:
+            check()
+    assert agent.dynamics.n_trained >= 1
+    check()
+    agent.to(torch.float32)
+    check_dtype = agent.action_grid.dtype
+    assert check_dtype == torch.float32
+    s = torch.as_tensor(rng.uniform(low, high), dtype=torch.float32)
+    with torch.no_grad():
+        torch.testing.assert_close(
+            lean(s, agent.action_grid), agent.q_function(s.unsqueeze(0), agent.action_grid)[0]
+        )

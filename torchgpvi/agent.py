@@ -44,7 +44,13 @@ from torchgpvi.rewards import Reward
 from torchgpvi.sb3 import SB3Mixin
 from torchgpvi.utils import wrap_periodic
 from torchgpvi.value_guard import ValueGuard
-from torchgpvi.value_iteration import BackupResult, NextStateModel, QFunction, refine_actions
+from torchgpvi.value_iteration import (
+    BackupResult,
+    GridGreedy,
+    NextStateModel,
+    QFunction,
+    refine_actions,
+)
 
 __all__ = ["OnlineValueIteration", "StepInfo"]
 
@@ -157,6 +163,7 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
         )
         self.next_state = NextStateModel(self.dynamics, cfg.periodic)
         self.q_function = QFunction(self.next_state, self.value, self.reward, cfg.gamma)
+        self.grid_greedy = GridGreedy(self.q_function)
         self.guard = ValueGuard(cfg.guard, self.reward.bounds, cfg.gamma)
         self.hyper = HyperparameterSchedule(
             {"dynamics": self.dynamics, "value": self.value}, cfg.training
@@ -290,7 +297,7 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
         acts = self.config.actions
         with settings.validate_inputs(False):
             with torch.no_grad():
-                q, _ = self.q_function(state.unsqueeze(0), self.action_grid)  # p
+                q = self.grid_greedy(state, self.action_grid)  # p
                 a = self.action_grid[q.argmax()]
             if acts.selection == "gradient":
                 a, _ = refine_actions(

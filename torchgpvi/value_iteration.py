@@ -21,13 +21,14 @@ from dataclasses import dataclass
 
 import torch
 
+from torchgpvi.gp import moments
 from torchgpvi.gp.events import Change, SupportTrail
 from torchgpvi.gp.fixed_queries import FixedQueries
 from torchgpvi.gp.online import OnlineGP
 from torchgpvi.rewards import Reward
 from torchgpvi.utils import wrap_periodic
 
-__all__ = ["NextStateModel", "QFunction", "BackupResult", "refine_actions"]
+__all__ = ["BackupResult", "GridGreedy", "NextStateModel", "QFunction", "refine_actions"]
 
 
 @dataclass(frozen=True)
@@ -261,6 +262,115 @@ class QFunction:
             W = gp.expected_kernel(mu, var)[0]  # m x n
             A = self.gamma * gp.solve(W.T.unsqueeze(0))[0].T
             return torch.linalg.eigvals(A).abs().max()
+
+
+class GridGreedy:
+    """eq. 2 for one state over a fixed action grid: the lean path behind ``act``.
+
+    The same ``Q`` as ``QFunction(state, actions)`` (the tests hold them to round-off), with
+    everything that depends on the models alone computed once per model version (a pair of
+    :class:`~torchgpvi.gp.factor.Factor` objects, which are immutable): the support-side
+    features of both GPs and, in GP^d's kernel exponent, the part that depends on the action
+    only (the exponent is a sum over input coordinates, so the ``p x K n`` action part is
+    precomputed and each call adds the state's ``1 x K n`` part). A call is then about 60 tensor
+    operations with no validation, against about 150 through the general layers; on a CPU that
+    sleeps between control ticks each operation costs several times its warm cost, so the count
+    is what ``act``'s latency is (``docs/performance.md``).
+
+    Used in float64 (the product form's dtype; see :mod:`~torchgpvi.gp.moments`) with a
+    non-empty GP^d; otherwise :meth:`__call__` falls back to the general ``QFunction``.
+
+    Args:
+        q: the agent's :class:`QFunction`.
+    """
+
+    def __init__(self, q: QFunction):
+        self.q = q
+        self._key: tuple[object, object] | None = None
+        self._pre: dict[str, torch.Tensor] = {}
+
+    def _prepare(self, fd: object, actions: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The per-model-version constants for dynamics factor ``fd`` and ``actions``."""
+        if self._key is not None and self._key[0] is fd and self._key[1] is actions:
+            return self._pre
+        F = fd.support_features()  # type: ignore[attr-defined]
+        p, da = actions.shape
+        D = F.center.shape[-1]
+        d = D - da
+        z = torch.cat([actions.new_zeros(p, d), actions], dim=-1)
+        A = moments.query_features(
+            z,
+            None,
+            F,
+            fd.lengthscale,
+            fd.outputscale,
+            fd.periodic,
+            fd.period,  # type: ignore[attr-defined]
+        )  # b x p x (3D + 1)
+        cols = [j + D * blk for blk in range(3) for j in range(d)]  # the state's columns
+        A[..., cols] = 0.0
+        b, K, n = F.center.shape[0], F.images, F.num_data
+        pre = {
+            "act_exponent": torch.matmul(A, F.Bt),  # b x p x K n
+            "Bt_state": F.Bt[:, cols, :].contiguous(),  # b x 3d x K n
+            "center": F.center[:, 0, :d],  # b x d
+            "w": 1.0 / fd.lengthscale[:, :d].square(),  # type: ignore[attr-defined]  # b x d
+            "alpha": fd.alpha.unsqueeze(1).expand(b, K, n).reshape(b, K * n, 1),  # type: ignore[attr-defined]
+            "L": fd.L,  # type: ignore[attr-defined]
+            "prior": fd.prior_var.view(b, 1),  # type: ignore[attr-defined]
+            "noise": (
+                fd.noise.view(b, 1)  # type: ignore[attr-defined]
+                if self.q.next_state.include_noise
+                else fd.noise.new_zeros(b, 1)  # type: ignore[attr-defined]
+            ),
+        }
+        self._key, self._pre = (fd, actions), pre
+        return pre
+
+    def __call__(self, state: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """``d`` state and the ``p x da`` action grid -> ``p`` Q-values (no autograd)."""
+        q = self.q
+        dyn, val = q.next_state.dynamics, q.value
+        if state.dtype != torch.float64 or len(dyn) == 0:
+            return q(state.unsqueeze(0), actions)[0]
+        dyn.apply_offered()
+        val.apply_offered()
+        fd = dyn.gp.factor()
+        fv = val.gp.factor() if len(val) else None
+        pre = self._prepare(fd, actions)
+        per, period = q.next_state.periodic, fd.period
+        # GP^d at the p inputs (s, a): the state's exponent part plus the precomputed action part
+        s = state
+        if per:
+            s = wrap_periodic(s, per, period)
+        x = s.unsqueeze(0) - pre["center"]  # b x d
+        w = pre["w"]
+        a_s = torch.cat([-0.5 * w * x.square(), w * x, -0.5 * w], dim=-1)  # b x 3d
+        e = torch.matmul(a_s.unsqueeze(1), pre["Bt_state"])  # b x 1 x K n
+        E = (pre["act_exponent"] + e).clamp_min_(moments._LOG_TINY).exp_()  # b x p x K n
+        b, p = E.shape[0], E.shape[1]
+        ks = E.view(b, p, -1, fd.num_data).sum(2) if E.shape[-1] != fd.num_data else E
+        mean = torch.matmul(ks, fd.alpha.unsqueeze(-1)).squeeze(-1)  # b x p
+        v = torch.linalg.solve_triangular(fd.L, ks.transpose(-1, -2), upper=False)
+        var = (pre["prior"] - v.square().sum(-2)).clamp_min(0.0) + pre["noise"]  # b x p
+        mu = state.unsqueeze(0) + mean.transpose(0, 1)  # p x d
+        if per:
+            mu = wrap_periodic(mu, per, period)
+        var = var.transpose(0, 1)
+        ir = q.reward.expected(mu, var)
+        if fv is None:
+            return ir
+        ev = moments.expected_mean(
+            mu,
+            var,
+            fv.X,
+            fv.alpha,
+            fv.lengthscale,
+            fv.outputscale,
+            **fv.kernel_kwargs,
+            features=fv.support_features(),
+        )[:, 0]
+        return ir + q.gamma * ev
 
 
 def refine_actions(
