@@ -49,7 +49,15 @@ def test_ticks_on_the_clock_and_a_missed_deadline_is_counted():
     clock = FakeClock()
     agent = SlowAgent(clock, slow=3)
     ep = run_realtime(
-        PaperPendulum(), agent, 10.0, max_steps=8, seed=0, clock=clock, sleep=clock.sleep
+        PaperPendulum(),
+        agent,
+        10.0,
+        max_steps=8,
+        seed=0,
+        clock=clock,
+        sleep=clock.sleep,
+        warmup=None,
+        spin=0.0,
     )
     t0 = agent.act_times[0]
     # ticks 0-3 on time; tick 3's work ends at 0.3 + 0.17 = 0.47 > 0.4: late by 70 ms,
@@ -96,7 +104,15 @@ def test_background_adoption_runs_in_the_slack_and_counts_towards_the_deadline()
     torch.set_num_threads(2)
     try:
         ep = run_realtime(
-            PaperPendulum(), agent, 10.0, max_steps=5, seed=0, clock=clock, sleep=clock.sleep
+            PaperPendulum(),
+            agent,
+            10.0,
+            max_steps=5,
+            seed=0,
+            clock=clock,
+            sleep=clock.sleep,
+            warmup=None,
+            spin=0.0,
         )
         assert torch.get_num_threads() == 2  # the loop's one thread is restored
     finally:
@@ -111,11 +127,54 @@ def test_background_adoption_runs_in_the_slack_and_counts_towards_the_deadline()
     assert ep.sweeps == 0.0
 
 
+class WarmAgent(SlowAgent):
+    """act takes 1 ms and records (time, state, explore)."""
+
+    def __init__(self, clock: FakeClock) -> None:
+        super().__init__(clock, slow=-1)
+        self.calls: list[tuple[float, np.ndarray, bool]] = []
+
+    def act(self, s, explore=True):
+        self.calls.append((self.clock.t, np.array(s), explore))
+        self.clock.t += 0.001
+        return np.zeros(1)
+
+
+def test_a_greedy_warm_up_act_on_the_previous_state_runs_before_each_tick():
+    clock = FakeClock()
+    agent = WarmAgent(clock)
+    ep = run_realtime(
+        PaperPendulum(),
+        agent,
+        10.0,
+        max_steps=4,
+        seed=0,
+        clock=clock,
+        sleep=clock.sleep,
+        warmup=0.005,
+        spin=0.0,
+    )
+    t0 = agent.calls[0][0]
+    times = np.array([c[0] for c in agent.calls]) - t0
+    # tick 0, then (warm-up at k/10 - 5 ms, tick k) for k = 1, 2, 3
+    np.testing.assert_allclose(times, [0.0, 0.095, 0.1, 0.195, 0.2, 0.295, 0.3], atol=1e-9)
+    assert [c[2] for c in agent.calls] == [True, False, True, False, True, False, True]
+    states = ep.trajectory.states
+    for k in (1, 2, 3):  # each warm-up acts on the previous tick's state, greedily
+        np.testing.assert_array_equal(agent.calls[2 * k - 1][1], states[k - 1])
+        np.testing.assert_array_equal(agent.calls[2 * k][1], states[k])
+    np.testing.assert_allclose(ep.act_ms, 1.0, atol=1e-6)  # the warm-up is not counted
+    assert ep.missed_deadlines == 0
+
+
 def test_bad_rate_and_threads_are_rejected():
     with pytest.raises(InputValidationError, match="hz"):
         run_realtime(PaperPendulum(), SlowAgent(FakeClock(), 0), 0.0, max_steps=1)
     with pytest.raises(InputValidationError, match="threads"):
         run_realtime(PaperPendulum(), SlowAgent(FakeClock(), 0), 10.0, max_steps=1, threads=0)
+    for bad in ({"warmup": -1.0}, {"spin": -0.1}):
+        with pytest.raises(InputValidationError, match=next(iter(bad))):
+            run_realtime(PaperPendulum(), SlowAgent(FakeClock(), 0), 10.0, max_steps=1, **bad)
 
 
 def test_the_background_agent_on_the_real_clock_reports_its_learner():

@@ -16,7 +16,11 @@ each action came from.
 
 The loop runs torch with ``threads`` intra-op threads (default 1, restored afterwards): the
 learner process has the other cores, and a second control thread waiting on a busy core made
-every ``act`` ten times slower on a 2-core CPU (``docs/performance.md``).
+every ``act`` ten times slower on a 2-core CPU (``docs/performance.md``). A core that sleeps
+through most of a 100 ms period comes back with cold caches (on this project's CPU an ``act``
+that takes 1 ms back to back took 5-6 ms after a 90 ms sleep), so by default the loop runs one
+discarded greedy ``act`` on the previous state ``warmup`` seconds before each tick and
+busy-waits the last ``spin`` seconds; ``warmup=None, spin=0`` sleeps plainly.
 """
 
 from __future__ import annotations
@@ -31,7 +35,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from torchgpvi._validation import check_int, check_positive
+from torchgpvi._validation import check_int, check_nonnegative, check_positive
 from torchgpvi.rollout import ObsToState, Step, Trajectory, rollout
 
 __all__ = ["RealtimeEpisode", "run_realtime"]
@@ -117,6 +121,8 @@ def run_realtime(
     sleep: Callable[[float], None] = time.sleep,
     on_step: Callable[[Step], None] | None = None,
     threads: int | None = 1,
+    warmup: float | None = 0.005,
+    spin: float = 0.005,
 ) -> RealtimeEpisode:
     """One episode of ``agent`` in ``env`` at ``hz`` ticks per second of wall time.
 
@@ -132,16 +138,26 @@ def run_realtime(
         clock, sleep: the wall clock (seconds) and how to wait (tests pass fakes).
         on_step: called with each :class:`~torchgpvi.rollout.Step`.
         threads: torch intra-op threads during the episode (``None``: leave as set).
+        warmup: seconds before each tick at which the loop runs ``act`` once on the previous
+            tick's state and discards the result, so that the tick's own ``act`` finds the
+            code and the models in the caches (``None``: no warm-up). Greedy, so it draws
+            nothing from the agent's exploration generator.
+        spin: the last seconds before each tick are busy-waited instead of slept (0: sleep
+            only); a core that sleeps comes back slow (``docs/performance.md``). Fake clocks
+            need 0.
 
     Returns:
         The :class:`RealtimeEpisode`.
 
     Raises:
-        InputValidationError: naming ``hz`` or ``threads``.
+        InputValidationError: naming ``hz``, ``threads``, ``warmup`` or ``spin``.
     """
     period = 1.0 / check_positive(hz, "hz")
     if threads is not None:
         check_int(threads, "threads", minimum=1)
+    if warmup is not None:
+        check_nonnegative(warmup, "warmup")
+    check_nonnegative(spin, "spin")
     act_ms: list[float] = []
     observe_ms: list[float] = []
     adopt_ms: list[float] = []
@@ -151,20 +167,33 @@ def run_realtime(
     stats = getattr(agent, "learner_stats", None)
     background = getattr(agent, "learner", None) is not None
     sweeps0 = stats.sweeps if background and stats is not None else 0
-    state = {"tick": None}
+    state: dict[str, Any] = {"tick": None, "last": None}
+
+    def wait_until(t: float) -> None:
+        """Sleep until ``spin`` before ``t``, then busy-wait."""
+        rest = t - clock()
+        if rest <= 0:
+            return
+        if rest > spin:
+            sleep(rest - spin)
+        if spin > 0:
+            while clock() < t:
+                pass
 
     def policy(s: np.ndarray) -> np.ndarray:
         tick = state["tick"]
         if tick is not None:  # wait for this tick's time (the first tick starts now)
-            wait = tick - clock()
-            if wait > 0:
-                sleep(wait)
+            if warmup is not None and state["last"] is not None and tick - clock() > warmup:
+                wait_until(tick - warmup)
+                agent.act(state["last"], explore=False)  # warms the caches; discarded
+            wait_until(tick)
         else:
             tick = clock()
         state["tick"] = tick
         t0 = clock()
         a = agent.act(s, explore=explore)
         act_ms.append(1e3 * (clock() - t0))
+        state["last"] = s
         if background:
             ages.append(1e3 * stats.age_s())
             behind.append(agent.num_steps - stats.transitions)
