@@ -55,6 +55,7 @@ def test_every_flat_key_reaches_its_field():
                 "posterior": "none",
                 "warn": "raise",
                 "oldest": "informative",
+                "informative": "oldest",
             }[v],
             tuple: lambda v, shift=-1.0 if "low" in name else 1.0: tuple(x + shift for x in v),
             type(None): lambda v: 3,
@@ -182,3 +183,10 @@ def test_preloaded_states_are_uniform_in_the_box_and_seeded():
     many = uniform_states(20_000, (-1.0, 0.0), (1.0, 2.0), np.random.default_rng(0))
     counts = np.histogram(many[:, 0], bins=4, range=(-1, 1))[0]
     assert np.all(np.abs(counts - 5000) < 4 * math.sqrt(5000 * 0.75))
+
+
+def test_the_generic_agent_has_budgets_with_informative_eviction_by_default():
+    cfg = base()
+    assert (cfg.dynamics.budget, cfg.dynamics.eviction) == (150, "informative")
+    assert (cfg.value.budget, cfg.value.eviction) == (250, "informative")
+    assert base(capacity_dynamics=None).dynamics.budget is None  # unbounded on request

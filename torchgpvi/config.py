@@ -117,8 +117,9 @@ class SupportSetConfig:
     Attributes:
         nu: distance threshold (>= 0): an input farther than ``nu`` from every support point is
             added.
-        budget: the most support points (``None``: unbounded); when full, one point is dropped
-            before a new one is added, chosen by ``eviction``.
+        budget: the most support points (``None``: unbounded, and the cost of a step grows
+            with the data); when full, one point is dropped before a new one is added, chosen
+            by ``eviction``. Defaults: 150 for GP^d, 250 for GP^v.
         eviction: ``"oldest"`` (first in, first out) or ``"informative"`` (the point whose
             removal changes the posterior mean least; see :class:`~torchgpvi.gp.OnlineGP`).
         noise_floor: lower bound of the GP's noise variance (in the targets' units squared).
@@ -139,7 +140,8 @@ class SupportSetConfig:
 
 @dataclass(frozen=True)
 class DynamicsConfig(SupportSetConfig):
-    """GP^d's support set.
+    """GP^d's support set (by default at most 150 points, the least informative evicted:
+    the budget measured on the pendulum, ``docs/performance.md``).
 
     Attributes:
         projection: what an observation that is not added does (eq. 9): ``"posterior"`` (folded
@@ -148,6 +150,8 @@ class DynamicsConfig(SupportSetConfig):
             on :class:`~torchgpvi.gp.OnlineGP`, where its test documents that.
     """
 
+    budget: int | None = 150
+    eviction: Literal["oldest", "informative"] = "informative"
     projection: Literal["posterior", "none"] = "posterior"
 
     def __post_init__(self) -> None:
@@ -157,7 +161,7 @@ class DynamicsConfig(SupportSetConfig):
 
 @dataclass(frozen=True)
 class ValueConfig(SupportSetConfig):
-    """GP^v's support set.
+    """GP^v's support set (by default at most 250 points, the least informative evicted).
 
     Attributes:
         preload: support states drawn uniformly in the state box (``AgentConfig.state_low`` /
@@ -165,6 +169,8 @@ class ValueConfig(SupportSetConfig):
             optimistic and drives exploration).
     """
 
+    budget: int | None = 250
+    eviction: Literal["oldest", "informative"] = "informative"
     preload: int = 0
 
     def __post_init__(self) -> None:
