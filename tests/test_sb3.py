@@ -180,3 +180,15 @@ def test_mountain_car_with_a_scaled_observation_and_a_goal_reward():
     agent.learn(env, 12, seed=0)
     a, _ = agent.predict(np.zeros((3, 2)))
     assert a.shape == (3, 1) and (np.abs(a) <= 1.0).all()
+
+
+def test_from_env_preloads_at_most_the_value_budget():
+    """100 d preloaded states would exceed the default GP^v budget (250) for d = 3: the
+    preload is capped at the budget, the flat key's or the section's, and not when unbounded."""
+    env = gym.make("Pendulum-v1")
+    r = QuadraticReward([1.0, 1.0, 0.1])
+    kw = {"background": False}
+    assert len(OnlineValueIteration.from_env(env, r, **kw).value) == 250
+    assert len(OnlineValueIteration.from_env(env, r, capacity_value=120, **kw).value) == 120
+    assert len(OnlineValueIteration.from_env(env, r, value={"budget": 90}, **kw).value) == 90
+    assert len(OnlineValueIteration.from_env(env, r, capacity_value=None, **kw).value) == 300

@@ -157,6 +157,21 @@ def settings_from_spaces(
     return out
 
 
+def _value_budget(settings: dict[str, Any]) -> int | None:
+    """GP^v's budget as ``settings`` leave it (a flat key, a ``value`` section, or the
+    default)."""
+    from torchgpvi.config import ValueConfig
+
+    if "capacity_value" in settings:
+        return settings["capacity_value"]
+    section = settings.get("value")
+    if isinstance(section, ValueConfig):
+        return section.budget
+    if isinstance(section, dict) and "budget" in section:
+        return section["budget"]
+    return ValueConfig().budget
+
+
 class SB3Mixin:
     """``from_env``, ``learn`` and ``predict`` in Stable-Baselines3's shape (``save`` / ``load``
     are the agent's own). Mixed into :class:`~torchgpvi.OnlineValueIteration`."""
@@ -202,7 +217,7 @@ class SB3Mixin:
             reward,
             None if periodic is None else tuple(periodic),
         )
-        cap = settings.get("capacity_value")
+        cap = _value_budget(settings)
         if cap is not None and "value_points" in derived and "value_points" not in settings:
             derived["value_points"] = min(derived["value_points"], int(cap))  # fits the budget
         derived.update(settings)
