@@ -23,3 +23,26 @@ def test_quick_run_writes_the_figures(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "speed-up of the batched sweep over the loop" in text
     assert payload["machine"]["torch_threads"] == 1
+
+
+def test_realtime_wait_compares_every_mode(tmp_path):
+    from benchmarks import realtime_wait
+
+    out = realtime_wait.main(
+        [
+            "--rounds",
+            "1",
+            "--warmup-episodes",
+            "0",
+            "--steps",
+            "4",
+            "--hz",
+            "50",
+            "--json",
+            str(tmp_path / "w.json"),
+        ]
+    )
+    assert set(out) == set(realtime_wait.MODES)
+    for fig in out.values():
+        assert fig["ticks"] == 4 and 0 < fig["act_ms_p50"] <= fig["act_ms_p99"] < 1e3
+    assert (tmp_path / "w.json").exists()

@@ -278,7 +278,7 @@ class GridGreedy:
     is what ``act``'s latency is (``docs/performance.md``).
 
     Used in float64 (the product form's dtype; see :mod:`~torchgpvi.gp.moments`) with a
-    non-empty GP^d; otherwise :meth:`__call__` falls back to the general ``QFunction``.
+    non-empty GP^d; otherwise a call falls back to the general ``QFunction``.
 
     Args:
         q: the agent's :class:`QFunction`.

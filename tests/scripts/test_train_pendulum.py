@@ -79,10 +79,11 @@ def test_the_default_run_is_the_real_time_agent_on_the_wall_clock(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env, cwd=tmp_path)
     assert out.returncode == 0, out.stderr
-    assert "missed" in out.stdout and "act/observe p99" in out.stdout
+    assert "missed" in out.stdout and "act/observe/adopt p99" in out.stdout
     (run,) = (tmp_path / "runs").iterdir()
     data = json.loads((run / "results.json").read_text())
     rt = data["episodes"][0]["realtime"]
     assert rt["hz"] == 40.0 and rt["steps"] == 50
-    assert {"act_ms_p99", "observe_ms_p99", "missed_deadlines", "sweeps_per_step"} <= rt.keys()
+    assert {"act_ms_p99", "observe_ms_p99", "adopt_ms_p99", "missed_deadlines"} <= rt.keys()
+    assert "sweeps_per_step" in rt
     assert data["config"]["agent"]["background"] is True
