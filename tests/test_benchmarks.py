@@ -46,3 +46,34 @@ def test_realtime_wait_compares_every_mode(tmp_path):
     for fig in out.values():
         assert fig["ticks"] == 4 and 0 < fig["act_ms_p50"] <= fig["act_ms_p99"] < 1e3
     assert (tmp_path / "w.json").exists()
+
+
+def test_realtime_curve_compares_the_two_curves_from_their_files(tmp_path, capsys):
+    import json
+
+    from benchmarks import realtime_curve
+    from torchgpvi.evaluation import PENDULUM_OPTIMUM as OPT
+
+    # 3 seeds x 2 episodes real-time; 3 seeds x 3 episodes synchronous (eviction.py's layout)
+    rt = {
+        "rows": [
+            {"seed": s, "episode": e, "eval_error": OPT * (1.0 + 0.1 * s + 0.05 * e)}
+            for s in range(3)
+            for e in (1, 2)
+        ]
+    }
+    sy = {"errors": {"informative": [[OPT * 2.0, OPT * 1.05, OPT * 1.0]] * 3}}
+    (tmp_path / "rt.json").write_text(json.dumps(rt))
+    (tmp_path / "sy.json").write_text(json.dumps(sy))
+    out = realtime_curve.main([str(tmp_path / "rt.json"), str(tmp_path / "sy.json"), "--from", "2"])
+    # real-time episode 2: ratios 1.10, 1.20, 1.30 -> median 1.20; one seed within 1.10x
+    assert out["realtime"]["episodes"] == 1 and out["realtime"]["median_within"] == 0
+    assert abs(out["realtime"]["worst_median"] - 1.20) < 1e-12
+    assert abs(out["realtime"]["fraction_within"] - 1 / 3) < 1e-12
+    assert out["synchronous"] == {
+        "episodes": 2,
+        "median_within": 2,
+        "worst_median": 1.05,
+        "fraction_within": 1.0,
+    }
+    assert "1/3" in capsys.readouterr().out
