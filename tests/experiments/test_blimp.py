@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from torchgpvi import statistics as S
+from torchgpvi.agent import OnlineValueIteration
 from torchgpvi.envs import Blimp
 from torchgpvi.errors import InputValidationError
 from torchgpvi.experiments import blimp as B
@@ -167,12 +168,13 @@ def test_the_adaptation_table_counts_seeds() -> None:
     t = np.arange(0.0, 160.0, 0.5)
     good = _flight(np.where(t < 40, 0.0, np.where(t < 60, 0.5, 0.0)), t)
     bad = _flight(np.where(t < 40, 0.0, 0.5), t)
+    floor = _flight(np.where(t < 40, 0.0, np.minimum(2.0, 0.1 * (t - 40))), t)  # lands at 60 s
     runs = [
         B.adaptation_measures(
             {"frozen": bad, "projection": good}, change_time_s=40.0, mass_change_kg=0.02
         ),
         B.adaptation_measures(
-            {"frozen": bad, "projection": bad}, change_time_s=40.0, mass_change_kg=0.02
+            {"frozen": bad, "projection": floor}, change_time_s=40.0, mass_change_kg=0.02
         ),
     ]
     # through JSON, as the results file has it (nan -> null)
@@ -182,7 +184,11 @@ def test_the_adaptation_table_counts_seeds() -> None:
     rows = {line.split(" | ")[0]: line for line in text.splitlines() if line.startswith("| ")}
     assert rows["| eq. 9 (the paper)"].startswith("| eq. 9 (the paper) | 1/2 | 1/2 | never |")
     assert rows["| frozen (no learning)"].startswith("| frozen (no learning) | 0/2 | 2/2 | never |")
+    # steady-state errors: median (min-max) over the seeds; the floor at d = 2 m
+    assert "| 0.000 (0.000-0.000) | 1.000 (0.000-2.000) | 1/2 |" in rows["| eq. 9 (the paper)"]
+    assert "| 0.500 (0.500-0.500) | 0/2 |" in rows["| frozen (no learning)"]
     assert "| 4 | 20.0 / 0.000 | never / 0.500 |" in text
+    assert "| 5 | never / 2.000 | never / 0.500 |" in text
     assert "without eq. 9" not in text  # not flown
     assert text.startswith("+20 g at 40 s, 2 seeds (4-5)")
 
@@ -268,6 +274,13 @@ def test_adaptation_without_projection_leaves_the_targets_alone(tmp_path) -> Non
     for name, f in flights.items():
         assert s["steady_after_m"][name] == pytest.approx(np.mean(np.abs(f.d)))  # 6 s < 40 s
         assert s["failed"][name] == (s["steady_after_m"][name] > 0.2)
+    # explore=False: the frozen flight takes the greedy action of every observation
+    greedy = B.run_adaptation(
+        ck, seed=1, duration_s=4.0, change_time_s=2.0, flights=("frozen",), explore=False
+    ).flights["frozen"]
+    agent = OnlineValueIteration.load(ck)
+    expected = [agent.act(o, explore=False)[0] for o in greedy.observations]
+    assert np.array_equal(greedy.actions, expected)
 
 
 def test_csv_columns_and_round_trip(tmp_path) -> None:

@@ -85,6 +85,9 @@ class TrainBlimp(RunArgs):
     """a Fig. 4 flight fails when its steady-state error after the change exceeds this (m)"""
     flights: tuple[Flight, ...] = ADAPTATION_FLIGHTS  # type: ignore[assignment]
     """the Fig. 4 flights"""
+    adaptation_explore: bool = True
+    """the Fig. 4 flights act epsilon-greedily like the paper's (--no-adaptation-explore: greedily,
+    the learning flights still learning)"""
     table: str | None = None
     """print the Fig. 4 table of this results file (written by --results) and fly nothing"""
     agent: AgentConfig = BLIMP
@@ -243,6 +246,7 @@ def run(args: TrainBlimp) -> int:
                     window_s=args.steady_window,
                     threshold_m=args.fail_threshold,
                     flights=args.flights,
+                    explore=args.adaptation_explore,
                     logger=logger,
                 )
                 s3, s4 = res3.summary(), res4.summary()

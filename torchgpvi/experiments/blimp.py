@@ -452,12 +452,14 @@ def run_adaptation(
     threshold_m: float = FAIL_THRESHOLD_M,
     env_kwargs: Mapping[str, Any] | None = None,
     flights: Sequence[str] = ADAPTATION_FLIGHTS,
+    explore: bool = True,
     logger: Logger | None = None,
 ) -> AdaptationResult:
     """Fig. 4: fly the learned agent through a loss of buoyancy, with and without eq. 9.
 
     Every flight starts from the same checkpoint and the same environment seed (identical noise
-    draws), at rest at ``start_h``; the agent keeps exploring (epsilon-greedy) in all flights.
+    draws), at rest at ``start_h``; with ``explore`` the agent keeps exploring (epsilon-greedy,
+    as in the paper) in all flights, else it flies greedily (the learning flights still learn).
     The agent runs as saved (the deterministic agent of :func:`run_online_learning`).
 
     Args:
@@ -472,6 +474,8 @@ def run_adaptation(
         window_s, threshold_m: the failure criterion (see :func:`adaptation_measures`).
         env_kwargs: further :class:`~torchgpvi.envs.Blimp` arguments.
         flights: which of :data:`ADAPTATION_FLIGHTS` to fly (missing ones give ``nan``).
+        explore: epsilon-greedy actions (the paper); ``False``: greedy ones. At +25 g the
+            random actions alone defeat every flight (one costs about 10 s of full thrust).
         logger: receives each flight's scalars under ``fig4_<flight>/``.
 
     Returns:
@@ -506,6 +510,7 @@ def run_adaptation(
                 steps,
                 agent=agent,
                 learn=learn,
+                explore=explore,
                 seed=seed,
                 start_h=start_h,
                 logger=lg,
@@ -543,17 +548,19 @@ def _fmt_s(x: float) -> str:
     return "never" if math.isinf(x) or math.isnan(x) else f"{x:.1f}"
 
 
-def adaptation_table(results: Mapping[str, Any]) -> str:
+def adaptation_table(results: Mapping[str, Any], goal_m: float = BlimpParams.goal_altitude) -> str:
     """The Fig. 4 table over seeds as Markdown, from a ``torchgpvi train blimp --results`` file.
 
     One row per flight: how many seeds recovered (:func:`recovery_time` finite) and failed
     (the criterion of :func:`adaptation_measures`), the median recovery time (a seed that does
     not recover counts as infinitely late, so the median is "never" when half or more do not),
     and the median (min-max) steady-state errors before and after the change and final GP^d
-    sizes; then one row per seed.
+    sizes, and how many seeds lay on the floor throughout the last window (``steady_after_m``
+    equal to the goal altitude ``goal_m`` within 1 mm); then one row per seed.
 
     Args:
         results: the parsed JSON (``seeds``, ``adaptation.per_seed``).
+        goal_m: the goal altitude ``h*`` of the flights (m; the floor is at ``d = h*``).
     """
     seeds = list(results["seeds"])
     per_seed = list(results["adaptation"]["per_seed"])
@@ -578,18 +585,19 @@ def adaptation_table(results: Mapping[str, Any]) -> str:
         f"{first['window_s']:.0f} s of the flight); failed = after > {first['threshold_m']} m",
         "",
         "| flight | recovered | failed | recovery (s), median | steady-state error before (m) "
-        "| after (m) | GP^d points at the end |",
-        "|---|---|---|---|---|---|---|",
+        "| after (m) | on the floor at the end | GP^d points at the end |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for n in names:
         key = rec_key.get(n, f"recovery_s_{n}")
         rec = [math.nan if p.get(key) is None else float(p[key]) for p in per_seed]
         recovered = sum(not math.isnan(r) for r in rec)
         failed = sum(bool(p["failed"][n]) for p in per_seed)
+        floor = sum(a >= goal_m - 1e-3 for a in col("steady_after_m", n))
         lines.append(
             f"| {_FLIGHT_LABELS[n]} | {recovered}/{len(seeds)} | {failed}/{len(seeds)} | "
             f"{_fmt_s(_median_inf(rec))} | {spread(col('steady_before_m', n))} | "
-            f"{spread(col('steady_after_m', n))} | "
+            f"{spread(col('steady_after_m', n))} | {floor}/{len(seeds)} | "
             f"{spread(col('n_dynamics', n), 0)} |"
         )
     lines += [
