@@ -173,3 +173,29 @@ def _transitions(seed: int, steps: int):
     rng = np.random.default_rng(seed)
     traj = rollout(env, lambda s: rng.uniform(-5.0, 5.0, 1), max_steps=steps, seed=seed)
     return traj.states[:-1], traj.actions, traj.states[1:]
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_numpy_inputs_take_the_fast_check_and_match_the_general_path(dtype):
+    """act's and observe's numpy vectors are checked in numpy (no tensor op); the result is the
+    general path's, the clamp within the tolerance included, and bad values name the argument."""
+    from torchgpvi.errors import InputValidationError
+    from torchgpvi.presets import pendulum_agent
+
+    agent = pendulum_agent(0, background=False, value_points=5, n_actions=5, dtype=dtype)
+    s = np.array([3.5, -1.25])  # an angle beyond pi: wrapped
+    a = np.array([5.0 + 1e-12])  # within the tolerance: clamped to the bound
+    for fast, general in ((s, s.tolist()), (s.astype(np.float32), s.astype(np.float32).tolist())):
+        t_fast, t_gen = agent._state(fast, "state"), agent._state(general, "state")
+        assert t_fast.dtype == dtype and torch.equal(t_fast, t_gen)
+    t_fast, t_gen = agent._action(a), agent._action(a.tolist())
+    assert t_fast.dtype == dtype and torch.equal(t_fast, t_gen) and float(t_fast) == 5.0
+    with pytest.raises(InputValidationError, match="^state: contains NaN"):
+        agent.act(np.array([np.nan, 0.0]))
+    with pytest.raises(InputValidationError, match="^action: .* outside the bounds"):
+        agent.observe(s, np.array([5.1]), s)
+    with pytest.raises(InputValidationError, match="^action: contains NaN"):
+        agent.observe(s, np.array([np.inf]), s)
+    with pytest.raises(InputValidationError, match="^next_state: expected shape"):
+        agent.observe(s, a, np.zeros(3))  # the wrong shape goes the general way
+    assert agent.num_steps == 0

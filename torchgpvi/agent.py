@@ -55,6 +55,9 @@ from torchgpvi.value_iteration import (
 __all__ = ["OnlineValueIteration", "StepInfo"]
 
 
+_NUMPY_DTYPES = {torch.float64: np.float64, torch.float32: np.float32}
+
+
 @dataclass
 class StepInfo:
     """What :meth:`OnlineValueIteration.observe` did (for logging and tests)."""
@@ -176,6 +179,7 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
             torch.tensor(cfg.actions.low, dtype=dtype),
             torch.tensor(cfg.actions.high, dtype=dtype),
         )
+        self._box_np = (np.asarray(cfg.actions.low), np.asarray(cfg.actions.high))
         self.logger = logger if logger is not None else NullLogger()
         self.num_steps = 0
         self.last_backup: BackupResult | None = None
@@ -259,15 +263,44 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
         mesh = torch.meshgrid(*axes, indexing="ij")
         return torch.stack([m.reshape(-1) for m in mesh], dim=-1)  # p x da
 
+    def _numpy_input(self, x: object, size: int) -> np.ndarray | None:
+        """``x`` as a fresh array of the agent's dtype if it is the control loop's case (a
+        floating numpy vector of ``size``), checked in numpy (no tensor op, no host sync);
+        ``None`` for anything else (the general path validates it)."""
+        np_dtype = _NUMPY_DTYPES.get(self._dtype)
+        if np_dtype is None or not isinstance(x, np.ndarray) or x.shape != (size,):
+            return None
+        if x.dtype.kind != "f":
+            return None
+        return x.astype(np_dtype, copy=True)
+
     def _state(self, s: object, name: str) -> torch.Tensor:
-        t = V.as_tensor(s, name, dtype=self._dtype, device=self._device)
-        if t.shape != (self.config.state_dim,):
-            raise InputValidationError(
-                f"{name}: expected shape ({self.config.state_dim},), got {tuple(t.shape)}"
-            )
+        arr = self._numpy_input(s, self.config.state_dim)
+        if arr is not None:
+            if not np.isfinite(arr).all():
+                raise InputValidationError(f"{name}: contains NaN or inf")
+            t = torch.from_numpy(arr).to(self._device)
+        else:
+            t = V.as_tensor(s, name, dtype=self._dtype, device=self._device)
+            if t.shape != (self.config.state_dim,):
+                raise InputValidationError(
+                    f"{name}: expected shape ({self.config.state_dim},), got {tuple(t.shape)}"
+                )
         return wrap_periodic(t, self.config.periodic)
 
     def _action(self, a: object, name: str = "action") -> torch.Tensor:
+        arr = self._numpy_input(a, self.config.action_dim)
+        if arr is not None:
+            low, high = self._box_np
+            tol = 1e-9 * (high - low)
+            if not np.isfinite(arr).all():
+                raise InputValidationError(f"{name}: contains NaN or inf")
+            if ((arr < low - tol) | (arr > high + tol)).any():
+                raise InputValidationError(
+                    f"{name}: {arr.tolist()} outside the bounds "
+                    f"[{self.config.actions.low}, {self.config.actions.high}]"
+                )
+            return torch.from_numpy(np.clip(arr, low, high).astype(arr.dtype)).to(self._device)
         t = V.as_tensor(a, name, dtype=self._dtype, device=self._device)
         if t.ndim == 0 and self.config.action_dim == 1:
             t = t.reshape(1)
