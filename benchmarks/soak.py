@@ -6,7 +6,9 @@ budgets with informative eviction) stepped on the wall clock by
 :func:`torchgpvi.realtime.run_realtime` at ``--hz``. ``--hz 0`` runs free (no clock; a
 background learner then lags and drops what exceeds its backlog, which is counted); ``--sync``
 uses the deterministic agent. Per window of steps it reports the median and 99th percentile
-step time (act + env step + observe + adoption), act / observe / adoption p99, missed deadlines,
+step time (free-running: act + env step + observe; on the clock the whole tick, the wait
+included, so there the act / observe / adoption p99 are the work), act / observe / adoption p99,
+missed deadlines,
 the resident memory and the support sizes; at the end, counts of exceptions, non-finite actions
 or targets, divergence reports, trainer and learner failures and dropped transitions. A healthy
 run has flat step times and flat memory once the sets are full.
