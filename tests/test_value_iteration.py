@@ -177,3 +177,24 @@ def test_the_lean_act_path_equals_the_q_function_while_the_models_change(preset)
         torch.testing.assert_close(
             lean(s, agent.action_grid), agent.q_function(s.unsqueeze(0), agent.action_grid)[0]
         )
+
+
+def test_grid_greedy_prepare_computes_the_constants_before_the_call():
+    """prepare() (run in the tick's slack after an adoption) leaves nothing for the next call
+    to compute: the call reuses the same constants and gives the QFunction's values."""
+    from torchgpvi.value_iteration import GridGreedy
+
+    agent = pendulum_agent(0, background=False, value_points=20, n_actions=7)
+    rng = np.random.default_rng(0)
+    for _ in range(8):
+        s = rng.uniform([-3.0, -5.0], [3.0, 5.0])
+        agent.observe(s, rng.uniform(-5.0, 5.0, 1), s + rng.normal(0, 0.1, 2))
+    lean, grid = GridGreedy(agent.q_function), agent.action_grid
+    lean.prepare(grid)
+    pre = lean._pre
+    s = torch.tensor([0.3, -1.0], dtype=torch.float64)
+    with torch.no_grad():
+        got = lean(s, grid)
+        ref = agent.q_function(s.unsqueeze(0), grid)[0]
+    assert lean._pre is pre  # nothing rebuilt
+    torch.testing.assert_close(got, ref, rtol=1e-10, atol=1e-9)

@@ -77,10 +77,10 @@ class AnytimeMixin:
         return StepInfo(None, None, 0.0, timings)
 
     def adopt_published(self, pub: Publication | None = None) -> bool:
-        """Adopt the learner's newest publication (or ``pub``) and prepare it for ``act`` (the
-        support-side features of both GPs, :meth:`~torchgpvi.gp.factor.Factor.support_features`,
-        are computed here rather than in the next ``act``); report a failure once. Never
-        blocks. :func:`~torchgpvi.realtime.run_realtime` calls it in each tick's slack, after
+        """Adopt the learner's newest publication (or ``pub``) and prepare it for ``act``
+        (:meth:`~torchgpvi.value_iteration.GridGreedy.prepare`: the constants are computed here
+        rather than in the next ``act``); report a failure once. Never blocks.
+        :func:`~torchgpvi.realtime.run_realtime` calls it in each tick's slack, after
         ``observe(..., adopt=False)``.
 
         Returns:
@@ -96,10 +96,7 @@ class AnytimeMixin:
                 adopt(self.dynamics, pub.dynamics)
             if pub.value is not None:
                 adopt(self.value, pub.value)
-            with torch.no_grad():
-                for ogp in (self.dynamics, self.value):
-                    if len(ogp):
-                        ogp.gp.factor().support_features()
+            self.grid_greedy.prepare(self.action_grid)  # act's constants, off the hot path
             self.guard.divergences, self.guard.reward_scale = pub.divergences, pub.reward_scale
             st = self.learner_stats
             st.transitions, st.sweeps, st.published = pub.transitions, pub.sweeps, pub.time

@@ -309,14 +309,12 @@ class GridGreedy:
         )  # b x p x (3D + 1)
         cols = [j + D * blk for blk in range(3) for j in range(d)]  # the state's columns
         A[..., cols] = 0.0
-        b, K, n = F.center.shape[0], F.images, F.num_data
+        b = F.center.shape[0]
         pre = {
             "act_exponent": torch.matmul(A, F.Bt),  # b x p x K n
             "Bt_state": F.Bt[:, cols, :].contiguous(),  # b x 3d x K n
             "center": F.center[:, 0, :d],  # b x d
             "w": 1.0 / fd.lengthscale[:, :d].square(),  # type: ignore[attr-defined]  # b x d
-            "alpha": fd.alpha.unsqueeze(1).expand(b, K, n).reshape(b, K * n, 1),  # type: ignore[attr-defined]
-            "L": fd.L,  # type: ignore[attr-defined]
             "prior": fd.prior_var.view(b, 1),  # type: ignore[attr-defined]
             "noise": (
                 fd.noise.view(b, 1)  # type: ignore[attr-defined]
@@ -326,6 +324,17 @@ class GridGreedy:
         }
         self._key, self._pre = (fd, actions), pre
         return pre
+
+    def prepare(self, actions: torch.Tensor) -> None:
+        """Compute the constants for the current models now (e.g. in a control tick's slack,
+        right after adopting new models) rather than in the next call; ``actions``: the grid."""
+        dyn, val = self.q.next_state.dynamics, self.q.value
+        if len(dyn) == 0 or actions.dtype != torch.float64:
+            return
+        with torch.no_grad():
+            self._prepare(dyn.gp.factor(), actions)
+            if len(val):
+                val.gp.factor().support_features()
 
     def __call__(self, state: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """``d`` state and the ``p x da`` action grid -> ``p`` Q-values (no autograd)."""
