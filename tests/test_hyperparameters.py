@@ -46,3 +46,23 @@ def test_a_failed_synchronous_round_warns_once_and_keeps_the_last_good_set():
     assert len(msgs) == 1 and "value hyperparameter training failed" in msgs[0]
     assert len(agent.trainer_errors) == 1
     assert torch.equal(agent.value.hyperparameters().lengthscale, good)
+
+
+def test_a_sliced_schedule_round_is_train_round_and_reports_a_failure_once():
+    a = pendulum_agent(0, background=False, value_points=20, train_every=1000)
+    b = pendulum_agent(0, background=False, value_points=20, train_every=1000)
+    run(a, 12)
+    run(b, 12)
+    a.hyper.train_round()
+    slices = sum(1 for _ in b.hyper.round_iter(10))
+    assert slices == 2 * (b.config.training.steps // 10 - 1)  # GP^d, then GP^v
+    for name in ("dynamics", "value"):
+        ha, hb = getattr(a, name).hyperparameters(), getattr(b, name).hyperparameters()
+        assert torch.equal(ha.lengthscale, hb.lengthscale) and torch.equal(ha.noise, hb.noise)
+    b.trainers["value"].fit_fn = boom
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        list(b.hyper.round_iter(10))
+    msgs = [str(w.message) for w in caught if issubclass(w.category, TorchGPVIWarning)]
+    assert len(msgs) == 1 and "value hyperparameter training failed" in msgs[0]
+    assert b.dynamics.n_trained == 2 and b.value.n_trained == 1  # GP^d's round still ran

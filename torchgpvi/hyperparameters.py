@@ -14,7 +14,7 @@ next round tries again.
 from __future__ import annotations
 
 import warnings
-from collections.abc import Mapping
+from collections.abc import Generator, Mapping
 
 from torchgpvi.config import TrainingConfig
 from torchgpvi.errors import TorchGPVIWarning, TrainerError
@@ -58,6 +58,24 @@ class HyperparameterSchedule:
         for name, tr in self.trainers.items():
             try:
                 tr.step()
+            except TrainerError as exc:
+                self.report(name, exc)
+
+    def round_iter(self, slice_steps: int) -> Generator[None, None, None]:
+        """:meth:`train_round` in slices of ``slice_steps`` Adam steps (see
+        :meth:`~torchgpvi.gp.HyperparameterTrainer.step_iter`): a generator that yields between
+        slices; each model's new hyperparameters are in use as soon as its fit ends, and a
+        failure is reported as in :meth:`train_round`. Exhausted, it computes what
+        :meth:`train_round` does on the same data."""
+        gens = {name: tr.step_iter(slice_steps) for name, tr in self.trainers.items()}
+        return self._slices(gens)
+
+    def _slices(
+        self, gens: Mapping[str, Generator[None, None, object]]
+    ) -> Generator[None, None, None]:
+        for name, gen in gens.items():
+            try:
+                yield from gen
             except TrainerError as exc:
                 self.report(name, exc)
 

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import copy
 import math
 
 import pytest
 import torch
 
 from torchgpvi import settings
-from torchgpvi.errors import NumericalWarning
+from torchgpvi.errors import InputValidationError, NumericalWarning
 from torchgpvi.gp import Change, GaussianProcess
 from torchgpvi.testing import DTYPES, devices, naive_posterior, random_gp, tolerances
 
@@ -337,3 +338,27 @@ def test_config_and_from_config_rebuild_the_same_gp(gen):
         twin.hyperparameters().__dict__.values(), gp.hyperparameters().__dict__.values()
     ):
         assert torch.equal(a, b)
+
+
+def test_fit_iter_is_fit_one_step_at_a_time(gen):
+    """Consumed to the end, fit_iter computes exactly what fit does; between steps the GP
+    predicts with the last step's hyperparameters (and the caches follow them); its arguments
+    are checked at the call, before any step."""
+    a = random_gp(gen, 2, 1, n=25)
+    b = copy.deepcopy(a)
+    ref = a.fit(steps=12, lr=0.05)
+    xq = torch.randn(3, 2, generator=gen, dtype=torch.float64)
+    losses = []
+    for i, loss in enumerate(b.fit_iter(12, 0.05)):
+        assert loss.shape == () and not loss.requires_grad
+        losses.append(loss)
+        if i == 5:  # a prediction between two steps: the current hyperparameters, no graph
+            with torch.no_grad():
+                m, _ = b.predict(xq)
+            assert torch.allclose(m, naive_posterior(b, xq)[0], atol=1e-9)
+    assert torch.stack(losses).tolist() == ref
+    for p, q in zip(a.parameters(), b.parameters()):
+        assert torch.equal(p, q) and p.requires_grad == q.requires_grad
+    for bad, kw in (("steps", {"steps": -1}), ("lr", {"lr": 0.0})):
+        with pytest.raises(InputValidationError, match=bad):
+            b.fit_iter(**kw)

@@ -9,7 +9,7 @@ import warnings
 import pytest
 import torch
 
-from torchgpvi.errors import TrainerError
+from torchgpvi.errors import InputValidationError, TrainerError
 from torchgpvi.gp import GaussianProcess, HyperparameterTrainer, OnlineGP
 
 
@@ -234,3 +234,40 @@ def test_min_noise_ratio_is_gone(gen):
     """Measured to lose (docs/experiments.md history): the setting was deleted."""
     with pytest.raises(TypeError, match="min_noise_ratio"):
         HyperparameterTrainer(sine_gp(gen, n=5), min_noise_ratio=0.01)  # type: ignore[call-arg]
+
+
+def test_a_sliced_round_is_the_synchronous_round_bit_for_bit():
+    """step_iter(7) yields between slices of 7 Adam steps; exhausted, it leaves exactly the
+    hyperparameters step() leaves on an identical GP, and returns the same round."""
+    a, b = (sine_gp(torch.Generator().manual_seed(5), n=60) for _ in range(2))
+    ref = HyperparameterTrainer(a, steps=30, lr=0.05).step()
+    tr = HyperparameterTrainer(b, steps=30, lr=0.05)
+    gen = tr.step_iter(7)
+    yields = 0
+    while True:
+        try:
+            next(gen)
+        except StopIteration as stop:
+            rnd = stop.value
+            break
+        yields += 1
+        assert b.n_trained == 0  # nothing applied before the round ends
+    assert yields == 4  # slices of 7, 7, 7, 7, 2 steps
+    assert rnd is not None and (rnd.n, rnd.loss) == (ref.n, ref.loss)
+    ha, hb = a.hyperparameters(), b.hyperparameters()
+    for field in ("lengthscale", "outputscale", "noise"):
+        assert torch.equal(getattr(ha, field), getattr(hb, field))
+    assert b.n_trained == 1
+
+
+def test_a_sliced_round_checks_its_slice_at_once_and_fails_like_step(gen):
+    gp = sine_gp(gen, n=30)
+    tr = HyperparameterTrainer(gp, steps=5)
+    with pytest.raises(InputValidationError, match="slice_steps"):
+        tr.step_iter(0)
+    tr.fit_fn = lambda model, steps, lr: (_ for _ in ()).throw(RuntimeError("sliced fault"))
+    good = gp.hyperparameters()
+    with pytest.raises(TrainerError, match="sliced fault"):
+        list(tr.step_iter(2))
+    assert torch.equal(gp.hyperparameters().lengthscale, good.lengthscale)
+    assert len(tr.errors) == 1 and not tr.failed

@@ -15,7 +15,7 @@ inputs, one hyperparameter set each).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import gpytorch
@@ -328,32 +328,57 @@ class SEKernelGP(nn.Module):
         Returns:
             The loss (negative MLL per data point, summed over outputs) before each step.
         """
+        losses = list(self.fit_iter(steps, lr, should_stop=should_stop))
+        return torch.stack(losses).tolist() if losses else []
+
+    def fit_iter(
+        self, steps: int = 100, lr: float = 0.05, *, should_stop: Callable[[], bool] | None = None
+    ) -> Iterator[torch.Tensor]:
+        """:meth:`fit` one Adam step at a time: the caller may do other work between steps
+        (the background learner takes queued transitions between slices of a round).
+
+        The arguments are checked at once; the steps run as the iterator is consumed, and
+        consumed to the end it computes exactly what :meth:`fit` does. Between two steps the
+        hyperparameters are those of the last step (the parameters have ``requires_grad``
+        set until the iterator ends or is closed).
+
+        Args:
+            steps, lr, should_stop: as for :meth:`fit`.
+
+        Returns:
+            An iterator of 0-dim loss tensors (before each step; no host sync).
+
+        Raises:
+            InputValidationError: naming ``steps`` or ``lr``, or when the GP has no data.
+        """
         steps = V.check_int(steps, "steps", minimum=0)
         lr = V.check_positive(lr, "lr")
         if self.num_data == 0:
             raise InputValidationError("inputs: cannot fit a GP without data")
+        return self._fit_steps(steps, lr, should_stop)
+
+    def _fit_steps(
+        self, steps: int, lr: float, should_stop: Callable[[], bool] | None
+    ) -> Iterator[torch.Tensor]:
         params = list(self.parameters())
         flags = [p.requires_grad for p in params]
         for p in params:
             p.requires_grad_(True)
-        self.model.train()
-        self.likelihood.train()
         opt = torch.optim.Adam(params, lr=lr)
-        losses = []
         try:
-            with torch.enable_grad():
-                for _ in range(steps):
-                    if should_stop is not None and should_stop():
-                        break
+            for _ in range(steps):
+                if should_stop is not None and should_stop():
+                    break
+                # grad mode is per thread: entered per step, never held across a yield
+                with torch.enable_grad():
                     opt.zero_grad(set_to_none=True)
                     loss = -self.mll()
                     loss.backward()
                     opt.step()
-                    losses.append(loss.detach())
+                yield loss.detach()
         finally:
             self.model.eval()
             self.likelihood.eval()
             for p, f in zip(params, flags):
                 p.requires_grad_(f)
-        self._hyperparameters_changed()
-        return torch.stack(losses).tolist() if losses else []
+            self._hyperparameters_changed()

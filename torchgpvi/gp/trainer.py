@@ -23,7 +23,7 @@ import dataclasses
 import math
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Generator
 from dataclasses import dataclass
 
 import torch
@@ -40,6 +40,15 @@ FitFn = Callable[[GaussianProcess, int, float], list[float]]
 
 def _default_fit(gp: GaussianProcess, steps: int, lr: float) -> list[float]:
     return gp.fit(steps=steps, lr=lr)
+
+
+def _exhaust(gen: Generator[None, None, TrainingRound | None]) -> TrainingRound | None:
+    """Run a round generator to its end; its return value."""
+    while True:
+        try:
+            next(gen)
+        except StopIteration as stop:
+            return stop.value
 
 
 @dataclass(frozen=True)
@@ -97,6 +106,13 @@ class HyperparameterTrainer:
     # ----------------------------------------------------------------- core
     def _round(self, interruptible: bool = False) -> TrainingRound | None:
         """Snapshot, fit a private copy, return its state (not yet offered)."""
+        return _exhaust(self._round_iter(interruptible, None))
+
+    def _round_iter(
+        self, interruptible: bool, slice_steps: int | None
+    ) -> Generator[None, None, TrainingRound | None]:
+        """:meth:`_round` as a generator that yields after every ``slice_steps`` Adam steps
+        (``None``: never) and returns the round."""
         tgt = self.target
         snap = tgt.snapshot()
         X, Y, version, start = snap.inputs, snap.targets, snap.version, snap.hyperparameters
@@ -123,6 +139,13 @@ class HyperparameterTrainer:
             losses = gp.fit(steps=self.steps, lr=self.lr, should_stop=self._stop.is_set)
             if self._stop.is_set():
                 return None
+        elif self.fit_fn is _default_fit and slice_steps is not None:
+            steps = []
+            for i, loss in enumerate(gp.fit_iter(self.steps, self.lr)):
+                steps.append(loss)
+                if (i + 1) % slice_steps == 0 and i + 1 < self.steps:
+                    yield  # the caller's turn; the private copy waits
+            losses = torch.stack(steps).tolist() if steps else []
         else:
             losses = self.fit_fn(gp, self.steps, self.lr)
         if not all(bool(torch.isfinite(p).all()) for p in gp.parameters()) or (
@@ -159,6 +182,38 @@ class HyperparameterTrainer:
         self._refuse_if_failed("step")
         try:
             rnd = self._round()
+        except Exception as exc:
+            self.errors.append(exc)
+            raise TrainerError(f"hyperparameter training failed: {exc}") from exc
+        if rnd is not None:
+            self.target.offer_hyperparameters(self._pending_state)
+            self.target.apply_offered()
+        return rnd
+
+    def step_iter(self, slice_steps: int) -> Generator[None, None, TrainingRound | None]:
+        """:meth:`step` in slices of ``slice_steps`` Adam steps: a generator that yields
+        between slices, so its owner can do other work in between (the background learner
+        takes queued transitions). The round fits the snapshot taken at its first slice; its
+        hyperparameters are in use when the generator is exhausted, and its value (the
+        ``StopIteration`` value, or ``yield from``'s) is :meth:`step`'s. Exhausted, it
+        computes exactly what :meth:`step` does on the same snapshot.
+
+        Args:
+            slice_steps: Adam steps per slice (>= 1).
+
+        Raises:
+            InputValidationError: naming ``slice_steps`` (at once).
+            TrainerError: as :meth:`step` (while the generator runs).
+        """
+        V.check_int(slice_steps, "slice_steps", minimum=1)
+        return self._step_slices(slice_steps)
+
+    def _step_slices(self, slice_steps: int) -> Generator[None, None, TrainingRound | None]:
+        if self.running:
+            raise TrainerError("step: the background thread is running; stop() it first")
+        self._refuse_if_failed("step")
+        try:
+            rnd = yield from self._round_iter(False, slice_steps)
         except Exception as exc:
             self.errors.append(exc)
             raise TrainerError(f"hyperparameter training failed: {exc}") from exc
