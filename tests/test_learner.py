@@ -34,24 +34,29 @@ def agent():
     a.close()
 
 
-def test_the_learner_does_the_deterministic_work_bit_for_bit(agent):
-    """With no free-time sweeps the learner runs exactly the synchronous observe per
-    transition: the published models equal the deterministic agent's."""
+def test_the_learner_does_the_deterministic_work(agent):
+    """With no free-time sweeps, and each transition waited for, the learner runs the
+    synchronous observe's work per transition (its hyperparameter rounds in slices of 5 Adam
+    steps): the adopted models equal the deterministic agent's — the support sets exactly, the
+    targets and hyperparameters to round-off (the learner publishes between a transition and
+    its round, so its factors are cached and extended at other moments)."""
     ref = pendulum_agent(0, background=False, **SMALL)
     lazy = pendulum_agent(0, background=True, max_sweeps=0, **SMALL)
+    assert lazy.config.learner.round_slice == 5 < lazy.config.training.steps
     try:
         for s, a, s1 in transitions(1, 23):
             ref.observe(s, a, s1)
             info = lazy.observe(s, a, s1)
             assert info.added_dynamics is None  # decided in the learner
-        lazy.wait_learning()
+            lazy.wait_learning()
+        assert ref.dynamics.n_trained == lazy.dynamics.n_trained >= 3  # rounds at 10, 15, 20
         assert lazy.learner_stats.transitions == 23 == lazy.num_steps
         for mine, theirs in ((lazy.dynamics, ref.dynamics), (lazy.value, ref.value)):
             assert torch.equal(mine.inputs, theirs.inputs)
-            assert torch.equal(mine.targets, theirs.targets)
-            assert torch.equal(
-                mine.hyperparameters().lengthscale, theirs.hyperparameters().lengthscale
-            )
+            torch.testing.assert_close(mine.targets, theirs.targets, rtol=1e-9, atol=1e-9)
+            h, g = mine.hyperparameters(), theirs.hyperparameters()
+            for field in ("lengthscale", "outputscale", "noise"):
+                torch.testing.assert_close(getattr(h, field), getattr(g, field), rtol=1e-9, atol=0)
         s = np.array([0.4, -1.0])
         assert np.array_equal(lazy.act(s, explore=False), ref.act(s, explore=False))
     finally:
@@ -146,3 +151,37 @@ def test_a_background_checkpoint_holds_what_was_learned(tmp_path, agent):
     assert loaded.learner is None and loaded.num_steps == 12
     assert torch.equal(loaded.value.targets, agent.value.targets)
     assert torch.equal(loaded.dynamics.inputs, agent.dynamics.inputs)
+
+
+def test_a_reader_that_skips_publications_keeps_the_gps_they_carried():
+    """A publication leaves out a GP unchanged since the previous one; merging keeps the
+    skipped publication's GP and both lists of trainer errors."""
+    from torchgpvi.learner import Publication, merge
+
+    def pub(dynamics, value, errs):
+        return Publication(dynamics, value, 1, 1, 0.0, 0, 1.0, trainer_errors=errs)
+
+    old = pub("D1", "V1", ["e1"])
+    new = merge(old, pub(None, "V2", ["e2"]))
+    assert (new.dynamics, new.value, new.trainer_errors) == ("D1", "V2", ["e1", "e2"])
+    assert merge(None, old) is old
+
+
+def test_the_learner_keeps_up_with_a_burst_and_trains_in_slices():
+    """Two episodes' transitions sent at once (rounds due every 5): the learner takes them in
+    batches, drops none, runs the due rounds in slices, and a flush leaves it caught up."""
+    agent = pendulum_agent(0, background=True, round_slice=2, **SMALL)
+    try:
+        batch = transitions(4, 50) + transitions(5, 50)
+        for s, a, s1 in batch:
+            agent.observe(s, a, s1)
+        agent.wait_learning()
+        stats = agent.learner_stats
+        n = len(batch)
+        assert agent.learner.dropped == 0 and stats.transitions == n == agent.num_steps == 100
+        assert agent.value.n_trained >= 1 and agent.dynamics.n_trained >= 1
+        assert agent.value.n_trained <= n // 5  # due rounds merge while one runs
+        assert stats.sweeps >= 1 and torch.isfinite(agent.value.targets).all()
+        assert len(agent.dynamics) > 10  # the data of the whole burst
+    finally:
+        agent.close()

@@ -385,6 +385,16 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
         s1 = self._state(next_state, "next_state")
         if self.learner is not None:
             return self.record_transition(s, a, s1, adopt)
+        return self._learn(s, a, s1, sweeps=self.config.sweeps, train=True)
+
+    def _learn(
+        self, s: torch.Tensor, a: torch.Tensor, s1: torch.Tensor, *, sweeps: int, train: bool
+    ) -> StepInfo:
+        """Algorithm 1's learning from one validated transition: GP^d add or project, GP^v
+        addition, ``sweeps`` backups and (``train``) the hyperparameter schedule. The
+        deterministic ``observe`` passes the configured ``sweeps`` and ``train=True``; the
+        background learner batches queued transitions (one set of sweeps per batch) and runs
+        the rounds itself, in slices."""
         t = {"start": time.perf_counter()}
         # GP^d: add or project (lines 3-8); the target is the wrapped state change
         added_d = self.dynamics.observe(
@@ -401,13 +411,14 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
         t["value_add"] = time.perf_counter()
         # eq. 8 backups of all value targets (line 13)
         clipped = 0.0
-        for _ in range(self.config.sweeps):
+        for _ in range(sweeps):
             clipped = float(self.sweep())
         self.guard.flush(self.logger)
         t["sweep"] = time.perf_counter()
         self.num_steps += 1
         # hyperparameters (lines 9 and 14)
-        self.hyper.after_step(self.num_steps)
+        if train:
+            self.hyper.after_step(self.num_steps)
         t["train"] = time.perf_counter()
         keys = list(t)
         timings = {k: 1e3 * (t[k] - t[p]) for p, k in zip(keys, keys[1:])}

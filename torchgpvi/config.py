@@ -212,12 +212,17 @@ class LearnerConfig:
         start_timeout: seconds to wait for the learner process to start.
         max_backlog: transitions that may wait for the learner; beyond, new ones are dropped
             (and counted) rather than letting the queue grow without bound.
+        round_slice: Adam steps of a hyperparameter round between which the learner takes
+            the transitions queued meanwhile (``None``: a round runs whole). A round of
+            ``training.steps`` takes about 1 s at the pendulum's budgets on a 2-core CPU; run
+            whole, every transition arriving during it waited for it.
     """
 
     max_sweeps: int | None = None
     threads: int = 1
     start_timeout: float = 60.0
     max_backlog: int = 1000
+    round_slice: int | None = 5
 
     def __post_init__(self) -> None:
         if self.max_sweeps is not None:
@@ -225,6 +230,8 @@ class LearnerConfig:
         V.check_int(self.threads, "learner_threads", minimum=1)
         V.check_positive(self.start_timeout, "start_timeout")
         V.check_int(self.max_backlog, "max_backlog", minimum=1)
+        if self.round_slice is not None:
+            V.check_int(self.round_slice, "round_slice", minimum=1)
 
 
 @dataclass(frozen=True)
@@ -281,6 +288,7 @@ FLAT_KEYS: dict[str, tuple[str, str]] = {
     "hyper_steps": ("training", "steps"),
     "hyper_lr": ("training", "lr"),
     "max_sweeps": ("learner", "max_sweeps"),
+    "round_slice": ("learner", "round_slice"),
     "value_bounds": ("guard", "bounds"),
     "divergence": ("guard", "divergence"),
     "divergence_factor": ("guard", "divergence_factor"),

@@ -4,8 +4,11 @@ In background mode (``AgentConfig.background``) the agent in the control process
 records: :meth:`~torchgpvi.OnlineValueIteration.observe` sends the transition to a learner
 process and returns. The learner holds a deterministic copy of the agent (the same code as the
 synchronous mode: add or project, GP^v additions, sweeps, hyperparameter rounds every
-``training.every`` transitions) and, between transitions, runs further sweeps as the time allows
-(at most ``learner.max_sweeps`` per transition). After each batch of work it *publishes* the
+``training.every`` transitions). It takes the queued transitions as a batch (one set of sweeps
+per batch, so it keeps up however long a round took), runs the rounds in slices of
+``learner.round_slice`` Adam steps with the transitions that arrive meanwhile in between, and in
+the remaining time runs further sweeps (at most ``learner.max_sweeps`` between two batches;
+:func:`_learner_main`). After each batch of work it *publishes* the
 models act needs — both GPs' support data, hyperparameters and Cholesky factors — which the
 control process adopts at its next ``observe`` without factorising anything
 (:meth:`~torchgpvi.gp.GaussianProcess.adopt`).
@@ -161,6 +164,20 @@ def _publication(
     )
 
 
+def merge(older: Publication | None, newer: Publication) -> Publication:
+    """``newer`` with what it leaves out taken from ``older``: a GP unchanged since the
+    previous publication is ``None`` in the newer one, so a reader that skips a publication
+    (it takes only the newest of several) must keep the older one's GP; trainer errors of both.
+    """
+    if older is None:
+        return newer
+    for name in ("dynamics", "value"):
+        if getattr(newer, name) is None:
+            setattr(newer, name, getattr(older, name))
+    newer.trainer_errors = older.trainer_errors + newer.trainer_errors
+    return newer
+
+
 _PUBLISH_EVERY_S = 0.05  # between publications of extra sweeps (transitions publish at once)
 
 
@@ -178,7 +195,17 @@ def _drain(inbox: Any, block: bool) -> list[Any]:
 
 def _learner_main(payload: dict[str, Any], inbox: Any, outbox: Any) -> None:
     """The learner process: rebuild the agent from ``payload`` (deterministic mode), then learn
-    from the transitions in ``inbox`` and publish to ``outbox`` until told to stop."""
+    from the transitions in ``inbox`` and publish to ``outbox`` until told to stop.
+
+    Its work, by priority: (1) the queued transitions, all of them at once (each added or
+    projected, then one set of ``config.sweeps`` sweeps for the batch), published at once;
+    (2) the hyperparameter round due every ``training.every`` transitions, in slices of
+    ``learner.round_slice`` Adam steps, so that transitions arriving meanwhile wait at most
+    one slice (rounds that fall due while one runs are merged into the next); (3) extra
+    sweeps, at most ``learner.max_sweeps`` between two batches. A flush finishes the round
+    in progress and a due one before it answers, so models waited for have had the
+    hyperparameter rounds the deterministic mode would have run.
+    """
     try:
         import warnings
 
@@ -188,34 +215,77 @@ def _learner_main(payload: dict[str, Any], inbox: Any, outbox: Any) -> None:
         torch.set_num_threads(payload.pop("threads"))
         warnings.simplefilter("ignore")  # reported through the publications instead
         agent = checkpoint.restore(OnlineValueIteration, payload)
-        max_sweeps = agent.config.learner.max_sweeps
+        lc = agent.config.learner
+        max_sweeps, every = lc.max_sweeps, agent.config.training.every
         transitions = sweeps = extra = reported = 0
+        rounds_started = agent.num_steps // every
+        round_gen: Any = None  # the hyperparameter round in progress (a generator)
         sweep_ms, last_pub = float("nan"), 0.0
         published: dict[str, tuple[int, int]] = {}
         outbox.put(("ready", None))
+
+        def advance(to_end: bool) -> bool:
+            """One slice of the round in progress (or all of it); True when it ended."""
+            nonlocal round_gen
+            try:
+                while True:
+                    next(round_gen)
+                    if not to_end:
+                        return False
+            except StopIteration:
+                round_gen = None
+                return True
+
+        def start_round() -> None:
+            nonlocal round_gen, rounds_started
+            rounds_started = agent.num_steps // every
+            round_gen = agent.hyper.round_iter(lc.round_slice or agent.config.training.steps)
+
         while True:
-            idle = not len(agent.value) or (max_sweeps is not None and extra >= max_sweeps)
+            due = agent.num_steps // every > rounds_started
+            sweepable = len(agent.value) > 0 and (max_sweeps is None or extra < max_sweeps)
+            idle = round_gen is None and not due and not sweepable
             items = _drain(inbox, block=idle)
             if any(item[0] == "stop" for item in items):
                 break
             moved = [item for item in items if item[0] == "transition"]
-            for _, s, a, s1 in moved:
-                agent.observe(s, a, s1)
-            transitions += len(moved)
-            sweeps += len(moved) * agent.config.sweeps
-            if moved:
+            flush = any(item[0] == "flush" for item in items)
+            ended = False
+            if moved:  # (1) every queued transition, one set of sweeps for the batch
+                last = len(moved) - 1
+                for i, (_, s, a, s1) in enumerate(moved):
+                    agent._learn(
+                        agent._state(s, "state"),
+                        agent._action(a),
+                        agent._state(s1, "next_state"),
+                        sweeps=agent.config.sweeps if i == last else 0,
+                        train=False,
+                    )
+                transitions += len(moved)
+                sweeps += agent.config.sweeps
                 extra = 0
-            elif not idle:  # free time: one more sweep towards the current models' values
+            elif round_gen is not None:  # (2) a slice of the round in progress
+                ended = advance(to_end=False)
+            elif due:
+                start_round()
+                ended = advance(to_end=False)
+            elif sweepable:  # (3) free time: one more sweep towards the current values
                 t0 = time.perf_counter()
                 agent.sweep()
                 sweep_ms = 1e3 * (time.perf_counter() - t0)
                 sweeps += 1
                 extra += 1
-            flush = any(item[0] == "flush" for item in items)
+            if flush:  # finish the round in progress and a due one, then answer
+                if round_gen is not None:
+                    ended = advance(to_end=True) or ended
+                if agent.num_steps // every > rounds_started:
+                    start_round()
+                    ended = advance(to_end=True) or ended
             errs = [str(e) for e in agent.trainer_errors[reported:]]
             reported = len(agent.trainer_errors)
             now = time.monotonic()
-            if flush or moved or errs or (extra and now - last_pub >= _PUBLISH_EVERY_S):
+            extra_due = extra and now - last_pub >= _PUBLISH_EVERY_S
+            if flush or moved or ended or errs or extra_due:
                 agent.guard.flush(agent.logger)  # free-time sweeps' divergences, counted
                 pub = _publication(agent, transitions, sweeps, errs, sweep_ms, published)
                 outbox.put(("flushed" if flush else "published", pub))
@@ -335,7 +405,8 @@ class BackgroundLearner:
         return True
 
     def latest(self) -> Publication | None:
-        """The newest publication since the last call (``None`` if none); never blocks.
+        """The newest publication since the last call (``None`` if none), holding the GPs of
+        the ones it supersedes (:func:`merge`); never blocks.
 
         A failure of the process is stored in :attr:`failed` (its message)."""
         newest = None
@@ -349,9 +420,7 @@ class BackgroundLearner:
             if kind == "error":
                 self.failed = msg
             elif kind in ("published", "flushed"):
-                if newest is not None and newest.trainer_errors:
-                    msg.trainer_errors = newest.trainer_errors + msg.trainer_errors
-                newest = msg
+                newest = merge(newest, msg)
                 self.learned = msg.transitions
         if self.failed is None and not self.closed and not self._proc.is_alive():
             self.failed = f"the learner process ended (exit code {self._proc.exitcode})"
@@ -364,7 +433,7 @@ class BackgroundLearner:
             return None
         self._inbox.put(("flush",))
         deadline = time.monotonic() + timeout
-        errors: list[str] = []
+        newest: Publication | None = None
         while time.monotonic() < deadline:
             try:
                 kind, msg = self._outbox.get(timeout=min(0.5, max(deadline - time.monotonic(), 0)))
@@ -376,11 +445,10 @@ class BackgroundLearner:
             if kind == "error":
                 self.failed = msg
                 return None
-            errors += msg.trainer_errors
+            newest = merge(newest, msg)  # the GPs of publications read on the way
             self.learned = msg.transitions
             if kind == "flushed":
-                msg.trainer_errors = errors
-                return msg
+                return newest
         return None
 
     def close(self, timeout: float = 10.0) -> None:
