@@ -25,6 +25,19 @@ def test_quick_run_writes_the_figures(tmp_path, capsys):
     assert payload["machine"]["torch_threads"] == 1
 
 
+def test_act_gap_times_every_gap(tmp_path):
+    import json
+
+    from benchmarks import act_gap
+
+    out = act_gap.main(["--episodes", "0", "--calls", "3", "--json", str(tmp_path / "g.json")])
+    assert set(out) == set(act_gap.GAPS)
+    for fig in out.values():
+        assert fig["calls"] == 3 and 0 < fig["p50"] <= fig["p99"] <= fig["max"] < 1e3
+    saved = json.loads((tmp_path / "g.json").read_text())
+    assert saved["gaps"] == out and saved["sizes"]["dynamics"] == 0
+
+
 def test_realtime_wait_compares_every_mode(tmp_path):
     from benchmarks import realtime_wait
 
