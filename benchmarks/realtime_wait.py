@@ -1,8 +1,9 @@
 #!/usr/bin/env python
-"""How the real-time loop waits for a tick, side by side: plain sleep, busy-wait, and a
-discarded greedy warm-up act before each tick (with sleep or with a busy-wait).
+"""How the real-time loop waits for a tick, side by side: plain sleep, busy-wait, a discarded
+greedy warm-up act before each tick (with sleep or with a busy-wait), and warm-up acts repeated
+through a 10 or 20 ms window (``keep_warm``).
 
-    python benchmarks/realtime_wait.py                     # 4 rounds x 4 modes, seed 0, 10 Hz
+    python benchmarks/realtime_wait.py                     # 4 rounds x 6 modes, seed 0, 10 Hz
     python benchmarks/realtime_wait.py --rounds 1 --json out.json   # a smoke run
 
 One real-time agent (the pendulum preset: background learner, budgets) learns through all
@@ -26,11 +27,13 @@ from torchgpvi.envs import PaperPendulum
 from torchgpvi.presets import pendulum_agent
 from torchgpvi.realtime import run_realtime
 
-MODES = {  # name -> run_realtime's (warmup, spin)
-    "sleep": (None, 0.0),
-    "spin 5 ms": (None, 0.005),
-    "warm-up + sleep": (0.005, 0.0),
-    "warm-up + spin 5 ms (default)": (0.005, 0.005),
+MODES: dict[str, dict] = {  # name -> run_realtime's waiting arguments
+    "sleep": {"warmup": None, "spin": 0.0},
+    "spin 5 ms": {"warmup": None, "spin": 0.005},
+    "warm-up + sleep": {"warmup": 0.005, "spin": 0.0},
+    "warm-up + spin 5 ms": {"warmup": 0.005, "spin": 0.005},
+    "keep warm 10 ms + spin": {"warmup": 0.010, "spin": 0.005, "keep_warm": True},
+    "keep warm 20 ms + spin": {"warmup": 0.020, "spin": 0.005, "keep_warm": True},
 }
 
 
@@ -55,10 +58,8 @@ def main(argv: list[str] | None = None) -> dict:
             run_realtime(env, agent, a.hz, max_steps=a.steps, seed=a.seed if ep == 0 else None)
             agent.wait_learning()
         for r in range(a.rounds):
-            for mode, (warmup, spin) in MODES.items():
-                ep = run_realtime(
-                    env, agent, a.hz, max_steps=a.steps, seed=a.seed, warmup=warmup, spin=spin
-                )
+            for mode, kw in MODES.items():
+                ep = run_realtime(env, agent, a.hz, max_steps=a.steps, seed=a.seed, **kw)
                 agent.wait_learning()
                 d = lat[mode]
                 d["act"] += ep.act_ms.tolist()

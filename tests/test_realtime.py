@@ -167,6 +167,35 @@ def test_a_greedy_warm_up_act_on_the_previous_state_runs_before_each_tick():
     assert ep.missed_deadlines == 0
 
 
+def test_keep_warm_repeats_the_warm_up_until_the_next_would_reach_the_tick():
+    clock = FakeClock()
+    agent = WarmAgent(clock)
+    ep = run_realtime(
+        PaperPendulum(),
+        agent,
+        10.0,
+        max_steps=3,
+        seed=0,
+        clock=clock,
+        sleep=clock.sleep,
+        warmup=0.005,
+        spin=0.0,
+        keep_warm=True,
+    )
+    t0 = agent.calls[0][0]
+    times = np.array([c[0] for c in agent.calls]) - t0
+    # tick 0; then per tick k: warm-ups at k/10 - 5, -4, -3, -2 ms (each 1 ms; a fifth would
+    # end within 20 % of its length before the tick), then the tick's own act
+    warm = [0.095, 0.096, 0.097, 0.098, 0.1]
+    expected = [0.0, *warm, *(np.array(warm) + 0.1)]
+    np.testing.assert_allclose(times, expected, atol=1e-9)
+    assert [c[2] for c in agent.calls] == [True] + ([False] * 4 + [True]) * 2
+    for c in agent.calls[1:5]:  # greedy, on the previous tick's state
+        np.testing.assert_array_equal(c[1], ep.trajectory.states[0])
+    np.testing.assert_allclose(ep.act_ms, 1.0, atol=1e-6)
+    assert ep.missed_deadlines == 0
+
+
 def test_bad_rate_and_threads_are_rejected():
     with pytest.raises(InputValidationError, match="hz"):
         run_realtime(PaperPendulum(), SlowAgent(FakeClock(), 0), 0.0, max_steps=1)

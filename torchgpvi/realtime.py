@@ -123,6 +123,7 @@ def run_realtime(
     threads: int | None = 1,
     warmup: float | None = 0.005,
     spin: float = 0.005,
+    keep_warm: bool = False,
 ) -> RealtimeEpisode:
     """One episode of ``agent`` in ``env`` at ``hz`` ticks per second of wall time.
 
@@ -145,6 +146,11 @@ def run_realtime(
         spin: the last seconds before each tick are busy-waited instead of slept (0: sleep
             only); a core that sleeps comes back slow (``docs/performance.md``). Fake clocks
             need 0.
+        keep_warm: repeat the warm-up act through the ``warmup`` window: discarded greedy acts
+            one after another while the next (timed by the last) still ends 20 % before the
+            tick, then the ``spin``. One warm-up after a sleep does not bring ``act`` back to
+            its back-to-back speed (``benchmarks/act_gap.py``); several do, at the cost of the
+            window's CPU time on the control core.
 
     Returns:
         The :class:`RealtimeEpisode`.
@@ -186,6 +192,13 @@ def run_realtime(
             if warmup is not None and state["last"] is not None and tick - clock() > warmup:
                 wait_until(tick - warmup)
                 agent.act(state["last"], explore=False)  # warms the caches; discarded
+                if keep_warm:
+                    t0 = clock()
+                    last = t0 - (tick - warmup)  # the first warm-up's duration, about
+                    while tick - t0 > 1.2 * last:
+                        agent.act(state["last"], explore=False)
+                        t1 = clock()
+                        t0, last = t1, t1 - t0
             wait_until(tick)
         else:
             tick = clock()
