@@ -279,11 +279,18 @@ def fig4_figure(result: AdaptationResult) -> Any:
         "projection": "re-learning with eq. 9",
         "no_projection": "re-learning without eq. 9",
         "frozen": "no learning",
+        "fixed_hyperparameters": "eq. 9, hyperparameters kept",
     }
-    styles = {"projection": "-", "no_projection": "--", "frozen": ":"}
+    styles = {
+        "projection": "-",
+        "no_projection": "--",
+        "frozen": ":",
+        "fixed_hyperparameters": "-.",
+    }
     for name, f in result.flights.items():
-        ax0.plot(f.time, f.altitude, styles[name], lw=1.2, label=labels[name])
-        ax1.plot(f.time, f.actions, styles[name], lw=0.8, label=labels[name])
+        style, label = styles.get(name, "-"), labels.get(name, name)
+        ax0.plot(f.time, f.altitude, style, lw=1.2, label=label)
+        ax1.plot(f.time, f.actions, style, lw=0.8, label=label)
         goal = f.goal_altitude
     ax0.axhline(goal, color="k", lw=0.5)
     for ax in (ax0, ax1):

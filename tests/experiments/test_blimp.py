@@ -310,3 +310,23 @@ def test_the_agent_learns_to_hold_two_metres_and_the_mass_change_defeats_the_fro
     late = f.time >= f.time[-1] - 40.0
     before = (f.time >= 10.0) & (f.time < 40.0)
     assert np.mean(f.actions[late]) > np.mean(f.actions[before]) + 0.3
+
+
+def test_fig4_draws_every_flight_with_its_own_style() -> None:
+    pytest.importorskip("matplotlib")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from torchgpvi import plots
+
+    t = np.arange(0.0, 160.0, 0.5)
+    flights = {
+        name: _flight(np.full(t.shape, 0.01 * i), t) for i, name in enumerate(B.ADAPTATION_FLIGHTS)
+    }
+    fig = plots.fig4_figure(
+        B.adaptation_measures(flights, change_time_s=40.0, mass_change_kg=0.025)
+    )
+    lines = fig.axes[0].get_lines()[: len(flights)]
+    assert len({ln.get_linestyle() for ln in lines}) == len(flights) == 4
+    legend = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert "eq. 9, hyperparameters kept" in legend and len(legend) == 4
