@@ -38,6 +38,17 @@ def test_act_gap_times_every_gap(tmp_path):
     assert saved["gaps"] == out and saved["sizes"]["dynamics"] == 0
 
 
+def test_learner_costs_times_the_work_per_transition(tmp_path):
+    from benchmarks import learner_costs
+
+    out = learner_costs.main(["--episodes", "0", "--reps", "1", "--json", str(tmp_path / "c.json")])
+    assert out["sweep"]["median_ms"] > 0 and out["train_every"] == 10
+    rounds = [k for k in out if k.startswith("hyperparameter round")]
+    assert sorted(rounds) == ["hyperparameter round, dynamics", "hyperparameter round, value"]
+    assert out["per_transition_ms"] >= out["observe (deterministic, one sweep)"]["median_ms"]
+    assert (tmp_path / "c.json").exists()
+
+
 def test_realtime_wait_compares_every_mode(tmp_path):
     from benchmarks import realtime_wait
 
