@@ -185,3 +185,33 @@ def test_the_learner_keeps_up_with_a_burst_and_trains_in_slices():
         assert len(agent.dynamics) > 10  # the data of the whole burst
     finally:
         agent.close()
+
+
+def test_background_observe_sends_numpy_checked_in_numpy_like_the_general_path():
+    """A numpy transition is checked in numpy and sent as is (no tensor round trip); the
+    learner learns exactly what it learns from the same transition given as lists. A rejected
+    one (any of the three arguments) is named and sends nothing."""
+    fast = pendulum_agent(0, background=True, max_sweeps=0, **SMALL)
+    slow = pendulum_agent(0, background=True, max_sweeps=0, **SMALL)
+    try:
+        for s, a, s1 in transitions(6, 12):
+            fast.observe(np.asarray(s), np.asarray(a), np.asarray(s1))
+            slow.observe(list(s), list(a), list(s1))
+            fast.wait_learning()
+            slow.wait_learning()
+        assert torch.equal(fast.dynamics.inputs, slow.dynamics.inputs)
+        assert torch.equal(fast.value.targets, slow.value.targets)
+        sent = fast.learner.sent
+        ok = np.array([0.1, 0.2])
+        for bad, kw in (
+            ("state", {"state": np.array([np.nan, 0.0])}),
+            ("action", {"action": np.array([99.0])}),
+            ("next_state", {"next_state": np.array([0.0, np.inf])}),
+        ):
+            args = {"state": ok, "action": np.array([0.5]), "next_state": ok, **kw}
+            with pytest.raises(TorchGPVIError, match=bad):
+                fast.observe(**args)
+        assert fast.learner.sent == sent and fast.num_steps == 12
+    finally:
+        fast.close()
+        slow.close()

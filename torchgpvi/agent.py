@@ -274,11 +274,32 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
             return None
         return x.astype(np_dtype, copy=True)
 
-    def _state(self, s: object, name: str) -> torch.Tensor:
+    def _state_np(self, s: object, name: str) -> np.ndarray | None:
+        """The numpy case of :meth:`_state` checked in numpy (not wrapped); ``None``: not it."""
         arr = self._numpy_input(s, self.config.state_dim)
+        if arr is not None and not np.isfinite(arr).all():
+            raise InputValidationError(f"{name}: contains NaN or inf")
+        return arr
+
+    def _action_np(self, a: object, name: str = "action") -> np.ndarray | None:
+        """The numpy case of :meth:`_action` checked and clipped in numpy; ``None``: not it."""
+        arr = self._numpy_input(a, self.config.action_dim)
+        if arr is None:
+            return None
+        low, high = self._box_np
+        tol = 1e-9 * (high - low)
+        if not np.isfinite(arr).all():
+            raise InputValidationError(f"{name}: contains NaN or inf")
+        if ((arr < low - tol) | (arr > high + tol)).any():
+            raise InputValidationError(
+                f"{name}: {arr.tolist()} outside the bounds "
+                f"[{self.config.actions.low}, {self.config.actions.high}]"
+            )
+        return np.clip(arr, low, high).astype(arr.dtype)
+
+    def _state(self, s: object, name: str) -> torch.Tensor:
+        arr = self._state_np(s, name)
         if arr is not None:
-            if not np.isfinite(arr).all():
-                raise InputValidationError(f"{name}: contains NaN or inf")
             t = torch.from_numpy(arr).to(self._device)
         else:
             t = V.as_tensor(s, name, dtype=self._dtype, device=self._device)
@@ -289,18 +310,9 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
         return wrap_periodic(t, self.config.periodic)
 
     def _action(self, a: object, name: str = "action") -> torch.Tensor:
-        arr = self._numpy_input(a, self.config.action_dim)
+        arr = self._action_np(a, name)
         if arr is not None:
-            low, high = self._box_np
-            tol = 1e-9 * (high - low)
-            if not np.isfinite(arr).all():
-                raise InputValidationError(f"{name}: contains NaN or inf")
-            if ((arr < low - tol) | (arr > high + tol)).any():
-                raise InputValidationError(
-                    f"{name}: {arr.tolist()} outside the bounds "
-                    f"[{self.config.actions.low}, {self.config.actions.high}]"
-                )
-            return torch.from_numpy(np.clip(arr, low, high).astype(arr.dtype)).to(self._device)
+            return torch.from_numpy(arr).to(self._device)
         t = V.as_tensor(a, name, dtype=self._dtype, device=self._device)
         if t.ndim == 0 and self.config.action_dim == 1:
             t = t.reshape(1)
@@ -380,11 +392,20 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
         Raises:
             InputValidationError: naming the bad argument; the agent is unchanged then.
         """
+        if self.learner is not None:  # the learner validates and wraps again; send numpy
+            fast = (
+                self._state_np(state, "state"),
+                self._action_np(action),
+                self._state_np(next_state, "next_state"),
+            )
+            if all(x is not None for x in fast):  # checked in numpy: no tensor, no host sync
+                return self.record_transition(*fast, adopt)  # type: ignore[arg-type]
         s = self._state(state, "state")
         a = self._action(action)
         s1 = self._state(next_state, "next_state")
         if self.learner is not None:
-            return self.record_transition(s, a, s1, adopt)
+            arrays = (x.detach().cpu().numpy() for x in (s, a, s1))
+            return self.record_transition(*arrays, adopt)
         return self._learn(s, a, s1, sweeps=self.config.sweeps, train=True)
 
     def _learn(

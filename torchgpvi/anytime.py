@@ -18,7 +18,7 @@ import warnings
 from dataclasses import dataclass
 from typing import Any
 
-import torch
+import numpy as np
 
 from torchgpvi import checkpoint
 from torchgpvi.errors import TorchGPVIError, TorchGPVIWarning
@@ -58,14 +58,15 @@ class AnytimeMixin:
     learner_errors: list[str]
 
     def record_transition(
-        self, s: torch.Tensor, a: torch.Tensor, s1: torch.Tensor, adopt: bool = True
+        self, s: np.ndarray, a: np.ndarray, s1: np.ndarray, adopt: bool = True
     ) -> Any:
-        """Background mode's observe: queue the (validated, ``d``/``da``/``d``) transition and,
-        if ``adopt``, adopt what was published; returns a ``StepInfo`` with the timings."""
+        """Background mode's observe: queue the validated transition (``d`` / ``da`` / ``d``
+        numpy arrays; the learner wraps the angles) and, if ``adopt``, adopt what was
+        published; returns a ``StepInfo`` with the timings."""
         from torchgpvi.agent import StepInfo
 
         t0 = time.perf_counter()
-        self.learner.send(*(x.detach().cpu().numpy() for x in (s, a, s1)))  # type: ignore[union-attr]
+        self.learner.send(s, a, s1)  # type: ignore[union-attr]
         self.num_steps += 1
         t1 = time.perf_counter()
         if adopt:
