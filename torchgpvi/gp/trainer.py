@@ -177,18 +177,7 @@ class HyperparameterTrainer:
                 stays usable), if the background thread is running, or if it failed and
                 :meth:`restart` was not called.
         """
-        if self.running:
-            raise TrainerError("step: the background thread is running; stop() it first")
-        self._refuse_if_failed("step")
-        try:
-            rnd = self._round()
-        except Exception as exc:
-            self.errors.append(exc)
-            raise TrainerError(f"hyperparameter training failed: {exc}") from exc
-        if rnd is not None:
-            self.target.offer_hyperparameters(self._pending_state)
-            self.target.apply_offered()
-        return rnd
+        return _exhaust(self._step_slices(None))
 
     def step_iter(self, slice_steps: int) -> Generator[None, None, TrainingRound | None]:
         """:meth:`step` in slices of ``slice_steps`` Adam steps: a generator that yields
@@ -208,7 +197,8 @@ class HyperparameterTrainer:
         V.check_int(slice_steps, "slice_steps", minimum=1)
         return self._step_slices(slice_steps)
 
-    def _step_slices(self, slice_steps: int) -> Generator[None, None, TrainingRound | None]:
+    def _step_slices(self, slice_steps: int | None) -> Generator[None, None, TrainingRound | None]:
+        """:meth:`step`'s checks, round and hand-over; yields between slices (``None``: never)."""
         if self.running:
             raise TrainerError("step: the background thread is running; stop() it first")
         self._refuse_if_failed("step")
