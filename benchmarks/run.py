@@ -84,6 +84,34 @@ def time_sweeps(agent, reps: int, *, cold: bool = False) -> Stats:
     return Stats.of(times)
 
 
+def truncation_error(agent) -> tuple[int, float]:
+    """The periodic images per side the sweep keeps (``value_truncation``) and the largest
+    relative difference of its Q-values from the full eq. 8 sum."""
+    qf = agent.q_function
+    S, A = agent.value.inputs, agent.action_grid
+    with torch.no_grad():
+        cut = qf.backup(S, A).q
+        var = qf.next_state.grid(S, A, support=agent.value)[1]
+        images = qf.value_images(S, A, var)
+        tol, qf.truncation = qf.truncation, 0.0
+        full = qf.backup(S, A).q
+        qf.truncation = tol
+        err = ((cut - full).abs() / full.abs().clamp_min(1e-300)).max()
+    n = agent.value.gp.n_images
+    return (n if images is None else images), float(err)
+
+
+def learned_agent(episodes: int, seed: int, device: torch.device):
+    """The deterministic pendulum preset after ``episodes`` episodes of learning (seed
+    ``seed``): the main job's support sets and learned hyperparameters."""
+    from torchgpvi.presets import pendulum_agent
+    from torchgpvi.training import train
+
+    agent = pendulum_agent(seed, background=False, device=device)
+    train(PaperPendulum(), agent, episodes, seed=seed)
+    return agent
+
+
 def time_steps(agent, steps: int, seed: int) -> dict[str, Stats | float]:
     """Time ``act`` + ``observe`` on the pendulum, split by what the step did.
 
@@ -207,6 +235,13 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
     ap.add_argument("--loop-pairs", type=int, default=300, help="pairs the loop reference runs")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--quick", action="store_true", help="few repetitions, no 1,000 x 1,000")
+    ap.add_argument(
+        "--learned-episodes",
+        type=int,
+        default=10,
+        help="also time the sweep of the deterministic preset agent after this many episodes "
+        "of learning (the main job's sizes and learned hyperparameters; 0: skip)",
+    )
     a = ap.parse_args(argv)
     if a.device == "auto":
         a.device = "cuda" if torch.cuda.is_available() else "cpu"
@@ -215,6 +250,7 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
         a.device = "cpu"
     if a.quick:
         a.reps, a.steps, a.loop_pairs = 10, 30, 40
+        a.learned_episodes = min(a.learned_episodes, 1)
     torch.set_num_threads(a.threads)
     dev = torch.device(a.device)
     info = machine(dev)
@@ -223,17 +259,27 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
     rows: list[list[object]] = []
     figures: dict[str, object] = {}
 
-    def sweep_row(name: str, nv: int, nd: int, reps: int, key: str | None) -> Stats:
-        agent, _ = scenario_agent(nv, nd, 41, seed=a.seed, device=dev)
+    def sweep_row(name: str, nv: int, nd: int, reps: int, key: str | None, agent=None) -> Stats:
+        if agent is None:
+            agent, _ = scenario_agent(nv, nd, 41, seed=a.seed, device=dev)
         warm = time_sweeps(agent, reps)
         cold = time_sweeps(agent, max(3, reps // 10), cold=True)
+        images, err = truncation_error(agent)
+        qf, tol = agent.q_function, agent.q_function.truncation
+        qf.truncation = 0.0
+        full = time_sweeps(agent, reps)
+        qf.truncation = tol
+        p = agent.action_grid.shape[0]
         rows.append(
             [
                 name,
-                f"{nv} x 41 x {nd}",
+                f"{len(agent.value)} x {p} x {len(agent.dynamics)}",
                 fmt_ms(warm.median),
                 fmt_ms(warm.p99),
                 fmt_ms(cold.median),
+                fmt_ms(full.median),
+                f"{2 * images + 2} of {2 * agent.value.gp.n_images + 2}",
+                f"{err:.1e}",
                 warm.reps,
             ]
         )
@@ -241,6 +287,9 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
             figures[key] = 1e3 * warm.median
             figures[key + "_p99"] = 1e3 * warm.p99
             figures[key + "_cold"] = 1e3 * cold.median
+            figures[key + "_full_sum"] = 1e3 * full.median
+            figures[key + "_images"] = 2 * images + 2
+            figures[key + "_truncation_rel_error"] = err
         return warm
 
     paper = sweep_row("sweep, paper's pendulum sizes", 110, 140, a.reps, "sweep_ms_paper")
@@ -248,6 +297,16 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
     sweep_row("sweep", 300, 300, max(5, a.reps // 10), "sweep_ms_300")
     if not a.quick:
         sweep_row("sweep", 1000, 1000, 3, "sweep_ms_1000")
+    if a.learned_episodes:
+        learned = learned_agent(a.learned_episodes, a.seed, dev)
+        sweep_row(
+            f"sweep, main job after {a.learned_episodes} episodes",
+            0,
+            0,
+            a.reps,
+            "sweep_ms_main_job",
+            agent=learned,
+        )
 
     agent, _ = scenario_agent(110, 140, 41, seed=a.seed, device=dev)
     st = time_steps(agent, a.steps, a.seed)
@@ -269,7 +328,17 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
     print()
     print(
         table(
-            ["what", "size (value x actions x dynamics)", "median ms", "p99 ms", "cold ms", "reps"],
+            [
+                "what",
+                "size (value x actions x dynamics)",
+                "median ms",
+                "p99 ms",
+                "cold ms",
+                "full sum ms",
+                "images",
+                "trunc. rel err",
+                "reps",
+            ],
             rows,
         )
     )

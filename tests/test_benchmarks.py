@@ -20,6 +20,10 @@ def test_quick_run_writes_the_figures(tmp_path, capsys):
     # the loop reference computes the same Q-values as the batched sweep
     assert figures["loop_max_abs_diff"] < 1e-6
     assert figures["step_ms_p99"] >= figures["step_ms"]
+    # every sweep row prints its truncation beside its time; the main job's row is measured
+    for k in ("sweep_ms_paper", "sweep_ms_main_job"):
+        assert figures[k + "_full_sum"] > 0 and figures[k + "_images"] in (2, 4)
+        assert 0 <= figures[k + "_truncation_rel_error"] < 1e-6
     text = capsys.readouterr().out
     assert "speed-up of the batched sweep over the loop" in text
     assert payload["machine"]["torch_threads"] == 1

@@ -198,3 +198,74 @@ def test_grid_greedy_prepare_computes_the_constants_before_the_call():
         ref = agent.q_function(s.unsqueeze(0), grid)[0]
     assert lean._pre is pre  # nothing rebuilt
     torch.testing.assert_close(got, ref, rtol=1e-10, atol=1e-9)
+
+
+def test_truncated_sweep_is_within_its_bound_of_the_full_sum_while_the_models_change():
+    """The sweep with ``value_truncation`` (the default) against the full eq. 8 sum, step after
+    step of learning: Q within ``gamma x tol x sf2 x ||alpha||_1`` and 1e-6 relative; the images
+    are cut where GP^v's angle lengthscale allows it and kept where it does not."""
+    agent = pendulum_agent(0, background=False, value_points=40, n_actions=7, train_every=5)
+    qf, value = agent.q_function, agent.value
+    tol = agent.config.value.truncation
+    assert tol == 1e-10 and qf.truncation == tol
+    env = PaperPendulum()
+    obs, _ = env.reset(seed=0)
+    seen = set()
+    for t in range(30):
+        a = agent.act(obs)
+        nxt, _, _, _, _ = env.step(a)
+        agent.observe(obs, a, nxt)
+        obs = nxt
+        fv = value.gp.factor()
+        for ell_angle in (0.3, float(fv.lengthscale[0, 0]), 2.0):
+            ell = fv.lengthscale.clone()
+            ell[0, 0] = ell_angle
+            value.gp.set_hyperparameters(lengthscale=ell)
+            S, A = value.inputs, agent.action_grid
+            with torch.no_grad():
+                cut = qf.backup(S, A)
+                var = qf.next_state.grid(S, A, support=value)[1]
+                M = qf.value_images(S, A, var)
+                qf.truncation = 0.0
+                full = qf.backup(S, A)
+                qf.truncation = tol
+            c = value.gp.factor()
+            bound = agent.config.gamma * tol * c.outputscale * c.alpha.abs().sum()
+            assert (cut.q - full.q).abs().max() <= bound, (t, ell_angle)
+            assert ((cut.q - full.q).abs() <= 1e-6 * full.q.abs()).all()
+            expect = c.images_needed(tuple(var.reshape(-1, 2).amax(0).tolist()), tol)
+            assert M == expect
+            seen.add(M)
+    assert seen == {0, 1}
+
+
+def test_truncation_rereads_the_variance_when_the_dynamics_change():
+    """The largest next-state variance is cached while GP^d only projects and re-read after
+    its factorisation changes: a GP^d that becomes uncertain brings the images back (the
+    rule decides on the sweep's actual variances, not on a stale bound)."""
+    agent = pendulum_agent(0, background=False, value_points=20, n_actions=5)
+    qf, value, dyn = agent.q_function, agent.value, agent.dynamics
+    g = torch.Generator().manual_seed(1)
+    X = torch.rand(30, 3, generator=g, dtype=torch.float64) * 2 - 1
+    dyn.gp.set_train_data(X, 0.1 * torch.randn(30, 2, generator=g, dtype=torch.float64))
+    value.set_targets(-torch.rand(20, 1, generator=g, dtype=torch.float64) * 100)
+    ell = value.gp.factor().lengthscale.clone()
+    ell[0, 0] = 0.3
+    value.gp.set_hyperparameters(lengthscale=ell)
+    hd = dyn.gp.factor()
+    small = torch.full_like(hd.noise, 1e-4)
+    dyn.gp.set_hyperparameters(outputscale=10 * small, noise=small)  # var <= 1.1e-3
+    S, A = value.inputs, agent.action_grid
+    with torch.no_grad():
+        qf.backup(S, A)
+        assert qf.value_images(S, A, qf.next_state.grid(S, A, support=value)[1]) == 0
+        key = qf._var_key
+        dyn.gp.set_targets(dyn.gp.targets * 1.01)  # a projection: same factorisation
+        qf.backup(S, A)
+        assert qf._var_key is key
+        dyn.gp.set_hyperparameters(noise=torch.full_like(hd.noise, 4.0))  # uncertain GP^d
+        qf.backup(S, A)
+        assert qf._var_key is not key
+        var = qf.next_state.grid(S, A, support=value)[1]
+        assert var[..., 0].max() > 4.0
+        assert qf.value_images(S, A, var) == 1

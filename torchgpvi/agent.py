@@ -165,7 +165,9 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
             **kw,
         )
         self.next_state = NextStateModel(self.dynamics, cfg.periodic)
-        self.q_function = QFunction(self.next_state, self.value, self.reward, cfg.gamma)
+        self.q_function = QFunction(
+            self.next_state, self.value, self.reward, cfg.gamma, cfg.value.truncation
+        )
         self.grid_greedy = GridGreedy(self.q_function)
         self.guard = ValueGuard(cfg.guard, self.reward.bounds, cfg.gamma)
         self.hyper = HyperparameterSchedule(

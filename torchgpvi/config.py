@@ -167,15 +167,21 @@ class ValueConfig(SupportSetConfig):
         preload: support states drawn uniformly in the state box (``AgentConfig.state_low`` /
             ``state_high``) with target 0 before learning starts (the zero prior mean is
             optimistic and drives exploration).
+        truncation: the eq. 8 sum over GP^v's periodic images keeps only the images whose
+            omission could change a support point's ``E[k]`` by more than ``truncation``
+            times GP^v's signal variance (:class:`~torchgpvi.value_iteration.QFunction`;
+            ``0``: every image, the full sum).
     """
 
     budget: int | None = 250
     eviction: Literal["oldest", "informative"] = "informative"
     preload: int = 0
+    truncation: float = 1e-10
 
     def __post_init__(self) -> None:
         self._check("value")
         V.check_int(self.preload, "value_points", minimum=0)
+        V.check_in_range(self.truncation, "value_truncation", 0.0, 1.0)
 
 
 @dataclass(frozen=True)
@@ -284,6 +290,7 @@ FLAT_KEYS: dict[str, tuple[str, str]] = {
     "eviction_value": ("value", "eviction"),
     "value_noise_floor": ("value", "noise_floor"),
     "value_points": ("value", "preload"),
+    "value_truncation": ("value", "truncation"),
     "train_every": ("training", "every"),
     "hyper_steps": ("training", "steps"),
     "hyper_lr": ("training", "lr"),

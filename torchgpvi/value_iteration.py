@@ -191,18 +191,63 @@ class NextStateModel:
 class QFunction:
     """``Q(s, a) = I_R(s') + gamma E[V(s')]`` with ``s' ~ N(mu^d, Sigma^d)`` (eq. 7).
 
+    **Truncation** (the sweep, :meth:`backup`). With angle coordinates the eq. 8 sum runs over
+    periodic images of every GP^v support point (the product form sums ``2M + 2`` per point and
+    angle). Where GP^v's angle lengthscale is short against the period, all but the nearest
+    image weigh nothing; with ``truncation > 0`` a sweep keeps the fewest images for which the
+    ones left out change each support point's ``E[k]`` by at most ``truncation x sf2`` at the
+    sweep's next-state variances (:func:`~torchgpvi.gp.moments.images_needed`).
+    ``E[V(s')]``, and so ``Q``, then moves by at most ``gamma x truncation x sf2 x ||alpha||_1``
+    from the full sum. The largest next-state variance is read to the host when GP^d's
+    factorisation or the support states change (not when GP^d only projected, eq. 9), so
+    most sweeps decide without a sync. ``act`` and gradient refinement use the full sum.
+
     Args:
         next_state: the dynamics model.
         value: the value GP (``OnlineGP`` with one output on states).
         reward: a :class:`~torchgpvi.rewards.Reward` with a closed-form ``expected``.
         gamma: discount in ``[0, 1)``.
+        truncation: the bound above (``0``: the full sum).
     """
 
-    def __init__(self, next_state: NextStateModel, value: OnlineGP, reward: Reward, gamma: float):
+    def __init__(
+        self,
+        next_state: NextStateModel,
+        value: OnlineGP,
+        reward: Reward,
+        gamma: float,
+        truncation: float = 0.0,
+    ):
         self.next_state = next_state
         self.value = value
         self.reward = reward
         self.gamma = gamma
+        self.truncation = float(truncation)
+        self._var_key: tuple[object, ...] | None = None
+        self._var_bound: tuple[float, ...] = ()
+
+    def value_images(
+        self, states: torch.Tensor, actions: torch.Tensor, var: torch.Tensor
+    ) -> int | None:
+        """Periodic images per side for GP^v's eq. 8 sum in a backup of ``states`` over
+        ``actions`` whose next-state variances are ``var`` (``m x p x d``), under
+        :attr:`truncation`; ``None``: GP^v's own number (the full sum).
+
+        The host reads ``var``'s maximum only when GP^d's factorisation, GP^v's support
+        states, ``states`` or ``actions`` changed since the last call (see the class docs)."""
+        if self.truncation <= 0.0 or len(self.value) == 0:
+            return None
+        fv = self.value.gp.factor()
+        if not fv.periodic:
+            return None
+        fd = self.next_state.dynamics.gp.factor()
+        key = (fd.L, states, actions, self.value.gp.input_version, var.shape)
+        old = self._var_key
+        if old is None or any(a is not b for a, b in zip(old[:3], key[:3])) or old[3:] != key[3:]:
+            d = var.shape[-1]
+            self._var_bound = tuple(var.detach().reshape(-1, d).amax(0).tolist())
+            self._var_key = key
+        return fv.images_needed(self._var_bound, self.truncation)
 
     def __call__(
         self, states: torch.Tensor, actions: torch.Tensor
@@ -211,13 +256,14 @@ class QFunction:
         return self.q_from_moments(*self.next_state(states, actions))
 
     def q_from_moments(
-        self, mu: torch.Tensor, var: torch.Tensor
+        self, mu: torch.Tensor, var: torch.Tensor, *, n_images: int | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(Q, I_R)`` for next-state moments ``mu``, ``var`` (``... x d`` each) -> ``...``."""
+        """``(Q, I_R)`` for next-state moments ``mu``, ``var`` (``... x d`` each) -> ``...``;
+        ``n_images``: GP^v's periodic images per side (default all: the full sum)."""
         ir = self.reward.expected(mu, var)
         if len(self.value) == 0:
             return ir, ir
-        ev = self.value.expected_mean(mu, var)[..., 0]  # the value GP's one output
+        ev = self.value.expected_mean(mu, var, n_images=n_images)[..., 0]  # GP^v's one output
         return ir + self.gamma * ev, ir
 
     def backup(self, states: torch.Tensor, actions: torch.Tensor) -> BackupResult:
@@ -238,7 +284,7 @@ class QFunction:
             q, ir = self(states.unsqueeze(1), actions.unsqueeze(0))  # m x p
         else:
             mu, var = self.next_state.grid(states, actions, support=self.value)  # m x p x d
-            q, ir = self.q_from_moments(mu, var)
+            q, ir = self.q_from_moments(mu, var, n_images=self.value_images(states, actions, var))
         values, idx = q.max(dim=1)
         return BackupResult(values, actions[idx], q, ir)
 

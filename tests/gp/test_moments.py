@@ -207,3 +207,63 @@ def test_cached_support_features_follow_every_change(gen, periodic):
     assert check().num_data == 21
     gp.remove_data([0, 5])
     assert check().num_data == 19
+
+
+# ------------------------------------------------------------------ truncated periodic images
+@pytest.mark.parametrize("scale2", [0.05, 0.2, 0.6, 2.0])
+@pytest.mark.parametrize("M", [0, 1, 2])
+def test_image_bound_bounds_the_omitted_images_brute_force(scale2, M):
+    """The summed weight of the images ``|m| > M`` (up to 60, past which nothing is left) at
+    every wrapped difference is below :func:`moments.image_bound`, which is not loose by more
+    than the geometric tail and the two-sided factor."""
+    P = 2 * math.pi
+    delta = torch.linspace(-P / 2, P / 2, 2001, dtype=torch.float64)
+    m = torch.arange(-60, 61, dtype=torch.float64)
+    w = torch.exp(-(delta.view(-1, 1) + m * P).square() / (2 * scale2))
+    omitted = w[:, m.abs() > M].sum(1).max().item()
+    bound = moments.image_bound(scale2, P, M)
+    assert omitted <= bound * (1 + 1e-12) + 1e-300
+    if omitted > 1e-250:
+        assert bound <= 2.5 * omitted
+
+
+def test_images_needed_is_the_fewest_within_the_tolerance():
+    P = 2 * math.pi
+    assert moments.images_needed([0.1], P, 0.0, 1) == 1  # 0: no truncation
+    assert moments.images_needed([], P, 1e-10, 1) == 1  # nothing periodic
+    assert moments.images_needed([0.1], P, 1e-10, 1) == 0
+    assert moments.images_needed([5.0], P, 1e-10, 1) == 1  # wide: never more than n_max
+    assert moments.images_needed([5.0], P, 1e-10, 3) == 2
+    # the widest coordinate rules, with the factor 2^c for c = 2 coordinates: one image more
+    assert moments.images_needed([0.1, 5.0], P, 1e-10, 3) == 3
+    assert moments.images_needed([0.1, 5.0], P, 1e-9, 3) == 2
+    for s2 in (0.05, 0.15, 0.3, 1.0, 3.0):
+        m = moments.images_needed([s2], P, 1e-10, 4)
+        assert 2 * moments.image_bound(s2, P, m) <= 1e-10 or m == 4
+        assert m == 0 or 2 * moments.image_bound(s2, P, m - 1) > 1e-10
+
+
+@pytest.mark.parametrize("ell_angle", [0.25, 0.4, 0.5, 1.2])
+def test_truncated_expected_mean_is_within_its_stated_bound_of_the_full_sum(gen, ell_angle):
+    """On random periodic GPs the expected mean with the images ``images_needed`` allows moves
+    by at most ``tolerance x sf2 x ||alpha||_1`` (and 1e-6 relative) from the full sum."""
+    tol = 1e-10
+    for _ in range(5):
+        gp = random_gp(gen, 2, 1, n=60, periodic=(0,))
+        ell = gp.factor().lengthscale.clone()
+        ell[:, 0] = ell_angle
+        gp.set_hyperparameters(lengthscale=ell)
+        mu = torch.rand(400, 2, generator=gen, dtype=torch.float64) * 8 - 4
+        var = 0.01 * torch.rand(400, 2, generator=gen, dtype=torch.float64)
+        c = gp.factor()
+        M = c.images_needed(tuple(var.amax(0).tolist()), tol)
+        assert M == (0 if ell_angle < 0.45 else 1)
+        with torch.no_grad():
+            full = gp.expected_mean(mu, var)
+            cut = gp.expected_mean(mu, var, n_images=M)
+            zero = gp.expected_mean(mu, var, n_images=0)
+        bound = tol * c.outputscale * c.alpha.abs().sum()
+        assert (cut - full).abs().max() <= bound
+        assert ((cut - full).abs() <= 1e-6 * full.abs() + 1e-300).all()
+        if ell_angle > 1:  # where the rule keeps the images, leaving them out is visible
+            assert (zero - full).abs().max() > 1e3 * bound

@@ -421,7 +421,9 @@ class GaussianProcess(SEKernelGP, ChangeSource):
         kw = {"input_dim": self.input_dim, "dtype": self.dtype, "device": self.device}
         return as_uncertain(mu, var, **kw)
 
-    def expected_mean(self, mu: torch.Tensor, var: torch.Tensor) -> torch.Tensor:
+    def expected_mean(
+        self, mu: torch.Tensor, var: torch.Tensor, *, n_images: int | None = None
+    ) -> torch.Tensor:
         """``E_{x ~ N(mu, diag var)}[m(x)]``, the moment-matched posterior mean (eq. 8).
 
         Exact for the SE kernel: the kernel with ``Lambda' = Lambda + Sigma`` and
@@ -432,16 +434,24 @@ class GaussianProcess(SEKernelGP, ChangeSource):
         Args:
             mu: ``... x d`` input means.
             var: ``... x d`` diagonal input variances (>= 0; broadcasts against ``mu``).
+            n_images: periodic images per side to sum (default: the kernel's own ``M``; fewer
+                truncate the sum, see :meth:`~torchgpvi.gp.factor.Factor.images_needed` for
+                the number a tolerance allows).
 
         Returns:
             ``... x k``.
         """
+        if n_images is not None:
+            n_images = V.check_int(n_images, "n_images", minimum=0)
         m, vt, batch = self._uncertain(mu, var)
         c = self.factor()
         per = c.kernel_kwargs
+        if n_images is not None:
+            per = {**per, "n_images": n_images}
         args = (c.X, c.alpha, c.lengthscale, c.outputscale)
         if moments._fast_path(m):  # blocks its own temporaries; support side cached
-            out = moments.expected_mean(m, vt, *args, **per, features=c.support_features())
+            f = c.support_features(per["n_images"])
+            out = moments.expected_mean(m, vt, *args, **per, features=f)
             return self._out(out, batch)
         (out,) = chunked(lambda ms, vs: (moments.expected_mean(ms, vs, *args, **per),), m, vt)
         return self._out(out, batch)

@@ -70,6 +70,8 @@ class Factor:
     n_images: int = 1
     key: tuple = field(default=(), compare=False)
     _memo: dict = field(init=False, default_factory=dict, compare=False, repr=False)
+    # what depends on the hyperparameters alone: shared by every factor of one generation
+    _hyper_memo: dict = field(default_factory=dict, compare=False, repr=False)
 
     # ------------------------------------------------------------ properties
     @property
@@ -203,18 +205,41 @@ class Factor:
         out._memo.update(self._memo)
         return out
 
-    def support_features(self) -> moments.SupportFeatures:
+    def support_features(self, n_images: int | None = None) -> moments.SupportFeatures:
         """:func:`~torchgpvi.gp.moments.support_features` of :attr:`X`, computed on first use
         and kept (a factor is immutable; the features depend on the inputs alone, so new targets
-        keep them). Shared by every prediction from this factor, ``act``'s included."""
+        keep them). Shared by every prediction from this factor, ``act``'s included.
+
+        Args:
+            n_images: images per side (default :attr:`n_images`; fewer: see
+                :meth:`images_needed`).
+        """
+        m = self.n_images if n_images is None else n_images
         if self.X.requires_grad:  # differentiated w.r.t. the inputs: not cached
-            return moments.support_features(self.X, self.periodic, self.period, self.n_images)
-        f = self._memo.get("features")
+            return moments.support_features(self.X, self.periodic, self.period, m)
+        f = self._memo.get(("features", m))
         if f is None:
             with torch.no_grad():
-                f = moments.support_features(self.X, self.periodic, self.period, self.n_images)
-            self._memo["features"] = f
+                f = moments.support_features(self.X, self.periodic, self.period, m)
+            self._memo[("features", m)] = f
         return f
+
+    def images_needed(self, var_bound: tuple[float, ...], tolerance: float) -> int:
+        """The fewest periodic images per side (``<= n_images``) whose omission changes each
+        ``E[k]`` by at most ``tolerance x sf2`` (:func:`~torchgpvi.gp.moments.images_needed`)
+        for queries whose variance is at most ``var_bound`` (``d``, per input coordinate).
+
+        The lengthscales are read to the host once per :attr:`generation` (one sync then) and
+        kept by appends, evictions and new targets; the rest is arithmetic on the host.
+        """
+        if not self.periodic or tolerance <= 0.0:
+            return self.n_images
+        ell2 = self._hyper_memo.get("ell2")
+        if ell2 is None:
+            ell2 = self.lengthscale.detach().square().amax(0).tolist()  # the widest output
+            self._hyper_memo["ell2"] = ell2
+        scale2 = [ell2[p] + var_bound[p] for p in self.periodic]
+        return moments.images_needed(scale2, self.period, tolerance, self.n_images)
 
     def _with(
         self, L: torch.Tensor, jitter: float, X: torch.Tensor, targets: torch.Tensor, key: tuple

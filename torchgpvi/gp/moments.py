@@ -44,6 +44,8 @@ __all__ = [
     "periodic_kxx",
     "expected_mean",
     "expected_moments",
+    "image_bound",
+    "images_needed",
     "se_cross_kernel",
     "query_features",
     "support_features",
@@ -175,6 +177,62 @@ def query_features(
         mu[:, per] = _wrap(mu[:, per], period)
     x = mu.unsqueeze(0) - features.center  # b x q x d
     return torch.cat([-0.5 * w * x.square(), w * x, -0.5 * w, log_c], dim=-1)
+
+
+def image_bound(scale2: float, period: float, n_images: int) -> float:
+    """Upper bound on the periodic images a kernel with ``n_images = M`` leaves out, for one
+    periodic coordinate whose squared width is at most ``scale2`` (``ell^2 + var``).
+
+    With the wrapped difference ``|delta| <= P / 2`` the images left out are ``delta + m P`` with
+    ``|m| > M``, at distance ``>= (|m| - 1/2) P``; their summed weight
+    ``sum_{|m| > M} exp(-(delta + m P)^2 / (2 scale2))`` is at most
+
+        2 exp(-((M + 1/2) P)^2 / (2 scale2)) / (1 - exp(-(M + 1) P^2 / scale2))
+
+    (the terms fall at least geometrically). The per-coordinate factor that is kept is at most
+    ``1 + bound``, and every other factor of the SE kernel (and ``|Lambda^-1 Sigma + I|^-1/2``)
+    is at most 1, so each support point's ``E[k]`` changes by at most ``sf2`` times the bound.
+
+    Args:
+        scale2: the largest ``ell_p^2 + var_p`` of the queries (> 0).
+        period: ``P``.
+        n_images: ``M >= 0``.
+
+    Returns:
+        the bound (a Python float; 0.0 where it underflows).
+    """
+    h = 0.5 / scale2
+    head = math.exp(-h * ((n_images + 0.5) * period) ** 2)
+    ratio = math.exp(-2.0 * h * (n_images + 1) * period**2)
+    return 2.0 * head / (1.0 - ratio) if ratio < 1.0 else math.inf
+
+
+def images_needed(
+    scale2: list[float] | tuple[float, ...], period: float, tolerance: float, n_max: int
+) -> int:
+    """The fewest images ``M <= n_max`` per side for which the images left out weigh at most
+    ``tolerance`` (relative to ``sf2``) in every periodic coordinate together.
+
+    For ``c`` periodic coordinates with bounds ``B_p`` (:func:`image_bound`) the change of
+    ``E[k]`` is at most ``sf2 (prod_p (1 + B_p + B_p) - prod_p (1 + B_p))``, which is at most
+    ``sf2 2^c max_p B_p`` for ``B_p <= 1``; that is what is held below ``tolerance``. The
+    expected mean ``sum_i beta_i E[k(x, x_i)]`` then changes by at most
+    ``tolerance sf2 ||beta||_1``.
+
+    Args:
+        scale2: per periodic coordinate the largest ``ell_p^2 + var_p``.
+        period: ``P``.
+        tolerance: the bound, relative to ``sf2`` (0: always ``n_max``).
+        n_max: the kernel's own ``M`` (never more images than the exact kernel has).
+    """
+    if tolerance <= 0.0 or not scale2:
+        return n_max
+    c = len(scale2)
+    for m in range(n_max):
+        worst = max(image_bound(s2, period, m) for s2 in scale2)
+        if worst <= 1.0 and 2.0**c * worst <= tolerance:
+            return m
+    return n_max
 
 
 # Exponents below this are clamped: exp() of them would be a subnormal number or underflow,

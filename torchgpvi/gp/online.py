@@ -389,13 +389,15 @@ class OnlineGP(nn.Module):
         self.apply_offered()
         return self.gp.predict(x, include_noise=include_noise)
 
-    def expected_mean(self, mu: torch.Tensor, var: torch.Tensor) -> torch.Tensor:
+    def expected_mean(
+        self, mu: torch.Tensor, var: torch.Tensor, *, n_images: int | None = None
+    ) -> torch.Tensor:
         """Moment-matched mean at ``x ~ N(mu, diag var)``: ``... x d`` (twice) -> ``... x k``.
 
-        See :meth:`GaussianProcess.expected_mean`.
+        See :meth:`GaussianProcess.expected_mean` (``n_images`` too).
         """
         self.apply_offered()
-        return self.gp.expected_mean(mu, var)
+        return self.gp.expected_mean(mu, var, n_images=n_images)
 
     def expected_moments(
         self, mu: torch.Tensor, var: torch.Tensor
