@@ -29,6 +29,20 @@ def test_quick_run_writes_the_figures(tmp_path, capsys):
     assert payload["machine"]["torch_threads"] == 1
 
 
+def test_gradient_backup_compares_grids_and_gradient_backups(tmp_path):
+    from benchmarks import gradient_backup
+
+    out = tmp_path / "grad.json"
+    res = gradient_backup.main(["--episodes", "1", "--reps", "1", "--quick", "--json", str(out)])
+    assert json.loads(out.read_text())["results"].keys() == {"main_job", "paper_sizes"}
+    for part in res.values():
+        rows = {r["backup"]: r for r in part["rows"]}
+        assert rows["grid 41"]["ms_vs_grid41"] == 1.0 and rows["grid 41"]["reaches_grid41"] == 1
+        assert len(rows) == 4 and all(r["ms"] > 0 for r in rows.values())
+        # the 201-action reference is the optimum on the grid: nothing falls short by < 0
+        assert all(r["max_shortfall"] >= -1e-6 for r in rows.values())
+
+
 def test_act_gap_times_every_gap(tmp_path):
     import json
 

@@ -269,3 +269,48 @@ def test_truncation_rereads_the_variance_when_the_dynamics_change():
         var = qf.next_state.grid(S, A, support=value)[1]
         assert var[..., 0].max() > 4.0
         assert qf.value_images(S, A, var) == 1
+
+
+def test_gradient_backup_starts_at_the_coarse_grid_and_climbs_towards_the_optimum():
+    """``backup_gradient``: every value at least the coarse grid's, the actions in the box and
+    their Q-values what the Q-function gives there, and the shortfall below a 4001-action grid
+    (the optimum on the interval) smaller than the coarse grid's."""
+    from torchgpvi.testing import scenario_agent
+
+    agent, _ = scenario_agent(30, 40, 5)
+    qf, S = agent.q_function, agent.value.inputs
+    lo, hi = agent.action_low, agent.action_high
+    coarse = agent._make_grid(5)
+    with torch.no_grad():
+        start = qf.backup(S, coarse)
+        res = qf.backup_gradient(S, coarse, lo, hi, steps=30)
+        best = qf.backup(S, agent._make_grid(4001)).values
+        again, _ = qf(S, res.actions)
+    assert (res.values >= start.values).all()
+    assert ((res.actions >= lo) & (res.actions <= hi)).all()
+    assert torch.allclose(again, res.values, rtol=1e-9, atol=1e-9)
+    assert (best - res.values).mean() < 0.5 * (best - start.values).mean()
+    # nothing beats the optimum (the 4001-action grid's, to its spacing of 2.5e-3 N m)
+    assert (res.values <= best + 1e-5 * best.abs()).all()
+    assert res.q.shape == (30, 5) and res.expected_reward.shape == (30, 5)
+
+
+def test_agent_sweeps_with_the_gradient_backup():
+    agent = pendulum_agent(
+        0, background=False, value_points=20, backup="gradient", gradient_steps=3
+    )
+    assert agent.coarse_grid.shape == (5, 1) and agent.coarse_grid is agent.coarse_grid
+    env = PaperPendulum()
+    obs, _ = env.reset(seed=0)
+    for _ in range(5):
+        a = agent.act(obs)
+        nxt, _, _, _, _ = env.step(a)
+        agent.observe(obs, a, nxt)
+        obs = nxt
+    S = agent.value.inputs
+    with torch.no_grad():
+        expect = agent.q_function.backup_gradient(
+            S, agent.coarse_grid, agent.action_low, agent.action_high, steps=3
+        ).values
+    agent.sweep()
+    assert torch.allclose(agent.value.targets[:, 0], expect.clamp(max=0.0), rtol=1e-12)

@@ -256,14 +256,30 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
         self.guard.flush(self.logger)
         return self.guard.divergences
 
-    def _make_grid(self) -> torch.Tensor:
+    def _make_grid(
+        self, points: int | None = None, like: torch.Tensor | None = None
+    ) -> torch.Tensor:
         acts = self.config.actions
-        axes = [
-            torch.linspace(lo, hi, acts.grid_points, dtype=self._dtype, device=self._device)
-            for lo, hi in zip(acts.low, acts.high)
-        ]
+        points = acts.grid_points if points is None else points
+        kw = (
+            {"dtype": self._dtype, "device": self._device}
+            if like is None
+            else {"dtype": like.dtype, "device": like.device}
+        )
+        axes = [torch.linspace(lo, hi, points, **kw) for lo, hi in zip(acts.low, acts.high)]
         mesh = torch.meshgrid(*axes, indexing="ij")
         return torch.stack([m.reshape(-1) for m in mesh], dim=-1)  # p x da
+
+    @property
+    def coarse_grid(self) -> torch.Tensor:
+        """``coarse_points^da x da``: the start grid of the ``"gradient"`` backup (made once
+        per device and dtype of :attr:`action_grid`)."""
+        grid = self.action_grid
+        cached = self.__dict__.get("_coarse")
+        if cached is None or cached[0] is not grid:
+            cached = (grid, self._make_grid(self.config.actions.coarse_points, like=grid))
+            self.__dict__["_coarse"] = cached
+        return cached[1]
 
     def _numpy_input(self, x: object, size: int) -> np.ndarray | None:
         """``x`` as a fresh array of the agent's dtype if it is the control loop's case (a
@@ -452,7 +468,8 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
         return StepInfo(added_d, added_v, clipped, timings)
 
     def sweep(self) -> torch.Tensor:
-        """One eq. 8 backup of every GP^v target over the action grid, checked by the value
+        """One eq. 8 backup of every GP^v target over the action grid (or, with
+        ``backup="gradient"``, a coarse grid refined by gradient ascent), checked by the value
         guard (:mod:`torchgpvi.value_guard`: bounds, divergence).
 
         No host sync in the default ``divergence="warn"`` mode: a diverging sweep is clipped on
@@ -473,7 +490,18 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
         if len(self.value) == 0:
             return torch.zeros((), dtype=self._dtype, device=self._device)
         with torch.no_grad(), settings.validate_inputs(False):  # internal tensors: no checks
-            res = self.q_function.backup(self.value.inputs, self.action_grid)
+            acts = self.config.actions
+            if acts.backup == "gradient":
+                res = self.q_function.backup_gradient(
+                    self.value.inputs,
+                    self.coarse_grid,
+                    self.action_low,
+                    self.action_high,
+                    steps=acts.gradient_steps,
+                    lr=acts.gradient_lr,
+                )
+            else:
+                res = self.q_function.backup(self.value.inputs, self.action_grid)
             out = self.guard.check(res.values, res.expected_reward, self.value.targets[:, 0])
             if self.config.guard.divergence == "raise":
                 self.guard.report(out, self.logger)

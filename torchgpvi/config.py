@@ -79,6 +79,13 @@ class ActionConfig:
             by projected gradient ascent through the differentiable moments).
         gradient_steps, gradient_lr: Adam steps and step size (a fraction of ``high - low``) of
             that refinement.
+        backup: how a sweep maximises eq. 2 at every support state: ``"grid"`` (over the
+            grid) or ``"gradient"`` (over a coarse grid of ``coarse_points^da`` actions, each
+            state's argmax then refined by batched projected gradient ascent,
+            ``gradient_steps`` steps; :meth:`~torchgpvi.value_iteration.QFunction.backup_gradient`).
+            The grid is the default: on the pendulum it reaches the same Q in less time
+            (``benchmarks/gradient_backup.py``).
+        coarse_points: points per action dimension of the ``"gradient"`` backup's coarse grid.
     """
 
     low: tuple[float, ...]
@@ -87,6 +94,8 @@ class ActionConfig:
     selection: Literal["grid", "gradient"] = "grid"
     gradient_steps: int = 20
     gradient_lr: float = 0.05
+    backup: Literal["grid", "gradient"] = "grid"
+    coarse_points: int = 5
 
     def __post_init__(self) -> None:
         low, high = _floats(self.low, "action_low"), _floats(self.high, "action_high")
@@ -103,6 +112,8 @@ class ActionConfig:
         _choice(self.selection, "action_selection", ("grid", "gradient"))
         V.check_int(self.gradient_steps, "gradient_steps", minimum=1)
         V.check_positive(self.gradient_lr, "gradient_lr")
+        _choice(self.backup, "backup", ("grid", "gradient"))
+        V.check_int(self.coarse_points, "coarse_points", minimum=2)
 
     @property
     def dim(self) -> int:
@@ -280,6 +291,8 @@ FLAT_KEYS: dict[str, tuple[str, str]] = {
     "action_selection": ("actions", "selection"),
     "gradient_steps": ("actions", "gradient_steps"),
     "gradient_lr": ("actions", "gradient_lr"),
+    "backup": ("actions", "backup"),
+    "coarse_points": ("actions", "coarse_points"),
     "nu_dynamics": ("dynamics", "nu"),
     "capacity_dynamics": ("dynamics", "budget"),
     "eviction_dynamics": ("dynamics", "eviction"),

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import torch
 
+from torchgpvi import settings
 from torchgpvi.gp import moments
 from torchgpvi.gp.events import Change, SupportTrail
 from torchgpvi.gp.fixed_queries import FixedQueries
@@ -287,6 +288,42 @@ class QFunction:
             q, ir = self.q_from_moments(mu, var, n_images=self.value_images(states, actions, var))
         values, idx = q.max(dim=1)
         return BackupResult(values, actions[idx], q, ir)
+
+    def backup_gradient(
+        self,
+        states: torch.Tensor,
+        coarse: torch.Tensor,
+        low: torch.Tensor,
+        high: torch.Tensor,
+        *,
+        steps: int = 20,
+        lr: float = 0.05,
+    ) -> BackupResult:
+        """Greedy backup with actions from gradient ascent instead of a fine grid.
+
+        A :meth:`backup` over the ``coarse`` grid gives each state's start; all ``m`` starts
+        are then refined at once by projected Adam on ``Q(s, a)`` (:func:`refine_actions`,
+        batched over the states: one forward and one backward pass per step, whatever
+        ``da``). The best point visited is kept, so every value is at least the coarse
+        grid's.
+
+        Args:
+            states: ``m x d``.
+            coarse: ``p x da`` the coarse grid.
+            low, high: ``da`` action bounds.
+            steps, lr: see :func:`refine_actions`.
+
+        Returns:
+            :class:`BackupResult` with the refined ``values`` and ``actions``; ``q`` and
+            ``expected_reward`` are the coarse grid's (``m x p``).
+        """
+        res = self.backup(states, coarse)
+        with settings.validate_inputs(False):
+            actions, q = refine_actions(self, states, res.actions, low, high, steps=steps, lr=lr)
+        better = q > res.values
+        values = torch.where(better, q, res.values).detach()
+        actions = torch.where(better.unsqueeze(-1), actions, res.actions).detach()
+        return BackupResult(values, actions, res.q, res.expected_reward)
 
     def spectral_radius(self, actions: torch.Tensor) -> torch.Tensor:
         """Spectral radius of the greedy backup's linear part ``y -> gamma W_pi K^-1 y``.
