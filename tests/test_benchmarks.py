@@ -43,6 +43,18 @@ def test_gradient_backup_compares_grids_and_gradient_backups(tmp_path):
         assert all(r["max_shortfall"] >= -1e-6 for r in rows.values())
 
 
+def test_value_convergence_evaluates_every_way_of_converging(tmp_path):
+    from benchmarks import value_convergence
+
+    out = tmp_path / "conv.json"
+    args = ["--seeds", "1", "--episodes", "1", "--sweeps", "2", "--jobs", "1", "--json", str(out)]
+    (row,) = value_convergence.main(args)["rows"]
+    assert json.loads(out.read_text())["rows"] == [row]
+    for k in ("as learned", "+2 sweeps", "policy iteration"):
+        assert row[k] >= 0.99  # no policy beats the optimum (112.353, to the DP grid)
+    assert row["radius"] > 0
+
+
 def test_act_gap_times_every_gap(tmp_path):
     import json
 

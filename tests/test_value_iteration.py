@@ -314,3 +314,29 @@ def test_agent_sweeps_with_the_gradient_backup():
         ).values
     agent.sweep()
     assert torch.allclose(agent.value.targets[:, 0], expect.clamp(max=0.0), rtol=1e-12)
+
+
+def test_exact_policy_evaluation_is_the_limit_of_backups_with_fixed_actions():
+    """On a contracting backup (the scenario's GP^v) the solve equals the fixed point that
+    repeated fixed-action backups reach, and that fixed point is one: backing it up again
+    returns it."""
+    from torchgpvi.errors import InputValidationError
+    from torchgpvi.testing import scenario_agent
+
+    agent, _ = scenario_agent(40, 60, 11)
+    qf, value = agent.q_function, agent.value
+    S = value.inputs
+    with torch.no_grad():
+        actions = qf.backup(S, agent.action_grid).actions
+        pe = qf.evaluate_policy(actions)
+        assert bool(pe.contraction) and 0 < float(pe.radius) < 1
+        y = value.targets[:, 0].clone()
+        for _ in range(3000):  # plain iteration of the same linear backup
+            value.set_targets(y.unsqueeze(-1))
+            y = qf(S, actions)[0]
+        assert torch.allclose(y, pe.values, rtol=1e-8, atol=1e-8)
+        value.set_targets(pe.values.unsqueeze(-1))
+        again = qf(S, actions)[0]
+        assert torch.allclose(again, pe.values, rtol=1e-9, atol=1e-9)
+    with pytest.raises(InputValidationError, match="actions"):
+        qf.evaluate_policy(actions[:5])

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import torch
 
 from torchgpvi import settings
+from torchgpvi.errors import InputValidationError
 from torchgpvi.gp import moments
 from torchgpvi.gp.events import Change, SupportTrail
 from torchgpvi.gp.fixed_queries import FixedQueries
@@ -29,7 +30,14 @@ from torchgpvi.gp.online import OnlineGP
 from torchgpvi.rewards import Reward
 from torchgpvi.utils import wrap_periodic
 
-__all__ = ["BackupResult", "GridGreedy", "NextStateModel", "QFunction", "refine_actions"]
+__all__ = [
+    "BackupResult",
+    "GridGreedy",
+    "NextStateModel",
+    "PolicyEvaluation",
+    "QFunction",
+    "refine_actions",
+]
 
 
 @dataclass(frozen=True)
@@ -47,6 +55,23 @@ class BackupResult:
     actions: torch.Tensor
     q: torch.Tensor
     expected_reward: torch.Tensor
+
+
+@dataclass(frozen=True)
+class PolicyEvaluation:
+    """The exact evaluation of a fixed policy on GP^v's support (:meth:`QFunction.evaluate_policy`).
+
+    Attributes:
+        values: ``m`` targets ``y`` solving ``(I - gamma W_pi K^-1) y = R_pi``.
+        radius: 0-dim, the spectral radius of ``gamma W_pi K^-1``.
+        contraction: 0-dim bool, ``radius < 1``: only then is ``values`` the limit of repeated
+            backups with these actions (and a value function at all); otherwise the system is
+            solved but its solution means nothing (the guard's business).
+    """
+
+    values: torch.Tensor
+    radius: torch.Tensor
+    contraction: torch.Tensor
 
 
 def _pairs(states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
@@ -324,6 +349,39 @@ class QFunction:
         values = torch.where(better, q, res.values).detach()
         actions = torch.where(better.unsqueeze(-1), actions, res.actions).detach()
         return BackupResult(values, actions, res.q, res.expected_reward)
+
+    def evaluate_policy(self, actions: torch.Tensor) -> PolicyEvaluation:
+        """Exact policy evaluation on GP^v's support (Rasmussen & Kuss 2004): the targets that
+        backing up with fixed ``actions`` (``m x da``, one per support state) converges to.
+
+        With ``W_pi[i, j] = E[k(s'_i, x_j)]`` at the next states of ``(x_i, a_i)`` and
+        ``R_pi[i] = I_R(s'_i)``, the backup is ``y -> R_pi + gamma W_pi K^-1 y``; its fixed point
+        solves ``(I - gamma W_pi K^-1) y = R_pi``. ``O(m^3)``: a solve and an eigenvalue
+        decomposition of an ``m x m`` matrix (the radius says whether the fixed point is one
+        the backups reach, see :class:`PolicyEvaluation`).
+
+        Returns:
+            :class:`PolicyEvaluation` (``values`` are zeros for an empty GP^v).
+        """
+        S = self.value.inputs
+        m = S.shape[0]
+        if m == 0:
+            z = S.new_zeros(())
+            return PolicyEvaluation(S.new_zeros(0), z, torch.ones((), dtype=torch.bool))
+        if actions.shape[0] != m:
+            raise InputValidationError(
+                f"actions: expected {m} rows (one per GP^v support state), got {actions.shape[0]}"
+            )
+        with torch.no_grad():
+            mu, var = self.next_state(S, actions)
+            r = self.reward.expected(mu, var)
+            gp = self.value.gp
+            W = gp.expected_kernel(mu, var)[0]  # m x m
+            A = self.gamma * gp.solve(W.T.unsqueeze(0))[0].T
+            radius = torch.linalg.eigvals(A).abs().max()
+            eye = torch.eye(m, dtype=S.dtype, device=S.device)
+            y = torch.linalg.solve(eye - A, r)
+        return PolicyEvaluation(y, radius, radius < 1.0)
 
     def spectral_radius(self, actions: torch.Tensor) -> torch.Tensor:
         """Spectral radius of the greedy backup's linear part ``y -> gamma W_pi K^-1 y``.
