@@ -25,6 +25,31 @@ from torchgpvi.experiments import pendulum as ex
 OPTIMUM = PENDULUM_OPTIMUM
 
 
+def target_lines(curve, summary) -> list[str]:
+    """The issue's learning figures: the fraction of seed-episodes within 1.10x of the optimum
+    over episodes 3 to the last, the first episode from which the median stays within 1.10x,
+    and the transitions until the median is first within 1.05x."""
+    ratios = curve.errors / OPTIMUM  # seeds x episodes
+    e = ratios.shape[1]
+    out = []
+    if e >= 3:
+        frac = float((ratios[:, 2:] <= 1.10).mean())
+        out.append(f"seed-episodes within 1.10x over episodes 3-{e}: {100 * frac:.0f} %")
+    med = summary.ratio
+    stays = next((k + 1 for k in range(e) if (med[k:] <= 1.10).all()), None)
+    out.append(
+        "median within 1.10x from episode "
+        + (f"{stays} on" if stays is not None else "- (not by the last)")
+    )
+    first = next((k for k in range(e) if med[k] <= 1.05), None)
+    steps = curve.runs[0].records[first].total_steps if first is not None else None
+    out.append(
+        "transitions until the median is within 1.05x: "
+        + (f"{steps} (episode {first + 1})" if steps is not None else "- (not reached)")
+    )
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -63,7 +88,10 @@ def main(argv: list[str] | None = None) -> int:
         f"action selection {args.action_selection}, "
         f"overrides {overrides or 'none'}; optimum {OPTIMUM}"
     )
-    print(ex.format_curve_table(ex.summarize(curve, OPTIMUM)))
+    summary = ex.summarize(curve, OPTIMUM)
+    print(ex.format_curve_table(summary))
+    for line in target_lines(curve, summary):
+        print(line)
     if args.json:
         runs = [[r.as_dict() for r in run.records] for run in curve.runs]
         with open(args.json, "w") as f:
