@@ -89,6 +89,7 @@ def test_keyword_form_of_the_agent_builds_that_config():
         ({"nu_dynamics": -1.0}, "nu_dynamics"),
         ({"nu_value": float("nan")}, "nu_value"),
         ({"epsilon": 1.5}, "epsilon"),
+        ({"exploration_bonus": -1.0}, "exploration_bonus"),
         ({"n_actions": 1}, "n_actions"),
         ({"capacity_value": 0}, "capacity_value"),
         ({"action_selection": "random"}, "action_selection"),

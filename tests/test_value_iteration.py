@@ -340,3 +340,32 @@ def test_exact_policy_evaluation_is_the_limit_of_backups_with_fixed_actions():
         assert torch.allclose(again, pe.values, rtol=1e-9, atol=1e-9)
     with pytest.raises(InputValidationError, match="actions"):
         qf.evaluate_policy(actions[:5])
+
+
+def test_exploration_bonus_is_gp_d_relative_latent_variance_and_only_when_exploring():
+    """``GridGreedy(..., bonus)`` adds ``bonus x sum_i var_i / prior_i`` (checked against
+    GP^d's own latent variance); ``act(explore=True)`` with ``epsilon=0`` takes the bonus'
+    argmax, ``act(explore=False)`` the plain greedy one."""
+    agent = pendulum_agent(
+        0, background=False, value_points=20, n_actions=11, epsilon=0.0, exploration_bonus=1e6
+    )
+    g = torch.Generator().manual_seed(3)
+    s = torch.rand(25, 2, generator=g, dtype=torch.float64) * 2 - 1
+    a = torch.full((25, 1), -5.0, dtype=torch.float64)  # GP^d has seen the lowest torque only
+    agent.dynamics.gp.set_train_data(torch.cat([s, a], -1), 0.1 * torch.randn(25, 2, generator=g))
+    ell = torch.tensor([[1.0, 1.0, 2.0]] * 2, dtype=torch.float64)
+    agent.dynamics.gp.set_hyperparameters(lengthscale=ell)
+    state = torch.tensor([0.1, -0.2], dtype=torch.float64)
+    G = agent.action_grid
+    with torch.no_grad():
+        plain = agent.grid_greedy(state, G)
+        with_bonus = agent.grid_greedy(state, G, bonus=2.5)
+        x = torch.cat([state.expand(11, 2), G], -1)
+        _, latent = agent.dynamics.gp.predict(x, include_noise=False)
+        prior = agent.dynamics.gp.factor().prior_var
+    assert torch.equal(agent.grid_greedy(state, G, bonus=0.0), plain)
+    assert torch.allclose(with_bonus - plain, 2.5 * (latent / prior).sum(-1), atol=1e-9)
+    explore = agent.act(state.numpy(), explore=True)
+    greedy = agent.act(state.numpy(), explore=False)
+    assert explore[0] == 5.0  # the torque farthest from everything GP^d has seen
+    assert np.array_equal(greedy, agent.greedy_action(state).numpy())

@@ -352,15 +352,17 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
         return wrap_periodic(s1 - s, self.config.periodic)
 
     # ---------------------------------------------------------------- act
-    def greedy_action(self, state: torch.Tensor) -> torch.Tensor:
-        """eq. 2 for one state (``d``) -> ``da`` (grid argmax, optionally refined by gradient).
+    def greedy_action(self, state: torch.Tensor, bonus: float = 0.0) -> torch.Tensor:
+        """eq. 2 for one state (``d``) -> ``da`` (grid argmax, optionally refined by gradient);
+        ``bonus``: the grid argmax of ``Q + bonus x`` GP^d's relative latent variance instead
+        (see ``AgentConfig.exploration_bonus``; the refinement still climbs ``Q``).
 
         No host sync: the state was validated at the boundary, so the internal calls skip
         their input checks."""
         acts = self.config.actions
         with settings.validate_inputs(False):
             with torch.no_grad():
-                q = self.grid_greedy(state, self.action_grid)  # p
+                q = self.grid_greedy(state, self.action_grid, bonus=bonus)  # p
                 a = self.action_grid[q.argmax()]
             if acts.selection == "gradient":
                 a, _ = refine_actions(
@@ -389,7 +391,8 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
             if bool(u < self.config.epsilon):  # CPU tensors: no device sync
                 low, high = self._box_cpu
                 return (low + r * (high - low)).numpy()
-        return self.greedy_action(s).detach().cpu().numpy()
+        bonus = self.config.exploration_bonus if explore else 0.0
+        return self.greedy_action(s, bonus).detach().cpu().numpy()
 
     # ------------------------------------------------------------ observe
     def observe(

@@ -328,6 +328,11 @@ class AgentConfig:
             are drawn; required when ``value.preload > 0``).
         gamma: discount in ``[0, 1)``.
         epsilon: exploration probability (a uniform random action).
+        exploration_bonus: ``kappa >= 0``: exploring actions maximise
+            ``Q(s, a) + kappa sum_i var_i(s, a) / prior_i`` over the grid, GP^d's latent
+            variance of each state coordinate relative to its prior (in ``[0, d]``: 0 where
+            GP^d knows the transition, ``d`` where it knows nothing); ``0``: none. Greedy
+            actions (``explore=False``, the evaluation runs) never see it.
         sweeps: eq. 8 backups of all GP^v targets per observed transition.
         dynamics, value: the two support sets.
         training: hyperparameter rounds.
@@ -346,6 +351,7 @@ class AgentConfig:
     state_high: tuple[float, ...] | None = None
     gamma: float = 0.99
     epsilon: float = 0.1
+    exploration_bonus: float = 0.0
     sweeps: int = 1
     dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
     value: ValueConfig = field(default_factory=ValueConfig)
@@ -388,6 +394,7 @@ class AgentConfig:
             )
         V.check_in_range(self.gamma, "gamma", 0.0, 1.0, high_inclusive=False)
         V.check_in_range(self.epsilon, "epsilon", 0.0, 1.0)
+        V.check_in_range(self.exploration_bonus, "exploration_bonus", 0.0, math.inf)
         V.check_int(self.sweeps, "sweeps", minimum=0)
         if not isinstance(self.background, bool):
             raise InputValidationError(f"background: expected a bool, got {self.background!r}")

@@ -477,8 +477,15 @@ class GridGreedy:
             if len(val):
                 val.gp.factor().support_features()
 
-    def __call__(self, state: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """``d`` state and the ``p x da`` action grid -> ``p`` Q-values (no autograd)."""
+    def __call__(
+        self, state: torch.Tensor, actions: torch.Tensor, bonus: float = 0.0
+    ) -> torch.Tensor:
+        """``d`` state and the ``p x da`` action grid -> ``p`` Q-values (no autograd).
+
+        ``bonus > 0`` adds ``bonus x sum_i var_i / prior_i``, GP^d's latent variance of each
+        state coordinate at ``(state, a)`` relative to its prior (an exploration bonus; with
+        an empty GP^d or outside float64 every action's bonus is the same, so none is added).
+        """
         q = self.q
         dyn, val = q.next_state.dynamics, q.value
         if state.dtype != torch.float64 or len(dyn) == 0:
@@ -502,12 +509,15 @@ class GridGreedy:
         ks = E.view(b, p, -1, fd.num_data).sum(2) if E.shape[-1] != fd.num_data else E
         mean = torch.matmul(ks, fd.alpha.unsqueeze(-1)).squeeze(-1)  # b x p
         v = torch.linalg.solve_triangular(fd.L, ks.transpose(-1, -2), upper=False)
-        var = (pre["prior"] - v.square().sum(-2)).clamp_min(0.0) + pre["noise"]  # b x p
+        latent = (pre["prior"] - v.square().sum(-2)).clamp_min(0.0)  # b x p
+        var = latent + pre["noise"]
         mu = state.unsqueeze(0) + mean.transpose(0, 1)  # p x d
         if per:
             mu = wrap_periodic(mu, per, period)
         var = var.transpose(0, 1)
         ir = q.reward.expected(mu, var)
+        if bonus:
+            ir = ir + bonus * (latent / pre["prior"]).sum(0)
         if fv is None:
             return ir
         ev = moments.expected_mean(
