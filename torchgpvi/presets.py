@@ -145,7 +145,8 @@ def gpdp_agent(
     **overrides: Any,
 ) -> OnlineValueIteration:
     """The agent holding GPDP's models on the pendulum: the pendulum preset with every
-    transition kept (``nu_dynamics = 0``) and GP^v fixed on ``points`` (``nu_value`` huge).
+    transition kept (``nu_dynamics = 0``, no budget) and GP^v fixed on ``points`` (``nu_value``
+    huge, no budget).
 
     Args:
         points: ``n x 2`` sampled states, GP^v's support set (targets 0).
@@ -158,6 +159,8 @@ def gpdp_agent(
         nu_dynamics=0.0,
         nu_value=1e9,
         value_points=0,
+        capacity_dynamics=None,  # every transition and every sampled state: no budgets
+        capacity_value=None,
         background=False,  # GPDP is offline: its sweeps run in the caller
     )
     if overrides:

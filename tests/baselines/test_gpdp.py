@@ -61,3 +61,18 @@ def test_gpdp_tiny_run_is_seeded_and_evaluated():
     np.testing.assert_array_equal(s.errors, [a.eval_error, c.eval_error])
     with pytest.raises(InputValidationError, match="n_states"):
         run_gpdp(0, n_states=1)
+
+
+def test_gpdp_agent_keeps_the_papers_400_states_and_every_transition():
+    """GPDP has no support budgets: the paper's 400 sampled states all become GP^v's support
+    and all 400 transitions GP^d's (the online preset's budgets of 250 and 150 rejected the
+    400 states before)."""
+    g = np.random.default_rng(0)
+    pts = np.stack([g.uniform(-np.pi, np.pi, 400), g.uniform(-6, 6, 400)], -1)
+    agent = gpdp_agent(pts)
+    assert len(agent.value) == 400
+    assert agent.value.capacity is None and agent.dynamics.capacity is None
+    x = np.concatenate([pts, g.uniform(-5, 5, (400, 1))], -1)
+    for row in x:
+        agent.dynamics.observe(row, np.zeros(2))
+    assert len(agent.dynamics) == 400
