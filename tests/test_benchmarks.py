@@ -131,3 +131,40 @@ def test_realtime_curve_compares_the_two_curves_from_their_files(tmp_path, capsy
         "fraction_within": 1.0,
     }
     assert "1/3" in capsys.readouterr().out
+
+
+def test_learning_curve_target_lines_from_a_known_curve():
+    """The learning figures of ``learning_curve.py`` on a made-up curve of two seeds: the
+    seed-episodes within 1.10x from episode 3, the episode from which the median stays within
+    1.10x, the transitions until the median is within 1.05x."""
+    from benchmarks import learning_curve
+    from torchgpvi.experiments import pendulum as ex
+    from torchgpvi.training import EpisodeRecord
+
+    opt = learning_curve.OPTIMUM
+    ratios = [[3.0, 1.2, 1.05, 1.19, 1.04], [3.0, 1.3, 1.2, 1.0, 1.06]]
+
+    def run(seed, rs):
+        recs = tuple(
+            EpisodeRecord(
+                episode=k + 1,
+                steps=50,
+                episode_return=0.0,
+                eval_error=r * opt,
+                n_dynamics=1,
+                n_value=1,
+                mean_step_ms=1.0,
+                max_step_ms=1.0,
+                total_steps=50 * (k + 1),
+            )
+            for k, r in enumerate(rs)
+        )
+        return ex.SeedRun("s", seed, recs, 0.0)
+
+    curve = ex.LearningCurve(ex.Setting("s", {}), (run(0, ratios[0]), run(1, ratios[1])))
+    lines = learning_curve.target_lines(curve, ex.summarize(curve, opt))
+    # episodes 3-5: 1.05, 1.2 | 1.19, 1.0 | 1.04, 1.06 -> 4 of 6 within 1.10x
+    assert lines[0] == "seed-episodes within 1.10x over episodes 3-5: 67 %"
+    # medians: 3.0, 1.25, 1.125, 1.095, 1.05 -> within 1.10x from episode 4 on
+    assert lines[1] == "median within 1.10x from episode 4 on"
+    assert lines[2] == "transitions until the median is within 1.05x: 250 (episode 5)"
