@@ -17,35 +17,39 @@ import argparse
 import json
 import sys
 
+import numpy as np
 import torch
 
 from torchgpvi.evaluation import PENDULUM_OPTIMUM
 from torchgpvi.experiments import pendulum as ex
+from torchgpvi.statistics import curve_figures
 
 OPTIMUM = PENDULUM_OPTIMUM
 
 
 def target_lines(curve, summary) -> list[str]:
-    """The issue's learning figures: the fraction of seed-episodes within 1.10x of the optimum
-    over episodes 3 to the last, the first episode from which the median stays within 1.10x,
-    and the transitions until the median is first within 1.05x."""
-    ratios = curve.errors / OPTIMUM  # seeds x episodes
-    e = ratios.shape[1]
+    """:func:`curve_figures` of ``curve`` as the lines ``main`` prints (``summary`` is
+    accepted for the caller's convenience; the figures come from the curve)."""
+    total = np.array([r.total_steps for r in curve.runs[0].records])
+    f = curve_figures(curve.errors / OPTIMUM, total)
+    e = curve.errors.shape[1]
     out = []
-    if e >= 3:
-        frac = float((ratios[:, 2:] <= 1.10).mean())
-        out.append(f"seed-episodes within 1.10x over episodes 3-{e}: {100 * frac:.0f} %")
-    med = summary.ratio
-    stays = next((k + 1 for k in range(e) if (med[k:] <= 1.10).all()), None)
+    if f["within_110_from_3"] is not None:
+        out.append(
+            f"seed-episodes within 1.10x over episodes 3-{e}: {100 * f['within_110_from_3']:.0f} %"
+        )
+    stays = f["median_within_110_from"]
     out.append(
         "median within 1.10x from episode "
         + (f"{stays} on" if stays is not None else "- (not by the last)")
     )
-    first = next((k for k in range(e) if med[k] <= 1.05), None)
-    steps = curve.runs[0].records[first].total_steps if first is not None else None
     out.append(
         "transitions until the median is within 1.05x: "
-        + (f"{steps} (episode {first + 1})" if steps is not None else "- (not reached)")
+        + (
+            f"{f['transitions_to_105']} (episode {f['episode_to_105']})"
+            if f["transitions_to_105"] is not None
+            else "- (not reached)"
+        )
     )
     return out
 

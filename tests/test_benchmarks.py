@@ -168,3 +168,28 @@ def test_learning_curve_target_lines_from_a_known_curve():
     # medians: 3.0, 1.25, 1.125, 1.095, 1.05 -> within 1.10x from episode 4 on
     assert lines[1] == "median within 1.10x from episode 4 on"
     assert lines[2] == "transitions until the median is within 1.05x: 250 (episode 5)"
+
+
+def test_compare_curves_reads_learning_curve_files(tmp_path, capsys):
+    from benchmarks import compare_curves, learning_curve
+
+    opt = learning_curve.OPTIMUM
+    paths = []
+    for k, scale in enumerate((1.0, 1.2)):
+        runs = [
+            [
+                {"episode": e + 1, "eval_error": scale * r * opt, "total_steps": 50 * (e + 1)}
+                for e, r in enumerate([3.0, 1.5, 1.08, 1.04, 1.02])
+            ]
+            for _ in range(3)
+        ]
+        args = {"first_seed": 10 * k, "set": [f"epsilon={0.1 * (k + 1):.1f}"]}
+        p = tmp_path / f"c{k}.json"
+        p.write_text(json.dumps({"optimum": opt, "args": args, "runs": runs}))
+        paths.append(str(p))
+    a, b = compare_curves.main(paths)
+    assert a["seeds"] == "0-2" and b["seeds"] == "10-12" and a["settings"] == "epsilon=0.1"
+    assert a["within_110_from_3"] == 1.0 and b["within_110_from_3"] == 0.0
+    assert a["median_within_110_from"] == 3 and b["median_within_110_from"] is None
+    assert a["transitions_to_105"] == 200 and b["transitions_to_105"] is None
+    assert "epsilon=0.2" in capsys.readouterr().out

@@ -20,6 +20,7 @@ from torchgpvi._validation import check_int, check_nonnegative, check_positive
 from torchgpvi.errors import InputValidationError
 
 __all__ = [
+    "curve_figures",
     "episode_quartiles",
     "from_episode_median",
     "integrated_error",
@@ -171,3 +172,31 @@ def integrated_error(time_s: object, d: object, start: float = 0.0, end: float =
     dt = np.diff(t, append=2 * t[-1] - t[-2])
     sel = (t >= start) & (t < end)
     return float(np.sum(np.abs(x[sel]) * dt[sel]))
+
+
+def curve_figures(ratios: np.ndarray, total_steps: np.ndarray) -> dict[str, object]:
+    """The learning figures of a learning curve (``benchmarks/learning_curve.py``,
+    ``benchmarks/compare_curves.py``).
+
+    Args:
+        ratios: ``S x E`` evaluation errors over the optimum (seeds x episodes).
+        total_steps: ``E`` transitions observed by the end of each episode.
+
+    Returns:
+        ``median`` (``E``, per episode), ``within_110_from_3`` (the fraction of seed-episodes
+        within 1.10x over episodes 3 to ``E``; ``None`` for fewer than 3 episodes),
+        ``median_within_110_from`` (the first episode from which the median stays within
+        1.10x), ``transitions_to_105`` and ``episode_to_105`` (when the median is first within
+        1.05x); ``None`` where not reached.
+    """
+    med = np.median(ratios, axis=0)
+    e = ratios.shape[1]
+    stays = next((k + 1 for k in range(e) if (med[k:] <= 1.10).all()), None)
+    first = next((k for k in range(e) if med[k] <= 1.05), None)
+    return {
+        "median": med,
+        "within_110_from_3": float((ratios[:, 2:] <= 1.10).mean()) if e >= 3 else None,
+        "median_within_110_from": stays,
+        "transitions_to_105": int(total_steps[first]) if first is not None else None,
+        "episode_to_105": first + 1 if first is not None else None,
+    }
