@@ -17,28 +17,16 @@ backups start from a coarse grid of 3 or 5 actions and refine every state's argm
 from __future__ import annotations
 
 import argparse
-import time
 from collections.abc import Callable
 
-import numpy as np
 import torch
 
 from torchgpvi import settings
-from torchgpvi._bench import header, machine, table, write_json
+from torchgpvi._bench import header, machine, measure, table, write_json
 from torchgpvi.envs import PaperPendulum
 from torchgpvi.presets import pendulum_agent
 from torchgpvi.testing import scenario_agent
 from torchgpvi.training import train
-
-
-def _median_ms(fn: Callable[[], object], reps: int) -> float:
-    fn()
-    out = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        fn()
-        out.append(1e3 * (time.perf_counter() - t0))
-    return float(np.median(out))
 
 
 def compare(agent, reps: int, variants: list[tuple[int, int]]) -> list[dict[str, object]]:
@@ -68,7 +56,7 @@ def compare(agent, reps: int, variants: list[tuple[int, int]]) -> list[dict[str,
             )
         t41 = None
         for name, fn in backups:
-            ms = _median_ms(fn, reps)
+            ms = 1e3 * measure(fn, reps, warmup=1).median
             v = fn()
             if name == "grid 41":
                 t41 = ms

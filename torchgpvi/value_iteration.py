@@ -373,15 +373,23 @@ class QFunction:
                 f"actions: expected {m} rows (one per GP^v support state), got {actions.shape[0]}"
             )
         with torch.no_grad():
-            mu, var = self.next_state(S, actions)
-            r = self.reward.expected(mu, var)
-            gp = self.value.gp
-            W = gp.expected_kernel(mu, var)[0]  # m x m
-            A = self.gamma * gp.solve(W.T.unsqueeze(0))[0].T
+            A, r = self._policy_backup(actions)
             radius = torch.linalg.eigvals(A).abs().max()
             eye = torch.eye(m, dtype=S.dtype, device=S.device)
             y = torch.linalg.solve(eye - A, r)
         return PolicyEvaluation(y, radius, radius < 1.0)
+
+    def _policy_backup(self, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The backup with fixed ``actions`` (``m x da``) at GP^v's ``m`` support states as
+        ``y -> R_pi + A y``: ``(A, R_pi)`` with ``A = gamma W_pi K^-1`` (``m x m``) and
+        ``R_pi[i] = I_R(s'_i)`` (``m``). No autograd."""
+        S = self.value.inputs
+        with torch.no_grad():
+            mu, var = self.next_state(S, actions)
+            gp = self.value.gp
+            W = gp.expected_kernel(mu, var)[0]  # m x m
+            A = self.gamma * gp.solve(W.T.unsqueeze(0))[0].T
+            return A, self.reward.expected(mu, var)
 
     def spectral_radius(self, actions: torch.Tensor) -> torch.Tensor:
         """Spectral radius of the greedy backup's linear part ``y -> gamma W_pi K^-1 y``.
@@ -397,11 +405,7 @@ class QFunction:
         if S.shape[0] == 0:
             return S.new_zeros(())
         with torch.no_grad():
-            greedy = self.backup(S, actions).actions
-            mu, var = self.next_state(S, greedy)
-            gp = self.value.gp
-            W = gp.expected_kernel(mu, var)[0]  # m x n
-            A = self.gamma * gp.solve(W.T.unsqueeze(0))[0].T
+            A, _ = self._policy_backup(self.backup(S, actions).actions)
             return torch.linalg.eigvals(A).abs().max()
 
 
