@@ -18,7 +18,10 @@ Measured in one run, on one device (``--device``; one CPU thread by default):
 
 Each sweep is timed as the agent runs it during learning: after a step that changed only
 GP^d's targets (an eq. 9 projection), so the dynamics' query-side cache is valid; the cost of a
-sweep right after GP^d's factor changed (new hyperparameters, an eviction) is the "cold" row.
+sweep right after GP^d's factor changed (new hyperparameters, an eviction) is the "cold" column,
+and a sweep on models no transition changed since the last one (the sweeps a learner runs
+between transitions, which reuse the backup's linear map ``I_R + gamma W alpha`` while it fits
+in ``QFunction.cache_limit``) is the "repeated" column.
 
 Usage::
 
@@ -64,8 +67,11 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def time_sweeps(agent, reps: int, *, cold: bool = False) -> Stats:
-    """Time ``agent.sweep()``; ``cold``: GP^d's factor is rebuilt before each (untimed)."""
+def time_sweeps(agent, reps: int, *, cold: bool = False, repeated: bool = False) -> Stats:
+    """Time ``agent.sweep()``. Before each (untimed) GP^d projects (new targets, same factor:
+    what most steps do); ``cold``: GP^d's factor is rebuilt instead (as after new
+    hyperparameters or an eviction); ``repeated``: nothing changes (the sweeps a learner
+    runs between two transitions, which reuse the backup's linear map where it fits)."""
     dev = agent.device
     gp = agent.dynamics.gp
     for _ in range(2):
@@ -74,7 +80,7 @@ def time_sweeps(agent, reps: int, *, cold: bool = False) -> Stats:
     for _ in range(reps):
         if cold:
             gp.refresh()  # a new factor, as after new hyperparameters or an eviction
-        else:  # what a projection does: new targets, same factor
+        elif not repeated:  # what a projection does: new targets, same factor
             gp.set_targets(gp.targets * (1.0 + 1e-9))
         _sync(dev)
         t0 = time.perf_counter()
@@ -264,6 +270,7 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
             agent, _ = scenario_agent(nv, nd, 41, seed=a.seed, device=dev)
         warm = time_sweeps(agent, reps)
         cold = time_sweeps(agent, max(3, reps // 10), cold=True)
+        again = time_sweeps(agent, reps, repeated=True)
         images, err = truncation_error(agent)
         qf, tol = agent.q_function, agent.q_function.truncation
         qf.truncation = 0.0
@@ -277,6 +284,7 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
                 fmt_ms(warm.median),
                 fmt_ms(warm.p99),
                 fmt_ms(cold.median),
+                fmt_ms(again.median),
                 fmt_ms(full.median),
                 f"{2 * images + 2} of {2 * agent.value.gp.n_images + 2}",
                 f"{err:.1e}",
@@ -287,6 +295,7 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
             figures[key] = 1e3 * warm.median
             figures[key + "_p99"] = 1e3 * warm.p99
             figures[key + "_cold"] = 1e3 * cold.median
+            figures[key + "_repeated"] = 1e3 * again.median
             figures[key + "_full_sum"] = 1e3 * full.median
             figures[key + "_images"] = 2 * images + 2
             figures[key + "_truncation_rel_error"] = err
@@ -334,6 +343,7 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
                 "median ms",
                 "p99 ms",
                 "cold ms",
+                "repeated ms",
                 "full sum ms",
                 "images",
                 "trunc. rel err",

@@ -369,3 +369,142 @@ def test_exploration_bonus_is_gp_d_relative_latent_variance_and_only_when_explor
     greedy = agent.act(state.numpy(), explore=False)
     assert explore[0] == 5.0  # the torque farthest from everything GP^d has seen
     assert np.array_equal(greedy, agent.greedy_action(state).numpy())
+
+
+def test_repeated_backups_keep_the_linear_map_and_equal_the_eq8_sum_while_the_models_change():
+    """The second backup on unchanged models keeps ``W`` and ``I_R``; every later one is
+    ``I_R + gamma W alpha``: the same Q as the plain eq. 8 sum (grad mode, computed afresh),
+    for new targets too. Any model change (GP^d add or projection, GP^v add or eviction,
+    hyperparameter rounds) makes the next backup compute the sum again."""
+    agent = pendulum_agent(
+        0,
+        background=False,
+        value_points=30,
+        n_actions=11,
+        train_every=7,
+        hyper_steps=5,
+        capacity_value=33,
+        capacity_dynamics=12,
+    )
+    env = PaperPendulum()
+    obs, _ = env.reset(seed=0)
+    qf = agent.q_function
+    gen = torch.Generator().manual_seed(0)
+    for t in range(30):
+        a = agent.act(obs)
+        nxt, _, _, _, _ = env.step(a)
+        agent.observe(obs, a, nxt)  # one sweep: the models changed, no W is built
+        obs = nxt
+        S, A = agent.value.inputs, agent.action_grid
+        hits = qf.operator_hits
+        for k in range(3):
+            y = agent.value.targets * (1.0 + 0.1 * torch.rand(len(S), 1, generator=gen))
+            agent.value.set_targets(y)  # new targets keep the factor's L: the map holds
+            with torch.no_grad():
+                kept = qf.backup(S, A)
+            with torch.enable_grad():
+                plain = qf.backup(S, A)
+            assert torch.allclose(kept.q, plain.q.detach(), atol=1e-9, rtol=1e-11), (t, k)
+        # after observe's sweep: backup 1 built W, 2 and 3 used it; where observe ran a
+        # hyperparameter round after its sweep, backup 1 saw new models, 2 built W, 3 used it
+        assert qf.operator_hits == hits + (1 if agent.num_steps % 7 == 0 else 2), t
+    assert agent.value.n_evicted > 0 and agent.dynamics.n_evicted > 0
+
+
+def test_the_kept_map_is_dropped_when_hyperparameters_change_and_never_kept_past_its_limit():
+    from torchgpvi.testing import scenario_agent
+
+    agent, _ = scenario_agent(20, 30, 7)
+    qf, S, A = agent.q_function, agent.value.inputs, agent.action_grid
+    with torch.no_grad():
+        qf.backup(S, A)
+        qf.backup(S, A)  # builds W (or uses one the scenario built)
+        h0 = qf.operator_hits
+        before = qf.backup(S, A)
+        assert qf.operator_hits == h0 + 1
+        for gp in (agent.value.gp, agent.dynamics.gp):  # an in-place hyperparameter step
+            p = next(iter(gp.parameters()))
+            p.add_(0.3)
+            changed = qf.backup(S, A)
+            assert qf.operator_hits == h0 + 1 and not torch.allclose(changed.q, before.q)
+            with torch.enable_grad():
+                plain = qf.backup(S, A)
+            assert torch.allclose(changed.q, plain.q.detach(), atol=1e-9, rtol=1e-11)
+            before = changed
+    small = type(qf)(qf.next_state, qf.value, qf.reward, qf.gamma, cache_limit=S.shape[0])
+    with torch.no_grad():
+        for _ in range(4):
+            small.backup(S, A)
+    assert small.operator_hits == 0
+
+
+def test_converge_values_reaches_the_fixed_point_of_the_greedy_backup():
+    """On a contracting backup (the scenario's GP^v) sweeping to a tolerance ends where the
+    targets are their own greedy backup: the exact evaluation (a linear solve) of the greedy
+    policy at the end gives the same values."""
+    from torchgpvi.errors import InputValidationError
+    from torchgpvi.testing import scenario_agent
+
+    # no clamp (a linear fixed point); gamma 0.9: a contraction with margin (at 0.995 the radius
+    # is 0.998 and the greedy actions keep switching)
+    agent, _ = scenario_agent(40, 60, 11, value_bounds=False, gamma=0.9)
+    agent.value.set_targets(torch.zeros(40, 1, dtype=torch.float64))
+    n = agent.converge_values(1e-12, 5000, guard=False)
+    assert 1 < n < 5000 and agent._last_converged
+    qf, S = agent.q_function, agent.value.inputs
+    with torch.no_grad():
+        greedy = qf.backup(S, agent.action_grid)
+        pe = qf.evaluate_policy(greedy.actions)
+    y = agent.value.targets[:, 0]
+    assert bool(pe.contraction)
+    assert torch.allclose(greedy.values, y, rtol=1e-10, atol=1e-9)
+    assert torch.allclose(pe.values, y, rtol=1e-8, atol=1e-8)
+    # a limit stops it; bad arguments are named and change nothing
+    agent.value.set_targets(torch.zeros(40, 1, dtype=torch.float64))
+    assert agent.converge_values(1e-12, 3, guard=False) == 3 and not agent._last_converged
+    # the guard: it stops at the first sweep that changed the targets more than the one before
+    changes = []
+    agent.value.set_targets(torch.zeros(40, 1, dtype=torch.float64))
+    for _ in range(200):
+        before = agent.value.targets.clone()
+        agent.sweep()
+        changes.append(float((agent.value.targets - before).abs().max()))
+    first_rise = next(i for i in range(1, 200) if changes[i] > changes[i - 1])
+    agent.value.set_targets(torch.zeros(40, 1, dtype=torch.float64))
+    assert agent.converge_values(1e-12, 5000, guard=True) == first_rise + 1
+    y3 = agent.value.targets.clone()
+    bad = [({"tolerance": 0.0}, "tolerance"), ({"max_sweeps": -1}, "max_sweeps")]
+    for kw, name in bad + [({"guard": 1}, "guard")]:
+        with pytest.raises(InputValidationError, match=name):
+            agent.converge_values(**{"tolerance": 1e-6, **kw})
+    assert torch.equal(agent.value.targets, y3)
+    with pytest.raises(InputValidationError, match="sweep_tolerance"):
+        pendulum_agent(0, background=False, sweep_tolerance=-1.0)
+    with pytest.raises(InputValidationError, match="sweep_limit"):
+        pendulum_agent(0, background=False, sweeps=3, sweep_limit=2)
+    with pytest.raises(InputValidationError, match="sweep_guard"):
+        pendulum_agent(0, background=False, sweep_guard="yes")
+
+
+def test_observe_sweeps_to_the_tolerance_within_the_limit_and_reproducibly():
+    def run() -> tuple[torch.Tensor, list[float]]:
+        from torchgpvi.logging import MemoryLogger
+
+        log = MemoryLogger()
+        agent = pendulum_agent(
+            0, background=False, value_points=20, sweep_tolerance=1e-4, sweep_limit=6, logger=log
+        )
+        env = PaperPendulum()
+        obs, _ = env.reset(seed=0)
+        for t in range(12):
+            a = agent.act(obs)
+            nxt, _, _, _, _ = env.step(a)
+            agent.observe(obs, a, nxt)
+            log.dump(t)
+            obs = nxt
+        return agent.value.targets.clone(), [v for _, v in log.scalars["value/converge_sweeps"]]
+
+    y1, n1 = run()
+    y2, n2 = run()
+    assert torch.equal(y1, y2) and n1 == n2
+    assert len(n1) == 12 and all(0 <= n <= 5 for n in n1) and max(n1) > 0

@@ -21,6 +21,7 @@ than a zero next state for a system that moves little per step.
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from collections.abc import Sequence
@@ -185,6 +186,8 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
         self.logger = logger if logger is not None else NullLogger()
         self.num_steps = 0
         self.last_backup: BackupResult | None = None
+        self._last_converged = False  # whether the last _sweeps_to_tolerance converged
+        self.num_sweeps = 0  # sweeps this object ran (a diagnostic; not checkpointed)
         self.learner: BackgroundLearner | None = None
         self.learner_stats = LearnerStats()
         self.learner_errors: list[str] = []
@@ -455,6 +458,8 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
         clipped = 0.0
         for _ in range(sweeps):
             clipped = float(self.sweep())
+        if sweeps and self.config.sweep_tolerance > 0:
+            self._sweeps_to_tolerance(self.config.sweep_limit - sweeps)
         self.guard.flush(self.logger)
         t["sweep"] = time.perf_counter()
         self.num_steps += 1
@@ -512,7 +517,72 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
                 self.guard.defer(out)
             self.value.set_targets(out.values.unsqueeze(-1))
             self.last_backup = res
+            self.num_sweeps += 1
         return out.clipped_fraction
+
+    def converge_values(
+        self,
+        tolerance: float | None = None,
+        max_sweeps: int | None = None,
+        *,
+        guard: bool | None = None,
+    ) -> int:
+        """Sweep until the largest target change of a sweep is at most ``tolerance`` times
+        the largest ``|target|`` (warm-started from the current targets).
+
+        Repeated sweeps on unchanged models reuse the backup's linear map (see
+        :class:`~torchgpvi.value_iteration.QFunction`), so each after the second is one
+        matrix-vector product. Where the backup is not a contraction the loop ends at
+        ``max_sweeps`` (the guard still bounds the targets).
+
+        Args:
+            tolerance: the relative change (default ``config.sweep_tolerance``; must be > 0).
+            max_sweeps: the most sweeps (default ``config.sweep_limit``).
+            guard: also stop at the first sweep whose largest change exceeds the previous
+                sweep's (default ``config.sweep_guard``).
+
+        Returns:
+            the number of sweeps run.
+        """
+        if self.learner is not None:
+            raise TorchGPVIError(
+                "converge_values: the background learner sweeps in this mode (see wait_learning())"
+            )
+        tol = self.config.sweep_tolerance if tolerance is None else tolerance
+        tol = V.check_in_range(tol, "tolerance", 0.0, math.inf, low_inclusive=False)
+        limit = self.config.sweep_limit if max_sweeps is None else max_sweeps
+        limit = V.check_int(limit, "max_sweeps", minimum=0)
+        if guard is not None and not isinstance(guard, bool):
+            raise InputValidationError(f"guard: expected a bool, got {guard!r}")
+        n = self._sweeps_to_tolerance(limit, tol, guard)
+        self.guard.flush(self.logger)
+        return n
+
+    def _sweeps_to_tolerance(
+        self, limit: int, tolerance: float | None = None, guard: bool | None = None
+    ) -> int:
+        """At most ``limit`` sweeps, stopping after the first whose largest target change is
+        within the tolerance or (``guard``) larger than the sweep before's (one host sync per
+        sweep: the stopping rule)."""
+        tol = self.config.sweep_tolerance if tolerance is None else tolerance
+        guard = self.config.sweep_guard if guard is None else guard
+        n = 0
+        self._last_converged = False
+        last = None
+        while n < limit and len(self.value) > 0:
+            before = self.value.targets[:, 0]
+            self.sweep()
+            n += 1
+            after = self.value.targets[:, 0]
+            change = (after - before).abs().max()
+            if bool(change <= tol * after.abs().max().clamp_min(1e-12)):
+                self._last_converged = True
+                break
+            if guard and last is not None and bool(change > last):
+                break  # the backup expands here: more sweeps would amplify it
+            last = change
+        self.logger.record("value/converge_sweeps", float(n))
+        return n
 
     def backup_spectral_radius(self) -> float:
         """Spectral radius of ``y -> gamma W_pi K^-1 y`` for the greedy actions (a diagnostic;

@@ -224,7 +224,11 @@ class LearnerConfig:
 
     Attributes:
         max_sweeps: extra sweeps the learner runs between two transitions when it has the time
-            (``None``: as many as the time allows).
+            (``None``: as many as the time allows). Default 1: about the two sweeps per
+            transition the learner ran when every sweep was an eq. 8 sum; now that repeated
+            sweeps reuse the backup's linear map, unlimited ones would run dozens per tick,
+            and repeated sweeps of a backup that does not contract diverge
+            (``docs/performance.md``).
         threads: torch intra-op threads of the learner process.
         start_timeout: seconds to wait for the learner process to start.
         max_backlog: transitions that may wait for the learner; beyond, new ones are dropped
@@ -235,7 +239,7 @@ class LearnerConfig:
             whole, every transition arriving during it waited for it.
     """
 
-    max_sweeps: int | None = None
+    max_sweeps: int | None = 1
     threads: int = 1
     start_timeout: float = 60.0
     max_backlog: int = 1000
@@ -334,6 +338,15 @@ class AgentConfig:
             GP^d knows the transition, ``d`` where it knows nothing); ``0``: none. Greedy
             actions (``explore=False``, the evaluation runs) never see it.
         sweeps: eq. 8 backups of all GP^v targets per observed transition.
+        sweep_tolerance: with ``> 0``, sweeping goes on after ``sweeps`` (warm-started from
+            the last targets) until the largest target change of a sweep is at most
+            ``sweep_tolerance`` times the largest ``|target|``, or ``sweep_limit`` sweeps
+            per transition were run; the background learner stops its free-time sweeps
+            there too. ``0``: exactly ``sweeps`` (and, in the learner, as many as time allows).
+        sweep_limit: the most sweeps per transition with a ``sweep_tolerance``.
+        sweep_guard: with a ``sweep_tolerance``, also stop at the first sweep whose largest
+            change exceeds the previous one's (the backup is not a contraction, and its
+            expanding part dominates from there on).
         dynamics, value: the two support sets.
         training: hyperparameter rounds.
         background: learn in a background process (:mod:`torchgpvi.learner`): ``act`` answers
@@ -353,6 +366,9 @@ class AgentConfig:
     epsilon: float = 0.1
     exploration_bonus: float = 0.0
     sweeps: int = 1
+    sweep_tolerance: float = 0.0
+    sweep_limit: int = 100
+    sweep_guard: bool = True
     dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
     value: ValueConfig = field(default_factory=ValueConfig)
     training: TrainingConfig = field(default_factory=TrainingConfig)
@@ -396,6 +412,10 @@ class AgentConfig:
         V.check_in_range(self.epsilon, "epsilon", 0.0, 1.0)
         V.check_in_range(self.exploration_bonus, "exploration_bonus", 0.0, math.inf)
         V.check_int(self.sweeps, "sweeps", minimum=0)
+        V.check_in_range(self.sweep_tolerance, "sweep_tolerance", 0.0, math.inf)
+        V.check_int(self.sweep_limit, "sweep_limit", minimum=max(1, self.sweeps))
+        if not isinstance(self.sweep_guard, bool):
+            raise InputValidationError(f"sweep_guard: expected a bool, got {self.sweep_guard!r}")
         if not isinstance(self.background, bool):
             raise InputValidationError(f"background: expected a bool, got {self.background!r}")
         V.check_int(self.seed, "seed", minimum=0)

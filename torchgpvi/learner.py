@@ -218,6 +218,9 @@ def _learner_main(payload: dict[str, Any], inbox: Any, outbox: Any) -> None:
         lc = agent.config.learner
         max_sweeps, every = lc.max_sweeps, agent.config.training.every
         transitions = sweeps = extra = reported = 0
+        sweeps0 = agent.num_sweeps
+        tol = agent.config.sweep_tolerance
+        converged = False  # (with a tolerance) the last free-time sweep changed nothing much
         rounds_started = agent.num_steps // every
         round_gen: Any = None  # the hyperparameter round in progress (a generator)
         sweep_ms, last_pub = float("nan"), 0.0
@@ -243,7 +246,11 @@ def _learner_main(payload: dict[str, Any], inbox: Any, outbox: Any) -> None:
 
         while True:
             due = agent.num_steps // every > rounds_started
-            sweepable = len(agent.value) > 0 and (max_sweeps is None or extra < max_sweeps)
+            sweepable = (
+                len(agent.value) > 0
+                and (max_sweeps is None or extra < max_sweeps)
+                and not converged
+            )
             idle = round_gen is None and not due and not sweepable
             items = _drain(inbox, block=idle)
             if any(item[0] == "stop" for item in items):
@@ -262,8 +269,8 @@ def _learner_main(payload: dict[str, Any], inbox: Any, outbox: Any) -> None:
                         train=False,
                     )
                 transitions += len(moved)
-                sweeps += agent.config.sweeps
                 extra = 0
+                converged = tol > 0  # with a tolerance _learn swept to it (or its guard)
             elif round_gen is not None:  # (2) a slice of the round in progress
                 ended = advance(to_end=False)
             elif due:
@@ -271,10 +278,16 @@ def _learner_main(payload: dict[str, Any], inbox: Any, outbox: Any) -> None:
                 ended = advance(to_end=False)
             elif sweepable:  # (3) free time: one more sweep towards the current values
                 t0 = time.perf_counter()
-                agent.sweep()
-                sweep_ms = 1e3 * (time.perf_counter() - t0)
-                sweeps += 1
+                if tol > 0:  # new models (a round ended): sweep to the tolerance, then rest
+                    done = agent._sweeps_to_tolerance(agent.config.sweep_limit)
+                    converged = True
+                else:
+                    agent.sweep()
+                    done = 1
+                sweep_ms = 1e3 * (time.perf_counter() - t0) / max(done, 1)
                 extra += 1
+            if ended:
+                converged = False  # new hyperparameters: new values to converge to
             if flush:  # finish the round in progress and a due one, then answer
                 if round_gen is not None:
                     ended = advance(to_end=True) or ended
@@ -287,6 +300,7 @@ def _learner_main(payload: dict[str, Any], inbox: Any, outbox: Any) -> None:
             extra_due = extra and now - last_pub >= _PUBLISH_EVERY_S
             if flush or moved or ended or errs or extra_due:
                 agent.guard.flush(agent.logger)  # free-time sweeps' divergences, counted
+                sweeps = agent.num_sweeps - sweeps0
                 pub = _publication(agent, transitions, sweeps, errs, sweep_ms, published)
                 outbox.put(("flushed" if flush else "published", pub))
                 last_pub = now

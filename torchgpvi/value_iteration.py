@@ -228,12 +228,22 @@ class QFunction:
     factorisation or the support states change (not when GP^d only projected, eq. 9), so
     most sweeps decide without a sync. ``act`` and gradient refinement use the full sum.
 
+    **Repeated sweeps** (:meth:`backup` of GP^v's own support states). Between two changes of
+    GP^d, of GP^v's support states or of its hyperparameters, a sweep is linear in GP^v's
+    targets: ``Q = I_R + gamma W alpha`` with ``W[(i, a), j] = E[k(s'_ia, x_j)]`` (``m p x
+    m``) and ``alpha = K^-1 y``. When a backup finds the models as the previous backup left
+    them, it keeps ``W`` and ``I_R`` (while ``m p m <= cache_limit`` elements), and every
+    further backup on those models is one matrix-vector product instead of the eq. 8 sum
+    (the same ``Q`` to round-off). The first backup after a change never builds ``W``, so a
+    single sweep per transition costs what it did.
+
     Args:
         next_state: the dynamics model.
         value: the value GP (``OnlineGP`` with one output on states).
         reward: a :class:`~torchgpvi.rewards.Reward` with a closed-form ``expected``.
         gamma: discount in ``[0, 1)``.
         truncation: the bound above (``0``: the full sum).
+        cache_limit: the most elements of a kept ``W`` (``0``: never keep one).
     """
 
     def __init__(
@@ -243,14 +253,19 @@ class QFunction:
         reward: Reward,
         gamma: float,
         truncation: float = 0.0,
+        cache_limit: int = 1 << 23,
     ):
         self.next_state = next_state
         self.value = value
         self.reward = reward
         self.gamma = gamma
         self.truncation = float(truncation)
+        self.cache_limit = int(cache_limit)
         self._var_key: tuple[object, ...] | None = None
         self._var_bound: tuple[float, ...] = ()
+        self._op_key: tuple[object, ...] | None = None  # the models the last backup saw
+        self._op: tuple[torch.Tensor, torch.Tensor] | None = None  # (I_R m x p, W mp x m)
+        self.operator_hits = 0  # backups answered from the kept W (a diagnostic)
 
     def value_images(
         self, states: torch.Tensor, actions: torch.Tensor, var: torch.Tensor
@@ -309,10 +324,66 @@ class QFunction:
         if torch.is_grad_enabled():
             q, ir = self(states.unsqueeze(1), actions.unsqueeze(0))  # m x p
         else:
-            mu, var = self.next_state.grid(states, actions, support=self.value)  # m x p x d
-            q, ir = self.q_from_moments(mu, var, n_images=self.value_images(states, actions, var))
+            q, ir = self._backup_q(states, actions)
         values, idx = q.max(dim=1)
         return BackupResult(values, actions[idx], q, ir)
+
+    def _operator_key(self, states: torch.Tensor, actions: torch.Tensor) -> tuple | None:
+        """What a kept ``W`` depends on (``None``: not keepable: ``states`` are not GP^v's
+        support inputs). The objects themselves are held, so compared by identity they cannot
+        be confused with new ones at a reused address."""
+        value = self.value
+        if len(value) == 0 or not _same_tensor(states, value.inputs):
+            return None
+        dyn = self.next_state.dynamics
+        dyn.apply_offered()
+        value.apply_offered()
+        fd, fv = dyn.gp.factor(), value.gp.factor()  # immutable: new ones on any change
+        # a factor with new targets keeps L (the support features and W carry over)
+        return (fd, fv.L, actions, value.gp.input_version, self.next_state.include_noise)
+
+    def _backup_q(
+        self, states: torch.Tensor, actions: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(Q, I_R)``, ``m x p`` each, for :meth:`backup` without grad (see the class docs
+        on repeated sweeps)."""
+        key = self._operator_key(states, actions)
+        old = self._op_key
+        same = (
+            key is not None
+            and old is not None
+            and all(a is b for a, b in zip(key[:3], old[:3]))
+            and key[3:] == old[3:]
+        )
+        m, p = states.shape[0], actions.shape[0]
+        if same and self._op is not None:
+            ir, W = self._op
+            alpha = self.value.gp.factor().alpha[0]  # GP^v's one output
+            self.operator_hits += 1
+            return ir + self.gamma * torch.mv(W, alpha).view(m, p), ir
+        self._op_key, self._op = key, None
+        mu, var = self.next_state.grid(states, actions, support=self.value)  # m x p x d
+        n_images = self.value_images(states, actions, var)
+        if not same or m * p * len(self.value) > self.cache_limit:
+            return self.q_from_moments(mu, var, n_images=n_images)
+        # the second backup on unchanged models: keep W and I_R for the ones after it
+        fv = self.value.gp.factor()
+        per = fv.kernel_kwargs
+        if n_images is not None:
+            per = {**per, "n_images": n_images}
+        d = mu.shape[-1]
+        W = moments.expected_kernel(
+            mu.reshape(-1, d),
+            var.reshape(-1, d),
+            fv.X,
+            fv.lengthscale,
+            fv.outputscale,
+            **per,
+            features=fv.support_features(per["n_images"]) if moments._fast_path(mu) else None,
+        )[0]  # (m p) x m
+        ir = self.reward.expected(mu, var)
+        self._op = (ir, W)
+        return ir + self.gamma * torch.mv(W, fv.alpha[0]).view(m, p), ir
 
     def backup_gradient(
         self,
