@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 import math
 
+import pytest
+
 from benchmarks import run
 
 KEYS = ("sweep_ms_paper", "step_ms", "step_ms_p99", "sweep_ms_300", "speedup_vs_loop")
@@ -23,6 +25,7 @@ def test_quick_run_writes_the_figures(tmp_path, capsys):
     # every sweep row prints its truncation beside its time; the main job's row is measured
     for k in ("sweep_ms_paper", "sweep_ms_main_job"):
         assert figures[k + "_full_sum"] > 0 and figures[k + "_images"] in (2, 4)
+        assert figures[k + "_repeated"] > 0  # a sweep on unchanged models (the kept map)
         assert 0 <= figures[k + "_truncation_rel_error"] < 1e-6
     text = capsys.readouterr().out
     assert "speed-up of the batched sweep over the loop" in text
@@ -193,3 +196,19 @@ def test_compare_curves_reads_learning_curve_files(tmp_path, capsys):
     assert a["median_within_110_from"] == 3 and b["median_within_110_from"] is None
     assert a["transitions_to_105"] == 200 and b["transitions_to_105"] is None
     assert "epsilon=0.2" in capsys.readouterr().out
+
+
+def test_gpdp_benchmark_reports_each_seed_and_the_quartiles(tmp_path):
+    from benchmarks import gpdp
+
+    out = tmp_path / "gpdp.json"
+    args = ["--seeds", "2", "--states", "30", "--max-sweeps", "40", "--train-sweeps", "25"]
+    res = gpdp.main([*args, "--jobs", "1", "--json", str(out)])
+    runs = res["runs"]
+    assert [r["seed"] for r in runs] == [0, 1]
+    assert all(25 < r["sweeps"] <= 40 for r in runs)  # no stop before GP^v was fitted
+    errs = sorted(r["eval_error"] for r in runs)
+    assert res["summary"]["median"] == pytest.approx(sum(errs) / 2)
+    assert res["summary"]["q25"] <= res["summary"]["median"] <= res["summary"]["q75"]
+    saved = json.loads(out.read_text())
+    assert saved["summary"] == res["summary"] and len(saved["runs"]) == 2

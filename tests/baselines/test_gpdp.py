@@ -76,3 +76,28 @@ def test_gpdp_agent_keeps_the_papers_400_states_and_every_transition():
     for row in x:
         agent.dynamics.observe(row, np.zeros(2))
     assert len(agent.dynamics) == 400
+
+
+def test_gpdp_runs_to_its_tolerance_only_after_gp_v_was_fitted_and_ends_at_a_fixed_point():
+    """GP^v's hyperparameters are fitted (every 5 sweeps for the first 10), then kept: the
+    sweeps converge (cheaply: the backup's linear map is reused) and the last targets are
+    their own backup to the tolerance; the reported bound is gamma / (1 - gamma) x change.
+    With the initial hyperparameters the backup would "converge" at once, before any fit."""
+    kw = {"state_low": [-np.pi, -6.0], "state_high": [np.pi, 6.0], "n_states": 60, "seed": 0}
+    fit = solve_gpdp(
+        PaperPendulum(),
+        lambda p: gpdp_agent(p, hyper_steps=10, gamma=0.95),
+        max_sweeps=2000,
+        tol=1e-8,
+        train_every=5,
+        train_sweeps=10,
+        dynamics_steps=30,
+        **kw,
+    )
+    agent = fit.agent
+    assert 10 < fit.sweeps < 2000 and fit.last_change < 1e-8
+    assert fit.error_bound == pytest.approx(0.95 / 0.05 * fit.last_change)
+    assert agent.value.n_trained == 2 and agent.q_function.operator_hits > fit.sweeps - 15
+    y = agent.value.targets.clone()
+    agent.sweep()
+    assert (agent.value.targets - y).abs().max() <= 1e-8 * y.abs().max()

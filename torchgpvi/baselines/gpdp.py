@@ -45,11 +45,22 @@ __all__ = [
 @dataclass
 class GPDPResult:
     """The fitted agent (its greedy ``act(s, explore=False)`` is the GPDP policy) and the
-    largest target change of the last sweep (convergence)."""
+    largest target change of the last sweep (convergence).
+
+    Attributes:
+        agent: the agent holding GP^d and GP^v.
+        sweeps: value-iteration sweeps run.
+        last_change: the largest target change of the last sweep, relative to the largest
+            ``|target|`` before it.
+        error_bound: ``gamma / (1 - gamma) x last_change``: for a contracting backup, how far
+            (relative) the targets can still be from the fixed point. A change per sweep of
+            1e-3 at ``gamma = 0.995`` still allows 20 %.
+    """
 
     agent: OnlineValueIteration
     sweeps: int
     last_change: float
+    error_bound: float = math.inf
 
     def __call__(self, state: np.ndarray) -> np.ndarray:
         return self.agent.act(state, explore=False)
@@ -67,6 +78,7 @@ def solve_gpdp(
     tol: float = 1e-3,
     train_every: int = 25,
     dynamics_steps: int = 200,
+    train_sweeps: int | None = None,
 ) -> GPDPResult:
     """Fit GP^d on random transitions, then iterate the value backup on the sampled states.
 
@@ -81,6 +93,10 @@ def solve_gpdp(
         tol: stop when no target moves by more than ``tol`` times its scale in a sweep.
         train_every: re-fit GP^v's hyperparameters every this many sweeps (as online).
         dynamics_steps: Adam steps of the one offline GP^d fit.
+        train_sweeps: re-fit GP^v only during the first this many sweeps, then keep its
+            hyperparameters (``None``: throughout). With fixed models the sweeps after the
+            second reuse the backup's linear map (one matrix-vector product each), so
+            thousands of sweeps to a tight tolerance cost seconds.
 
     Returns:
         :class:`GPDPResult`.
@@ -103,16 +119,20 @@ def solve_gpdp(
     )
     change = np.inf
     sweeps = 0
+    # no stop before GP^v's hyperparameters were fitted (with its initial ones the backup
+    # contracts fast to nearly the one-step rewards: a "convergence" that means nothing)
+    warmup = train_every if train_sweeps is None else max(train_sweeps, train_every)
     for sweeps in range(1, max_sweeps + 1):
         before = agent.value.targets.clone()
         agent.sweep()
         diff = (agent.value.targets - before).abs().max()
         change = float(diff / before.abs().max().clamp_min(1.0))
-        if sweeps % train_every == 0:
+        if sweeps % train_every == 0 and (train_sweeps is None or sweeps <= train_sweeps):
             value_trainer.step()
-        elif change < tol:
+        elif change < tol and sweeps > warmup:
             break
-    return GPDPResult(agent, sweeps, change)
+    gamma = agent.config.gamma
+    return GPDPResult(agent, sweeps, change, gamma / (1.0 - gamma) * change)
 
 
 # ------------------------------------------------------------- Fig. 1: GPDP on the pendulum
@@ -126,6 +146,7 @@ class GPDPRun:
         sweeps: value-iteration sweeps performed.
         last_change: largest relative target change of the last sweep.
         converged: whether ``last_change`` fell below the tolerance.
+        error_bound: ``gamma / (1 - gamma) x last_change`` (:class:`GPDPResult`).
         seconds: wall time of the solve and the evaluation (s).
         eval_states: ``50 x 2`` evaluation trajectory.
     """
@@ -137,19 +158,26 @@ class GPDPRun:
     converged: bool
     seconds: float
     eval_states: np.ndarray = field(repr=False)
+    error_bound: float = math.inf
 
 
 def run_gpdp(
     seed: int,
     *,
     n_states: int = 400,
-    max_sweeps: int = 150,
-    tol: float = 1e-3,
+    max_sweeps: int = 3000,
+    tol: float = 1e-6,
     dynamics_steps: int = 200,
     max_speed: float = 6.0,
+    train_sweeps: int | None = 300,
     **overrides: Any,
 ) -> GPDPRun:
     """GPDP as in the paper's Fig. 1 (:func:`~torchgpvi.baselines.solve_gpdp`), evaluated.
+
+    By default GP^v's hyperparameters are fitted every 25 sweeps during the first 300, then
+    kept while value iteration runs to a change per sweep below ``1e-6`` of the largest target
+    (``gamma / (1 - gamma)`` times that: 2e-4 at ``gamma = 0.995``); seed 0 takes about 900
+    sweeps, 70 s on one CPU thread.
 
     Args:
         seed: seeds the sampling and the random actions (>= 0).
@@ -158,6 +186,7 @@ def run_gpdp(
         max_sweeps: value-iteration limit.
         tol: convergence tolerance (relative target change per sweep).
         dynamics_steps: Adam steps of the offline GP^d fit.
+        train_sweeps: see :func:`solve_gpdp` (``None``: GP^v refitted throughout).
         max_speed: velocity extent of the sampled states (rad/s).
         **overrides: passed to :func:`~torchgpvi.presets.gpdp_agent` (agent settings).
 
@@ -184,6 +213,7 @@ def run_gpdp(
         max_sweeps=max_sweeps,
         tol=tol,
         dynamics_steps=dynamics_steps,
+        train_sweeps=train_sweeps,
     )
     ev = evaluate_pendulum(res)
     res.agent.close()
@@ -195,6 +225,7 @@ def run_gpdp(
         converged=res.last_change < tol,
         seconds=time.perf_counter() - t0,
         eval_states=np.array(ev.states),
+        error_bound=res.error_bound,
     )
 
 

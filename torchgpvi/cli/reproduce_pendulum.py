@@ -56,8 +56,8 @@ class ReproducePendulum(RunArgs):
     """GPDP seeds 0 .. N-1 (0: no GPDP)"""
     gpdp_states: int = 400
     """GPDP's sampled states (the paper: 400)"""
-    gpdp_sweeps: int = 150
-    """GPDP's value-iteration limit (sweeps)"""
+    gpdp_sweeps: int = 3000
+    """GPDP's value-iteration limit (sweeps; it stops at a change per sweep below 1e-6)"""
     fig2_setting: float | None = None
     """nu of the Fig. 2 run (None: 0.2 if in --nu, else the first)"""
     fig2_seed: int | None = None
@@ -177,8 +177,8 @@ def run(args: ReproducePendulum) -> int:
             max_sweeps=args.gpdp_sweeps,
             **gpdp_settings,
             on_run=lambda r: print(
-                f"  GPDP seed {r.seed}: error {r.eval_error:.1f}, {r.sweeps} sweeps, "
-                f"{r.seconds:.0f} s",
+                f"  GPDP seed {r.seed}: error {r.eval_error:.1f}, {r.sweeps} sweeps "
+                f"({'converged' if r.converged else 'not converged'}), {r.seconds:.0f} s",
                 flush=True,
             ),
         )

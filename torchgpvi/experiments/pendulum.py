@@ -170,11 +170,14 @@ def format_curve_table(summary: CurveSummary) -> str:
 
 def format_gpdp_table(summary: GPDPSummary, optimum: float = OPTIMAL_ERROR) -> str:
     """One line per GPDP seed, then the median and quartiles."""
-    lines = [f"{'seed':>4} {'error':>8} {'error/opt':>9} {'sweeps':>6} {'converged':>9} {'s':>6}"]
+    lines = [
+        f"{'seed':>4} {'error':>8} {'error/opt':>9} {'sweeps':>6} {'converged':>9} "
+        f"{'bound':>8} {'s':>6}"
+    ]
     for r in summary.runs:
         lines.append(
             f"{r.seed:>4} {r.eval_error:8.1f} {r.eval_error / optimum:9.3f} {r.sweeps:>6} "
-            f"{'yes' if r.converged else 'no':>9} {r.seconds:6.1f}"
+            f"{'yes' if r.converged else 'no':>9} {r.error_bound:8.1e} {r.seconds:6.1f}"
         )
     lines.append(
         f"median {summary.median:.1f} ({summary.median / optimum:.3f} x opt), "
