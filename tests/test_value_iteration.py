@@ -431,6 +431,27 @@ def test_the_kept_map_is_dropped_when_hyperparameters_change_and_never_kept_past
                 plain = qf.backup(S, A)
             assert torch.allclose(changed.q, plain.q.detach(), atol=1e-9, rtol=1e-11)
             before = changed
+    # a new truncation: W sums other images
+    agent2 = pendulum_agent(0, background=False, value_points=30, n_actions=5)
+    env = PaperPendulum()
+    obs, _ = env.reset(seed=0)
+    for _ in range(3):
+        a = agent2.act(obs)
+        nxt, _, _, _, _ = env.step(a)
+        agent2.observe(obs, a, nxt)
+        obs = nxt
+    q2, S2, A2 = agent2.q_function, agent2.value.inputs, agent2.action_grid
+    q2.truncation = 0.5  # keeps fewer images than the full sum wherever it can
+    with torch.no_grad():
+        q2.backup(S2, A2)
+        cut = q2.backup(S2, A2).q
+        h = q2.operator_hits
+        q2.truncation = 0.0
+        full = q2.backup(S2, A2).q
+    assert q2.operator_hits == h
+    with torch.enable_grad():
+        plain = q2.backup(S2, A2).q.detach()
+    assert torch.allclose(full, plain, atol=1e-9, rtol=1e-11)
     small = type(qf)(qf.next_state, qf.value, qf.reward, qf.gamma, cache_limit=S.shape[0])
     with torch.no_grad():
         for _ in range(4):

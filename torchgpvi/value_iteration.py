@@ -340,7 +340,14 @@ class QFunction:
         value.apply_offered()
         fd, fv = dyn.gp.factor(), value.gp.factor()  # immutable: new ones on any change
         # a factor with new targets keeps L (the support features and W carry over)
-        return (fd, fv.L, actions, value.gp.input_version, self.next_state.include_noise)
+        return (
+            fd,
+            fv.L,
+            actions,
+            value.gp.input_version,
+            self.next_state.include_noise,
+            self.truncation,  # the images W sums
+        )
 
     def _backup_q(
         self, states: torch.Tensor, actions: torch.Tensor
