@@ -444,7 +444,7 @@ def test_the_kept_map_is_dropped_when_hyperparameters_change_and_never_kept_past
     q2.truncation = 0.5  # keeps fewer images than the full sum wherever it can
     with torch.no_grad():
         q2.backup(S2, A2)
-        cut = q2.backup(S2, A2).q
+        q2.backup(S2, A2)  # keeps W (fewer images)
         h = q2.operator_hits
         q2.truncation = 0.0
         full = q2.backup(S2, A2).q
