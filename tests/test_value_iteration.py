@@ -372,7 +372,7 @@ def test_exploration_bonus_is_gp_d_relative_latent_variance_and_only_when_explor
 
 
 def test_repeated_backups_keep_the_linear_map_and_equal_the_eq8_sum_while_the_models_change():
-    """The second backup on unchanged models keeps ``W`` and ``I_R``; every later one is
+    """The third backup on unchanged models keeps ``W`` and ``I_R``; every later one is
     ``I_R + gamma W alpha``: the same Q as the plain eq. 8 sum (grad mode, computed afresh),
     for new targets too. Any model change (GP^d add or projection, GP^v add or eviction,
     hyperparameter rounds) makes the next backup compute the sum again."""
@@ -397,7 +397,7 @@ def test_repeated_backups_keep_the_linear_map_and_equal_the_eq8_sum_while_the_mo
         obs = nxt
         S, A = agent.value.inputs, agent.action_grid
         hits = qf.operator_hits
-        for k in range(3):
+        for k in range(4):
             y = agent.value.targets * (1.0 + 0.1 * torch.rand(len(S), 1, generator=gen))
             agent.value.set_targets(y)  # new targets keep the factor's L: the map holds
             with torch.no_grad():
@@ -405,8 +405,8 @@ def test_repeated_backups_keep_the_linear_map_and_equal_the_eq8_sum_while_the_mo
             with torch.enable_grad():
                 plain = qf.backup(S, A)
             assert torch.allclose(kept.q, plain.q.detach(), atol=1e-9, rtol=1e-11), (t, k)
-        # after observe's sweep: backup 1 built W, 2 and 3 used it; where observe ran a
-        # hyperparameter round after its sweep, backup 1 saw new models, 2 built W, 3 used it
+        # after observe's sweep: backup 2 built W, 3 and 4 used it; where observe ran a
+        # hyperparameter round after its sweep, backup 1 saw new models, 3 built W, 4 used it
         assert qf.operator_hits == hits + (1 if agent.num_steps % 7 == 0 else 2), t
     assert agent.value.n_evicted > 0 and agent.dynamics.n_evicted > 0
 
@@ -417,8 +417,8 @@ def test_the_kept_map_is_dropped_when_hyperparameters_change_and_never_kept_past
     agent, _ = scenario_agent(20, 30, 7)
     qf, S, A = agent.q_function, agent.value.inputs, agent.action_grid
     with torch.no_grad():
-        qf.backup(S, A)
-        qf.backup(S, A)  # builds W (or uses one the scenario built)
+        for _ in range(3):  # the third builds W (or uses one the scenario built)
+            qf.backup(S, A)
         h0 = qf.operator_hits
         before = qf.backup(S, A)
         assert qf.operator_hits == h0 + 1
@@ -443,8 +443,8 @@ def test_the_kept_map_is_dropped_when_hyperparameters_change_and_never_kept_past
     q2, S2, A2 = agent2.q_function, agent2.value.inputs, agent2.action_grid
     q2.truncation = 0.5  # keeps fewer images than the full sum wherever it can
     with torch.no_grad():
-        q2.backup(S2, A2)
-        q2.backup(S2, A2)  # keeps W (fewer images)
+        for _ in range(3):
+            q2.backup(S2, A2)  # the third keeps W (fewer images)
         h = q2.operator_hits
         q2.truncation = 0.0
         full = q2.backup(S2, A2).q

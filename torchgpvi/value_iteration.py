@@ -232,10 +232,10 @@ class QFunction:
     GP^d, of GP^v's support states or of its hyperparameters, a sweep is linear in GP^v's
     targets: ``Q = I_R + gamma W alpha`` with ``W[(i, a), j] = E[k(s'_ia, x_j)]`` (``m p x
     m``) and ``alpha = K^-1 y``. When a backup finds the models as the previous backup left
-    them, it keeps ``W`` and ``I_R`` (while ``m p m <= cache_limit`` elements), and every
-    further backup on those models is one matrix-vector product instead of the eq. 8 sum
-    (the same ``Q`` to round-off). The first backup after a change never builds ``W``, so a
-    single sweep per transition costs what it did.
+    them for the second time, it keeps ``W`` and ``I_R`` (while ``m p m <= cache_limit``
+    elements), and every further backup on those models is one matrix-vector product instead
+    of the eq. 8 sum (the same ``Q`` to round-off). The first two backups after a change never
+    build ``W``, so one or two sweeps per transition cost what they did.
 
     Args:
         next_state: the dynamics model.
@@ -265,6 +265,7 @@ class QFunction:
         self._var_bound: tuple[float, ...] = ()
         self._op_key: tuple[object, ...] | None = None  # the models the last backup saw
         self._op: tuple[torch.Tensor, torch.Tensor] | None = None  # (I_R m x p, W mp x m)
+        self._op_seen = 0  # backups on the models of _op_key without a kept W
         self.operator_hits = 0  # backups answered from the kept W (a diagnostic)
 
     def value_images(
@@ -368,29 +369,39 @@ class QFunction:
             alpha = self.value.gp.factor().alpha[0]  # GP^v's one output
             self.operator_hits += 1
             return ir + self.gamma * torch.mv(W, alpha).view(m, p), ir
+        self._op_seen = self._op_seen + 1 if same else 1  # backups on these models so far
         self._op_key, self._op = key, None
         mu, var = self.next_state.grid(states, actions, support=self.value)  # m x p x d
         n_images = self.value_images(states, actions, var)
-        if not same or m * p * len(self.value) > self.cache_limit:
+        if self._op_seen < 3 or m * p * len(self.value) > self.cache_limit:
             return self.q_from_moments(mu, var, n_images=n_images)
-        # the second backup on unchanged models: keep W and I_R for the ones after it
+        # the third backup on unchanged models: repeated sweeps are under way (a learner's
+        # two per transition never pay for W); keep W and I_R for the ones after it
+        W = self._expected_kernel_rows(mu.reshape(m * p, -1), var.reshape(m * p, -1), n_images)
+        ir = self.reward.expected(mu, var)
+        self._op = (ir, W)
+        alpha = self.value.gp.factor().alpha[0]
+        return ir + self.gamma * torch.mv(W, alpha).view(m, p), ir
+
+    def _expected_kernel_rows(
+        self, mu: torch.Tensor, var: torch.Tensor, n_images: int | None
+    ) -> torch.Tensor:
+        """``W = E[k(s', x)]`` against GP^v's support for ``q x d`` next-state moments:
+        ``q x m``, built in row blocks of about 2 MiB of temporaries (images summed)."""
         fv = self.value.gp.factor()
         per = fv.kernel_kwargs
         if n_images is not None:
             per = {**per, "n_images": n_images}
-        d = mu.shape[-1]
-        W = moments.expected_kernel(
-            mu.reshape(-1, d),
-            var.reshape(-1, d),
-            fv.X,
-            fv.lengthscale,
-            fv.outputscale,
-            **per,
-            features=fv.support_features(per["n_images"]) if moments._fast_path(mu) else None,
-        )[0]  # (m p) x m
-        ir = self.reward.expected(mu, var)
-        self._op = (ir, W)
-        return ir + self.gamma * torch.mv(W, fv.alpha[0]).view(m, p), ir
+        f = fv.support_features(per["n_images"]) if moments._fast_path(mu) else None
+        q, n = mu.shape[0], fv.num_data
+        rows = max(16, (1 << 18) // max(1, (f.images if f is not None else 1) * n))
+        W = mu.new_empty(q, n)
+        for i in range(0, q, rows):
+            j = min(q, i + rows)
+            W[i:j] = moments.expected_kernel(
+                mu[i:j], var[i:j], fv.X, fv.lengthscale, fv.outputscale, **per, features=f
+            )[0]
+        return W
 
     def backup_gradient(
         self,
