@@ -1,0 +1,93 @@
+"""The docs' generated numbers: in sync with the results files, re-rendered when one changes."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from torchgpvi.errors import InputValidationError
+from torchgpvi.experiments import doc_blocks
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_the_committed_docs_are_rendered_from_the_committed_results_files():
+    assert doc_blocks.sync(ROOT, check=True) == [], "run scripts/render_docs.py"
+    text = "".join((ROOT / d).read_text() for d in doc_blocks.DOCUMENTS)
+    for name in doc_blocks.BLOCKS:  # every block is used somewhere
+        assert f"<!-- results:{name}:start -->" in text, name
+
+
+def _copy(tmp: Path) -> Path:
+    for rel in ["README.md", "docs/performance.md", "docs/experiments.md", "docs/data"]:
+        src, dst = ROOT / rel, tmp / rel
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        if src.is_dir():
+            shutil.copytree(src, dst)
+        else:
+            shutil.copy(src, dst)
+    return tmp
+
+
+def test_a_changed_results_file_makes_its_block_stale_and_rendering_rewrites_it(tmp_path):
+    root = _copy(tmp_path)
+    path = root / "docs/data/gpdp_converged.json"
+    data = json.loads(path.read_text())
+    data["runs"][0]["eval_error"] = 1000.0  # seed 0 now fails
+    path.write_text(json.dumps(data))
+    assert doc_blocks.sync(root, check=True) == ["docs/performance.md"]
+    before = (root / "docs/performance.md").read_text()
+    assert doc_blocks.sync(root, check=True) == ["docs/performance.md"]  # check wrote nothing
+    assert (root / "docs/performance.md").read_text() == before
+    assert doc_blocks.sync(root) == ["docs/performance.md"]
+    text = (root / "docs/performance.md").read_text()
+    errors = np.array([r["eval_error"] for r in data["runs"]])
+    opt = data["summary"]["optimum"]
+    row = next(line.split() for line in text.splitlines() if "1000.0" in line)
+    assert row[:3] == ["0", "1000.0", f"{1000.0 / opt:.3f}"]
+    med = np.median(errors)
+    assert f"median {med:.1f} ({med / opt:.3f} x the optimum" in text
+    q25, q75 = np.percentile(errors, [25, 75])
+    assert f"quartiles {q25:.1f} .. {q75:.1f}" in text
+    assert doc_blocks.sync(root, check=True) == []
+    # everything outside the blocks is untouched
+    outside = before.split("<!-- results:gpdp-converged:start -->")[0]
+    assert text.startswith(outside)
+
+
+def test_the_readme_status_follows_the_default_curve(tmp_path):
+    root = _copy(tmp_path)
+    path = root / "docs/data/exploration/eps0.1.json"
+    data = json.loads(path.read_text())
+    for run in data["runs"]:
+        for rec in run[4:]:  # episodes 5-10 of every seed: 1.2 x the optimum
+            rec["eval_error"] = 1.2 * data["optimum"]
+    path.write_text(json.dumps(data))
+    assert doc_blocks.sync(root) == ["README.md", "docs/performance.md"]  # both cite it
+    readme = (root / "README.md").read_text()
+    assert "from the fifth episode on is 1.20-1.20 x the optimum (seeds 0-9;" in readme
+    assert "within the paper's 1.10 x in 0 (" in readme
+
+
+def test_unknown_blocks_are_named_and_the_script_checks(tmp_path, capsys):
+    with pytest.raises(InputValidationError, match="no-such-block"):
+        doc_blocks.render_text(
+            "<!-- results:no-such-block:start -->\nx\n<!-- results:no-such-block:end -->", ROOT
+        )
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("render_docs", ROOT / "scripts/render_docs.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)  # type: ignore[union-attr]
+    root = _copy(tmp_path)
+    assert mod.main(["--check", "--root", str(root)]) == 0
+    (root / "README.md").write_text(
+        (root / "README.md").read_text().replace("1.10 x in", "1.1 x in")
+    )
+    assert mod.main(["--check", "--root", str(root)]) == 1
+    assert "README.md: stale" in capsys.readouterr().out
+    assert mod.main(["--root", str(root)]) == 0 and mod.main(["--check", "--root", str(root)]) == 0

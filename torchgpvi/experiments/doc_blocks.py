@@ -1,0 +1,218 @@
+"""Numbers in the README and the docs, rendered from the results files (never typed by hand).
+
+A document marks each generated block::
+
+    <!-- results:NAME:start -->
+    ... (rewritten by scripts/render_docs.py) ...
+    <!-- results:NAME:end -->
+
+:data:`BLOCKS` maps ``NAME`` to the function that renders it from the results files under
+``docs/data/`` (paths relative to the repository root). :func:`sync` rewrites every marked
+block of the given documents, or (``check=True``) only reports the stale ones, which is what the
+test suite does: a results file regenerated at a new default without re-rendering the docs
+fails the tests, so no stale number survives a moved default.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from torchgpvi._bench import table
+from torchgpvi.errors import InputValidationError
+from torchgpvi.evaluation import PENDULUM_OPTIMUM
+from torchgpvi.statistics import curve_figures
+
+__all__ = ["BLOCKS", "DOCUMENTS", "curve_row", "render_block", "render_text", "sync"]
+
+DOCUMENTS = ("README.md", "docs/performance.md", "docs/experiments.md")
+"""The documents :func:`sync` looks at by default (relative to the repository root)."""
+
+_BLOCK = re.compile(
+    r"(<!-- results:(?P<name>[a-z0-9-]+):start -->\n)(?P<body>.*?)(<!-- results:(?P=name):end -->)",
+    re.S,
+)
+
+
+def _load(root: Path, rel: str) -> dict:
+    with open(root / rel) as fh:
+        return json.load(fh)
+
+
+def curve_row(data: dict) -> dict[str, object]:
+    """The figures of one ``benchmarks/learning_curve.py --json`` results file: ``seeds``
+    (``"0-9"``), ``settings`` (its ``--set`` overrides, or ``"preset"``), ``episodes`` and
+    :func:`~torchgpvi.statistics.curve_figures` of its error ratios."""
+    runs = data["runs"]
+    errors = np.array([[r["eval_error"] for r in run] for run in runs], float)
+    total = np.array([r["total_steps"] for r in runs[0]])
+    fig = curve_figures(errors / data.get("optimum", PENDULUM_OPTIMUM), total)
+    args = data.get("args", {})
+    first = args.get("first_seed", 0)
+    return {
+        "seeds": f"{first}-{first + errors.shape[0] - 1}",
+        "settings": " ".join(args.get("set", [])) or "preset",
+        "episodes": errors.shape[1],
+        **fig,
+    }
+
+
+def _fmt(v: object, spec: str) -> str:
+    return "-" if v is None else format(v, spec)
+
+
+def curves_table(rows: Sequence[tuple[str, dict[str, object]]]) -> str:
+    """``(label, curve_row)`` pairs as the comparison table of ``benchmarks/compare_curves.py``."""
+    return table(
+        [
+            "settings",
+            "seeds",
+            "ep 3",
+            "ep 5",
+            "last",
+            "within 1.10x, ep 3+",
+            "median <= 1.10x from",
+            "transitions to 1.05x",
+        ],
+        [
+            [
+                label,
+                r["seeds"],
+                f"{r['median'][2]:.3f}",
+                f"{r['median'][4]:.3f}",
+                f"{r['median'][-1]:.3f}",
+                f"{100 * r['within_110_from_3']:.0f} %",
+                _fmt(r["median_within_110_from"], "d"),
+                _fmt(r["transitions_to_105"], "d"),
+            ]
+            for label, r in rows
+        ],
+    )
+
+
+# ------------------------------------------------------------------ the blocks
+def _readme_status(root: Path) -> str:
+    """The README's status sentence: the default agent's curve on seeds 0-9 and 10-19."""
+    own = curve_row(_load(root, "docs/data/exploration/eps0.1.json"))
+    held = curve_row(_load(root, "docs/data/exploration/held_eps0.1.json"))
+
+    def span(r: dict[str, object]) -> str:
+        m = np.asarray(r["median"])[4:]
+        return f"{m.min():.2f}-{m.max():.2f} x"
+
+    def within(r: dict[str, object]) -> int:
+        return int((np.asarray(r["median"])[4:] <= 1.10).sum())
+
+    n = len(np.asarray(own["median"])[4:])
+    e3 = sorted(float(np.asarray(r["median"])[2]) for r in (own, held))
+    return (
+        f"Over 10 seeds the (deterministic) agent's median evaluation error from the fifth "
+        f"episode on is {span(own)} the optimum (seeds {own['seeds']}; {span(held)} on the "
+        f"held-out seeds {held['seeds']}), within the paper's 1.10 x in {within(own)} "
+        f"({within(held)}) of those {n} episodes; it balances later than the paper's \"after "
+        f'episode 2" (median {e3[0]:.2f}-{e3[1]:.2f} x at episode 3). These are '
+        "`docs/data/exploration/eps0.1.json` and `held_eps0.1.json` (the defaults), rendered "
+        "by `scripts/render_docs.py`.\n"
+    )
+
+
+def _gpdp_converged(root: Path) -> str:
+    """``benchmarks/gpdp.py``'s table and summary from ``docs/data/gpdp_converged.json``."""
+    data = _load(root, "docs/data/gpdp_converged.json")
+    runs, opt = data["runs"], data["summary"]["optimum"]
+    errors = np.array([r["eval_error"] for r in runs])
+    q25, med, q75 = np.percentile(errors, [25, 50, 75])
+    conv = [r for r in runs if r["converged"]]
+    cmed = float(np.median([r["eval_error"] for r in conv])) if conv else float("nan")
+    body = table(
+        ["seed", "error", "x optimum", "sweeps", "converged", "bound", "s"],
+        [
+            [
+                r["seed"],
+                f"{r['eval_error']:.1f}",
+                f"{r['eval_error'] / opt:.3f}",
+                r["sweeps"],
+                "yes" if r["converged"] else "no",
+                f"{r['error_bound']:.1e}",
+                f"{r['seconds']:.0f}",
+            ]
+            for r in runs
+        ],
+    )
+    return (
+        f"```text\n{body}\n\nmedian {med:.1f} ({med / opt:.3f} x the optimum {opt:.1f}), "
+        f"quartiles {q25:.1f} .. {q75:.1f} ({q25 / opt:.3f} .. {q75 / opt:.3f} x); "
+        f"{len(conv)} of {len(runs)} converged (their median {cmed / opt:.3f} x)\n```\n"
+    )
+
+
+def _sweep_tolerance_curves(root: Path) -> str:
+    """The learning curves of one sweep per transition against sweeping to a tolerance."""
+    rows = [
+        ("one sweep per transition (the default)", "docs/data/exploration/eps0.1.json"),
+        ("to 1e-3, at most 20, no guard", "docs/data/converged/tol1e-3_limit20_unguarded.json"),
+        ("to 1e-3, at most 20, guard", "docs/data/converged/tol1e-3_limit20_guarded.json"),
+    ]
+    body = curves_table([(label, curve_row(_load(root, rel))) for label, rel in rows])
+    return f"```text\n{body}\n```\n"
+
+
+BLOCKS: dict[str, Callable[[Path], str]] = {
+    "readme-status": _readme_status,
+    "gpdp-converged": _gpdp_converged,
+    "sweep-tolerance-curves": _sweep_tolerance_curves,
+}
+"""Block name -> renderer (the repository root -> the block's markdown)."""
+
+
+# ------------------------------------------------------------------ rendering
+def render_block(name: str, root: str | Path = ".") -> str:
+    """The markdown of block ``name`` from the results files under ``root``.
+
+    Raises:
+        InputValidationError: naming ``name`` if no such block exists.
+    """
+    if name not in BLOCKS:
+        raise InputValidationError(f"name: no results block {name!r} (known: {sorted(BLOCKS)})")
+    return BLOCKS[name](Path(root))
+
+
+def render_text(text: str, root: str | Path = ".") -> str:
+    """``text`` with every marked block re-rendered (unknown names raise, naming them)."""
+
+    def sub(m: re.Match[str]) -> str:
+        return m.group(1) + render_block(m.group("name"), root) + m.group(4)
+
+    return _BLOCK.sub(sub, text)
+
+
+def sync(
+    root: str | Path = ".", documents: Sequence[str] = DOCUMENTS, *, check: bool = False
+) -> list[str]:
+    """Re-render the marked blocks of ``documents`` (relative to ``root``).
+
+    Args:
+        root: the repository root.
+        documents: the files to look at.
+        check: only report, write nothing.
+
+    Returns:
+        the documents whose blocks were (``check``: would be) rewritten.
+    """
+    root = Path(root)
+    stale = []
+    for rel in documents:
+        path = root / rel
+        text = path.read_text()
+        new = render_text(text, root)
+        if new != text:
+            stale.append(rel)
+            if not check:
+                tmp = path.with_suffix(path.suffix + ".tmp")
+                tmp.write_text(new)
+                tmp.replace(path)
+    return stale
