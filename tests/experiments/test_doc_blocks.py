@@ -39,11 +39,12 @@ def test_a_changed_results_file_makes_its_block_stale_and_rendering_rewrites_it(
     data = json.loads(path.read_text())
     data["runs"][0]["eval_error"] = 1000.0  # seed 0 now fails
     path.write_text(json.dumps(data))
-    assert doc_blocks.sync(root, check=True) == ["docs/performance.md"]
+    both = ["docs/performance.md", "docs/experiments.md"]  # the table, the paper-vs-ours row
+    assert doc_blocks.sync(root, check=True) == both
     before = (root / "docs/performance.md").read_text()
-    assert doc_blocks.sync(root, check=True) == ["docs/performance.md"]  # check wrote nothing
+    assert doc_blocks.sync(root, check=True) == both  # check wrote nothing
     assert (root / "docs/performance.md").read_text() == before
-    assert doc_blocks.sync(root) == ["docs/performance.md"]
+    assert doc_blocks.sync(root) == both
     text = (root / "docs/performance.md").read_text()
     errors = np.array([r["eval_error"] for r in data["runs"]])
     opt = data["summary"]["optimum"]
@@ -53,6 +54,8 @@ def test_a_changed_results_file_makes_its_block_stale_and_rendering_rewrites_it(
     assert f"median {med:.1f} ({med / opt:.3f} x the optimum" in text
     q25, q75 = np.percentile(errors, [25, 75])
     assert f"quartiles {q25:.1f} .. {q75:.1f}" in text
+    paper = (root / "docs/experiments.md").read_text()
+    assert f"| {med:.1f} ({med / opt:.3f} x; quartiles {q25 / opt:.3f}-{q75 / opt:.3f} x)" in paper
     assert doc_blocks.sync(root, check=True) == []
     # everything outside the blocks is untouched
     outside = before.split("<!-- results:gpdp-converged:start -->")[0]
@@ -67,10 +70,14 @@ def test_the_readme_status_follows_the_default_curve(tmp_path):
         for rec in run[4:]:  # episodes 5-10 of every seed: 1.2 x the optimum
             rec["eval_error"] = 1.2 * data["optimum"]
     path.write_text(json.dumps(data))
-    assert doc_blocks.sync(root) == ["README.md", "docs/performance.md"]  # both cite it
+    cite = ["README.md", "docs/performance.md", "docs/experiments.md"]  # all three cite it
+    assert doc_blocks.sync(root) == cite
     readme = (root / "README.md").read_text()
     assert "from the fifth episode on is 1.20-1.20 x the optimum (seeds 0-9;" in readme
     assert "within the paper's 1.10 x in 0 (" in readme
+    pooled = 1.2 * data["optimum"]
+    paper = (root / "docs/experiments.md").read_text()
+    assert f"{pooled:.1f} pooled over episodes 5-10 (1.200 x), 10 seeds" in paper
 
 
 def test_unknown_blocks_are_named_and_the_script_checks(tmp_path, capsys):

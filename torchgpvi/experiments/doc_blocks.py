@@ -61,6 +61,11 @@ def curve_row(data: dict) -> dict[str, object]:
     }
 
 
+def _sci(x: float) -> str:
+    """``1e-06`` -> ``1e-6``."""
+    return f"{x:.0e}".replace("e-0", "e-").replace("e+0", "e")
+
+
 def _fmt(v: object, spec: str) -> str:
     return "-" if v is None else format(v, spec)
 
@@ -161,7 +166,69 @@ def _sweep_tolerance_curves(root: Path) -> str:
     return f"```text\n{body}\n```\n"
 
 
+def _paper_pendulum(root: Path) -> str:
+    """The pendulum rows of "the paper's numbers next to ours": the default agent's curve
+    (seeds 0-9) and the converged GPDP."""
+    curve = _load(root, "docs/data/exploration/eps0.1.json")
+    opt = curve.get("optimum", PENDULUM_OPTIMUM)
+    runs = curve["runs"]
+    errors = np.array([[r["eval_error"] for r in run] for run in runs], float)
+    ratios = errors / opt
+    n_seeds, n_eps = errors.shape
+    med = np.median(errors, axis=0)
+    pooled = float(np.median(errors[:, 4:]))
+    gpdp = _load(root, "docs/data/gpdp_converged.json")
+    g_err = np.array([r["eval_error"] for r in gpdp["runs"]])
+    g_q25, g_med, g_q75 = np.percentile(g_err, [25, 50, 75])
+    g_conv = sum(r["converged"] for r in gpdp["runs"])
+    below = int((med[4:] < g_med).sum())
+    balanced = [int((ratios[:, k] <= 1.25).sum()) for k in range(n_eps)]
+    at5 = [run[4] for run in runs]
+    n_v = float(np.median([r["n_value"] for r in at5]))
+    n_d = float(np.median([r["n_dynamics"] for r in at5]))
+    bal = ", ".join(f"{b} after episode {k + 1}" for k, b in enumerate(balanced) if 2 <= k <= 5)
+    rows = [
+        (
+            "pendulum: optimal evaluation error (DP on the true model)",
+            "111.9",
+            f"{opt:.3f} (`solve_dp`, grid-converged)",
+        ),
+        (
+            "pendulum: GPDP (400 random states)",
+            '"reached after the 5th episode" (Fig. 1, no number)',
+            f"{g_med:.1f} ({g_med / opt:.3f} x; quartiles {g_q25 / opt:.3f}-{g_q75 / opt:.3f} x),"
+            f" {len(g_err)} seeds, {g_conv} converged to {_sci(gpdp['settings']['tol'])} per sweep "
+            "(`benchmarks/gpdp.py`, `docs/data/gpdp_converged.json`)",
+        ),
+        (
+            "pendulum: online, from episode 5",
+            "same as GPDP",
+            f"{pooled:.1f} pooled over episodes 5-{n_eps} ({pooled / opt:.3f} x), {n_seeds} seeds, "
+            f"the preset; per-episode medians {med[4:].min() / opt:.2f}-{med[4:].max() / opt:.2f}"
+            f" x, {below} of {n_eps - 4} below GPDP's {g_med:.1f}",
+        ),
+        (
+            "pendulum: first balancing evaluation run",
+            "after episode 2 (Fig. 2)",
+            f"seeds within 1.25 x of the optimum, of {n_seeds}: {bal}",
+        ),
+        (
+            "pendulum: support sets after 5 episodes",
+            "110 value, 140 dynamics (`nu = 0.5`)",
+            f"the preset (`nu = 0.2`, budgets 250 / 150): {n_v:.0f} value (200 preloaded), "
+            f"{n_d:.0f} dynamics (medians)",
+        ),
+    ]
+    lines = ["| quantity | paper | ours |", "|---|---|---|"]
+    lines += [f"| {a} | {b} | {c} |" for a, b, c in rows]
+    return (
+        "\n".join(lines) + "\n\n(The online rows: `docs/data/exploration/eps0.1.json`, "
+        "`benchmarks/learning_curve.py` at the defaults.)\n"
+    )
+
+
 BLOCKS: dict[str, Callable[[Path], str]] = {
+    "paper-pendulum": _paper_pendulum,
     "readme-status": _readme_status,
     "gpdp-converged": _gpdp_converged,
     "sweep-tolerance-curves": _sweep_tolerance_curves,
