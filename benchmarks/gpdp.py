@@ -21,9 +21,10 @@ from __future__ import annotations
 import argparse
 import dataclasses
 
+import numpy as np
 import torch
 
-from torchgpvi._bench import header, machine, table, write_json
+from torchgpvi._bench import header, machine, write_json
 from torchgpvi.evaluation import PENDULUM_OPTIMUM
 
 
@@ -42,7 +43,7 @@ def _run(seed: int, kwargs: dict) -> dict:
 
 def main(argv: list[str] | None = None) -> dict:
     from torchgpvi._parallel import parallel_map
-    from torchgpvi.baselines.gpdp import GPDPRun, summarize_gpdp
+    from torchgpvi.experiments.doc_blocks import gpdp_report
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=10)
@@ -74,39 +75,14 @@ def main(argv: list[str] | None = None) -> dict:
         a.jobs,
         lambda r: print(f"  seed {r['seed']}: {r['ratio']:.3f} x, {r['sweeps']} sweeps"),
     )
-    print(
-        table(
-            ["seed", "error", "x optimum", "sweeps", "converged", "bound", "s"],
-            [
-                [
-                    r["seed"],
-                    f"{r['eval_error']:.1f}",
-                    f"{r['ratio']:.3f}",
-                    r["sweeps"],
-                    "yes" if r["converged"] else "no",
-                    f"{r['error_bound']:.1e}",
-                    f"{r['seconds']:.0f}",
-                ]
-                for r in rows
-            ],
-        )
-    )
-    runs = [
-        GPDPRun(**{k: v for k, v in r.items() if k != "ratio"}, eval_states=None)  # type: ignore[arg-type]
-        for r in rows
-    ]
-    s = summarize_gpdp(runs)
+    print(gpdp_report(rows, PENDULUM_OPTIMUM))
+    errors = np.array([r["eval_error"] for r in rows])
+    q25, med, q75 = (float(x) for x in np.percentile(errors, [25, 50, 75]))
     conv = sum(r["converged"] for r in rows)
-    print(
-        f"\nmedian {s.median:.1f} ({s.median / PENDULUM_OPTIMUM:.3f} x the optimum "
-        f"{PENDULUM_OPTIMUM:.1f}), quartiles {s.q25:.1f} .. {s.q75:.1f} "
-        f"({s.q25 / PENDULUM_OPTIMUM:.3f} .. {s.q75 / PENDULUM_OPTIMUM:.3f} x); "
-        f"{conv} of {len(rows)} converged"
-    )
     summary = {
-        "median": s.median,
-        "q25": s.q25,
-        "q75": s.q75,
+        "median": med,
+        "q25": q25,
+        "q75": q75,
         "optimum": PENDULUM_OPTIMUM,
         "converged": conv,
     }

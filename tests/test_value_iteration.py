@@ -10,6 +10,17 @@ from torchgpvi.envs import PaperPendulum
 from torchgpvi.presets import pendulum_agent
 
 
+def _steps(agent, n: int) -> None:
+    """``n`` acted and observed steps of the paper's pendulum from seed 0."""
+    env = PaperPendulum()
+    obs, _ = env.reset(seed=0)
+    for _ in range(n):
+        a = agent.act(obs)
+        nxt, _, _, _, _ = env.step(a)
+        agent.observe(obs, a, nxt)
+        obs = nxt
+
+
 @pytest.mark.parametrize(
     "capacity, eviction", [(None, "oldest"), ((31, 10), "oldest"), ((31, 10), "informative")]
 )
@@ -300,13 +311,7 @@ def test_agent_sweeps_with_the_gradient_backup():
         0, background=False, value_points=20, backup="gradient", gradient_steps=3
     )
     assert agent.coarse_grid.shape == (5, 1) and agent.coarse_grid is agent.coarse_grid
-    env = PaperPendulum()
-    obs, _ = env.reset(seed=0)
-    for _ in range(5):
-        a = agent.act(obs)
-        nxt, _, _, _, _ = env.step(a)
-        agent.observe(obs, a, nxt)
-        obs = nxt
+    _steps(agent, 5)
     S = agent.value.inputs
     with torch.no_grad():
         expect = agent.q_function.backup_gradient(
@@ -433,13 +438,7 @@ def test_the_kept_map_is_dropped_when_hyperparameters_change_and_never_kept_past
             before = changed
     # a new truncation: W sums other images
     agent2 = pendulum_agent(0, background=False, value_points=30, n_actions=5)
-    env = PaperPendulum()
-    obs, _ = env.reset(seed=0)
-    for _ in range(3):
-        a = agent2.act(obs)
-        nxt, _, _, _, _ = env.step(a)
-        agent2.observe(obs, a, nxt)
-        obs = nxt
+    _steps(agent2, 3)
     q2, S2, A2 = agent2.q_function, agent2.value.inputs, agent2.action_grid
     q2.truncation = 0.5  # keeps fewer images than the full sum wherever it can
     with torch.no_grad():

@@ -27,7 +27,16 @@ from torchgpvi.errors import InputValidationError
 from torchgpvi.evaluation import PENDULUM_OPTIMUM
 from torchgpvi.statistics import curve_figures
 
-__all__ = ["BLOCKS", "DOCUMENTS", "curve_row", "render_block", "render_text", "sync"]
+__all__ = [
+    "BLOCKS",
+    "DOCUMENTS",
+    "curve_row",
+    "curves_table",
+    "gpdp_report",
+    "render_block",
+    "render_text",
+    "sync",
+]
 
 DOCUMENTS = ("README.md", "docs/performance.md", "docs/experiments.md")
 """The documents :func:`sync` looks at by default (relative to the repository root)."""
@@ -125,10 +134,9 @@ def _readme_status(root: Path) -> str:
     )
 
 
-def _gpdp_converged(root: Path) -> str:
-    """``benchmarks/gpdp.py``'s table and summary from ``docs/data/gpdp_converged.json``."""
-    data = _load(root, "docs/data/gpdp_converged.json")
-    runs, opt = data["runs"], data["summary"]["optimum"]
+def gpdp_report(runs: Sequence[dict], opt: float) -> str:
+    """``benchmarks/gpdp.py``'s table (one row per GPDP run, as in its results file) and the
+    median and quartiles over the runs (``numpy.percentile``, linear)."""
     errors = np.array([r["eval_error"] for r in runs])
     q25, med, q75 = np.percentile(errors, [25, 50, 75])
     conv = [r for r in runs if r["converged"]]
@@ -149,10 +157,16 @@ def _gpdp_converged(root: Path) -> str:
         ],
     )
     return (
-        f"```text\n{body}\n\nmedian {med:.1f} ({med / opt:.3f} x the optimum {opt:.1f}), "
+        f"{body}\n\nmedian {med:.1f} ({med / opt:.3f} x the optimum {opt:.1f}), "
         f"quartiles {q25:.1f} .. {q75:.1f} ({q25 / opt:.3f} .. {q75 / opt:.3f} x); "
-        f"{len(conv)} of {len(runs)} converged (their median {cmed / opt:.3f} x)\n```\n"
+        f"{len(conv)} of {len(runs)} converged (their median {cmed / opt:.3f} x)"
     )
+
+
+def _gpdp_converged(root: Path) -> str:
+    """The converged GPDP from ``docs/data/gpdp_converged.json``."""
+    data = _load(root, "docs/data/gpdp_converged.json")
+    return f"```text\n{gpdp_report(data['runs'], data['summary']['optimum'])}\n```\n"
 
 
 def _sweep_tolerance_curves(root: Path) -> str:
