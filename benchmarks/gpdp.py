@@ -42,7 +42,7 @@ def _run(seed: int, kwargs: dict) -> dict:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    from torchgpvi._parallel import parallel_map
+    from torchgpvi._parallel import add_backend_arguments, parallel_map, use_backend_from
     from torchgpvi.experiments.doc_blocks import gpdp_report
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -56,7 +56,9 @@ def main(argv: list[str] | None = None) -> dict:
     )
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--json", default=None)
+    add_backend_arguments(ap)
     a = ap.parse_args(argv)
+    use_backend_from(a)
     if a.seeds < 1 or a.states < 2 or a.max_sweeps < 1 or not a.tol > 0:
         ap.error("--seeds >= 1, --states >= 2, --max-sweeps >= 1 and --tol > 0")
     train_sweeps = None if a.train_sweeps.lower() == "none" else int(a.train_sweeps)

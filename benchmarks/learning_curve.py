@@ -20,6 +20,7 @@ import sys
 import numpy as np
 import torch
 
+from torchgpvi._parallel import add_backend_arguments, use_backend_from
 from torchgpvi.evaluation import PENDULUM_OPTIMUM
 from torchgpvi.experiments import pendulum as ex
 from torchgpvi.statistics import curve_figures
@@ -76,7 +77,9 @@ def main(argv: list[str] | None = None) -> int:
         help="override an agent setting (repeatable), e.g. --set gamma=0.98",
     )
     p.add_argument("--json", default=None, help="write all per-seed records here")
+    add_backend_arguments(p)
     args = p.parse_args(argv)
+    use_backend_from(args)
     torch.set_num_threads(1)
     overrides = {}
     for kv in args.set:

@@ -75,6 +75,8 @@ def test_every_subcommand_rejects_the_shared_options_alike(capsys, tmp_path):
         _reject(capsys, tmp_path, ["--seed", "-1"], "--seed -1: must be >= 0", command)
     _reject(capsys, tmp_path, ["--repeats", "0"], "--repeats 0: must be >= 1", ("train", "blimp"))
     _reject(capsys, tmp_path, ["--steps", "0"], "--steps 0: must be >= 1", ("bench",))
+    rp = ("reproduce", "pendulum")
+    _reject(capsys, tmp_path, ["--ray-address", "auto"], "only with --backend ray", rp)
 
 
 def test_a_failed_start_leaves_no_run_folder(capsys, tmp_path, monkeypatch):

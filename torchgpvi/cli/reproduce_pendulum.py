@@ -18,7 +18,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from torchgpvi.cli.common import (
     CLIError,
@@ -64,6 +64,10 @@ class ReproducePendulum(RunArgs):
     """seed of the Fig. 2 run (None: --seed)"""
     jobs: int = 1
     """worker processes (one torch thread each)"""
+    backend: Literal["process", "ray"] = "process"
+    """the runs on a local pool of --jobs processes or as Ray tasks (pip install torchgpvi[ray])"""
+    ray_address: str | None = None
+    """Ray cluster as ray.init takes it, e.g. auto (None: RAY_ADDRESS, else a local instance)"""
     out: str | None = None
     """output folder (None: the run folder)"""
     agent: AgentConfig = PENDULUM
@@ -103,6 +107,13 @@ def check(args: ReproducePendulum) -> None:
     check_writable_dir(args.logdir, "--logdir")
     if args.out is not None:
         check_writable_dir(args.out, "--out")
+    if args.ray_address is not None and args.backend != "ray":
+        raise CLIError(f"--ray-address {args.ray_address}: only with --backend ray")
+    if args.backend == "ray":
+        import importlib.util
+
+        if importlib.util.find_spec("ray") is None:
+            raise CLIError("--backend ray: ray is not installed; pip install 'torchgpvi[ray]'")
 
 
 def _overrides(args: ReproducePendulum) -> tuple[dict[str, Any], str]:
@@ -121,12 +132,13 @@ def run(args: ReproducePendulum) -> int:
     check(args)
     import torch
 
-    from torchgpvi import plots
+    from torchgpvi import _parallel, plots
     from torchgpvi.baselines.gpdp import run_gpdp_seeds
     from torchgpvi.experiments import pendulum as ex
     from torchgpvi.statistics import from_episode_median
 
     torch.set_num_threads(1)
+    _parallel.use_backend(args.backend, args.ray_address)
     t_start = time.perf_counter()
     folder = RunFolder(args.logdir, args.name or "reproduce", ENV, args.seed)
     seeds = list(range(args.seed, args.seed + args.repeats))
