@@ -174,32 +174,65 @@ def learning_curve_figure(
     *,
     optimum: float = PENDULUM_OPTIMUM,
     gpdp: GPDPSummary | None = None,
-    log_y: bool = True,
+    log_y: bool = False,
 ) -> Any:
-    """Fig. 1: the median evaluation error per episode with its quartile band, per setting, and
-    the DP optimum and the GPDP median (with its quartiles, dotted) as horizontal lines.
+    """Fig. 1: the median evaluation error per episode with its quartiles (a bar per episode,
+    the settings side by side), the DP optimum and the GPDP median with its quartile range
+    (a shaded band), every one in the legend. Linear axes by default: on a log axis the range
+    that matters (the optimum to 2x it) is a sliver; the right axis reads the error as a
+    multiple of the optimum.
 
     Returns:
         A matplotlib ``Figure`` (needs matplotlib).
     """
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(7, 4.2), constrained_layout=True)
-    for s in summaries:
-        (line,) = ax.plot(s.episodes, s.median, marker="o", ms=3, label=f"{s.setting} (median)")
-        ax.fill_between(s.episodes, s.q25, s.q75, color=line.get_color(), alpha=0.2, lw=0)
+    fig, ax = plt.subplots(figsize=(7.5, 4.5), constrained_layout=True)
+    n_set = max(1, len(summaries))
+    width = 0.5 / n_set
+    for i, s in enumerate(summaries):
+        x = np.asarray(s.episodes, float) + (i - (n_set - 1) / 2) * width
+        med = np.asarray(s.median, float)
+        err = np.stack([med - np.asarray(s.q25, float), np.asarray(s.q75, float) - med])
+        ax.errorbar(
+            x,
+            med,
+            yerr=err,
+            marker="o",
+            ms=4,
+            lw=1.4,
+            elinewidth=0.9,
+            capsize=2,
+            label=f"{s.setting}: median, bar = quartiles",
+        )
     ax.axhline(optimum, color="k", ls="--", lw=1, label=f"DP optimum ({optimum:.1f})")
     if gpdp is not None:
-        ax.axhline(gpdp.median, color="tab:red", lw=1, label=f"GPDP median, {len(gpdp.runs)} seeds")
-        for q in (gpdp.q25, gpdp.q75):
-            ax.axhline(q, color="tab:red", lw=0.7, ls=":")
+        ax.axhspan(
+            gpdp.q25,
+            gpdp.q75,
+            color="tab:red",
+            alpha=0.12,
+            lw=0,
+            label=f"GPDP quartiles ({gpdp.q25:.1f}-{gpdp.q75:.1f})",
+        )
+        ax.axhline(
+            gpdp.median,
+            color="tab:red",
+            lw=1.2,
+            label=f"GPDP median ({gpdp.median:.1f}), {len(gpdp.runs)} seeds",
+        )
     if log_y:
         ax.set_yscale("log")
-    ax.set_xlabel("episode")
+    else:
+        top = max([float(np.max(s.q75)) for s in summaries] + [optimum * 1.2])
+        ax.set_ylim(optimum * 0.9, top * 1.05)
+    ax.set_xlabel("episode (5 s of learning each)")
     ax.xaxis.get_major_locator().set_params(integer=True)
-    ax.set_ylabel("evaluation error  sum phi^2 (rad^2)")
+    ax.set_ylabel("evaluation error  sum phi^2 over 50 steps (rad^2)")
+    right = ax.secondary_yaxis("right", functions=(lambda y: y / optimum, lambda r: r * optimum))
+    right.set_ylabel("x the DP optimum")
     n = summaries[0].n_seeds if summaries else 0
-    ax.set_title(f"pendulum swing-up: online value iteration, {n} seeds (quartile bands)")
-    ax.legend(fontsize=8)
+    ax.set_title(f"pendulum swing-up: online value iteration, {n} seeds per setting")
+    ax.legend(fontsize=8, loc="upper right")
     return fig
 
 
@@ -271,8 +304,10 @@ def fig3_figure(result: OnlineLearningResult) -> Any:
     return fig
 
 
-def fig4_figure(result: AdaptationResult) -> Any:
-    """Fig. 4 (matplotlib ``Figure``): altitude and thrust of each flight through the change."""
+def fig4_figure(result: AdaptationResult, *, smooth_s: float = 2.0) -> Any:
+    """Fig. 4 (matplotlib ``Figure``): altitude and thrust of each flight through the change;
+    the thrust, which chatters between commands from step to step, as a ``smooth_s``-second
+    moving average in the flight's colour."""
     plt = _plt()
     fig, (ax0, ax1) = plt.subplots(2, 1, figsize=(7, 4.5), sharex=True, constrained_layout=True)
     labels = {
@@ -289,8 +324,15 @@ def fig4_figure(result: AdaptationResult) -> Any:
     }
     for name, f in result.flights.items():
         style, label = styles.get(name, "-"), labels.get(name, name)
-        ax0.plot(f.time, f.altitude, style, lw=1.2, label=label)
-        ax1.plot(f.time, f.actions, style, lw=0.8, label=label)
+        (line,) = ax0.plot(f.time, f.altitude, style, lw=1.2, label=label)
+        ax1.plot(
+            f.time,
+            _moving_average(f.time, f.actions, smooth_s),
+            style,
+            lw=1.1,
+            color=line.get_color(),
+            label=label,
+        )
         goal = f.goal_altitude
     ax0.axhline(goal, color="k", lw=0.5)
     for ax in (ax0, ax1):
@@ -300,9 +342,21 @@ def fig4_figure(result: AdaptationResult) -> Any:
     ax0.set_title(
         f"+{1e3 * result.mass_change_kg:.0f} g at {result.change_time_s:.0f} s", fontsize=9
     )
-    ax1.set_ylabel("thrust command")
+    ax1.set_ylabel(f"thrust command\n({smooth_s:g} s moving average)")
     ax1.set_xlabel("time (s)")
     return fig
+
+
+def _moving_average(t: np.ndarray, u: np.ndarray, window_s: float) -> np.ndarray:
+    """``u`` (per step) averaged over the last ``window_s`` seconds of ``t`` (uniform steps)."""
+    t, u = np.asarray(t, float), np.asarray(u, float).reshape(len(t), -1)[:, 0]
+    if len(t) < 2 or window_s <= 0:
+        return u
+    k = max(1, int(round(window_s / float(np.median(np.diff(t))))))
+    c = np.cumsum(np.concatenate([[0.0], u]))
+    n = np.arange(1, len(u) + 1)
+    lo = np.maximum(0, n - k)
+    return (c[n] - c[lo]) / (n - lo)
 
 
 # ------------------------------------------------------------------ Gymnasium's own envs

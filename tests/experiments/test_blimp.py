@@ -330,3 +330,11 @@ def test_fig4_draws_every_flight_with_its_own_style() -> None:
     assert len({ln.get_linestyle() for ln in lines}) == len(flights) == 4
     legend = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
     assert "eq. 9, hyperparameters kept" in legend and len(legend) == 4
+    # the thrust panel: each flight's commands as a 2 s moving average, in its colour
+    f = flights["frozen"]
+    y = fig.axes[1].get_lines()[2].get_ydata()
+    u = np.asarray(f.actions, float).reshape(len(t), -1)[:, 0]
+    expect = [u[max(0, i - 3) : i + 1].mean() for i in range(len(u))]  # 4 steps of 0.5 s
+    np.testing.assert_allclose(y, expect)
+    assert fig.axes[1].get_lines()[2].get_color() == lines[2].get_color()
+    assert "moving average" in fig.axes[1].get_ylabel()

@@ -206,9 +206,16 @@ def test_figures_have_a_band_per_setting_and_reference_lines(tmp_path):
     g = summarize_gpdp([GPDPRun(0, 300.0, 1, 1.0, False, 1.0, np.zeros((50, 2)))])
     fig = plots.learning_curve_figure(s, gpdp=g)
     ax = fig.axes[0]
-    assert ax.get_yscale() == "log" and len(ax.collections) == 2  # two quartile bands
-    labels = [line.get_label() for line in ax.lines]
-    assert "a (median)" in labels and any("GPDP" in x for x in labels)
+    assert ax.get_yscale() == "linear" and len(ax.containers) == 2  # a quartile bar per setting
+    bars = ax.containers[0]  # setting "a": median 325 (q25 312.5, q75 337.5) at episode 1
+    assert bars.lines[0].get_ydata()[0] == pytest.approx(325.0)
+    legend = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert "a: median, bar = quartiles" in legend and "b: median, bar = quartiles" in legend
+    assert any(x.startswith("GPDP median") for x in legend)
+    assert any(x.startswith("GPDP quartiles") for x in legend)  # its range is in the legend
+    assert any(x.startswith("DP optimum") for x in legend)
+    assert "rad^2" in ax.get_ylabel() and ax.get_ylim()[0] < 112.4 < ax.get_ylim()[1]
+    assert ax.child_axes[0].get_ylabel() == "x the DP optimum"  # the secondary axis
     fig.savefig(tmp_path / "f1.png")
     plt.close(fig)
     curve = fake_curve(np.array([[300.0, 200.0, 120.0]]))
