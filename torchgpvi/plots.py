@@ -186,50 +186,64 @@ def learning_curve_figure(
         A matplotlib ``Figure`` (needs matplotlib).
     """
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(7.5, 4.5), constrained_layout=True)
+    fig, (ax, zoom) = plt.subplots(
+        2,
+        1,
+        figsize=(7.5, 6.5),
+        sharex=True,
+        constrained_layout=True,
+        gridspec_kw={"height_ratios": [1.5, 1]},
+    )
     n_set = max(1, len(summaries))
     width = 0.5 / n_set
-    for i, s in enumerate(summaries):
-        x = np.asarray(s.episodes, float) + (i - (n_set - 1) / 2) * width
-        med = np.asarray(s.median, float)
-        err = np.stack([med - np.asarray(s.q25, float), np.asarray(s.q75, float) - med])
-        ax.errorbar(
-            x,
-            med,
-            yerr=err,
-            marker="o",
-            ms=4,
-            lw=1.4,
-            elinewidth=0.9,
-            capsize=2,
-            label=f"{s.setting}: median, bar = quartiles",
+    for axis in (ax, zoom):
+        for i, s in enumerate(summaries):
+            x = np.asarray(s.episodes, float) + (i - (n_set - 1) / 2) * width
+            med = np.asarray(s.median, float)
+            err = np.stack([med - np.asarray(s.q25, float), np.asarray(s.q75, float) - med])
+            axis.errorbar(
+                x,
+                med,
+                yerr=err,
+                marker="o",
+                ms=4,
+                lw=1.4,
+                elinewidth=0.9,
+                capsize=2,
+                color=f"C{i}",
+                label=f"{s.setting}: median, bar = quartiles",
+            )
+        axis.axhline(optimum, color="k", ls="--", lw=1, label=f"DP optimum ({optimum:.1f})")
+        if gpdp is not None:
+            axis.axhspan(
+                gpdp.q25,
+                gpdp.q75,
+                color="tab:red",
+                alpha=0.12,
+                lw=0,
+                label=f"GPDP quartiles ({gpdp.q25:.1f}-{gpdp.q75:.1f})",
+            )
+            axis.axhline(
+                gpdp.median,
+                color="tab:red",
+                lw=1.2,
+                label=f"GPDP median ({gpdp.median:.1f}), {len(gpdp.runs)} seeds",
+            )
+        right = axis.secondary_yaxis(
+            "right", functions=(lambda y: y / optimum, lambda r: r * optimum)
         )
-    ax.axhline(optimum, color="k", ls="--", lw=1, label=f"DP optimum ({optimum:.1f})")
-    if gpdp is not None:
-        ax.axhspan(
-            gpdp.q25,
-            gpdp.q75,
-            color="tab:red",
-            alpha=0.12,
-            lw=0,
-            label=f"GPDP quartiles ({gpdp.q25:.1f}-{gpdp.q75:.1f})",
-        )
-        ax.axhline(
-            gpdp.median,
-            color="tab:red",
-            lw=1.2,
-            label=f"GPDP median ({gpdp.median:.1f}), {len(gpdp.runs)} seeds",
-        )
+        right.set_ylabel("x the DP optimum")
+        axis.set_ylabel("evaluation error (rad^2)")
     if log_y:
         ax.set_yscale("log")
     else:
         top = max([float(np.max(s.q75)) for s in summaries] + [optimum * 1.2])
         ax.set_ylim(optimum * 0.9, top * 1.05)
-    ax.set_xlabel("episode (5 s of learning each)")
-    ax.xaxis.get_major_locator().set_params(integer=True)
     ax.set_ylabel("evaluation error  sum phi^2 over 50 steps (rad^2)")
-    right = ax.secondary_yaxis("right", functions=(lambda y: y / optimum, lambda r: r * optimum))
-    right.set_ylabel("x the DP optimum")
+    zoom.set_ylim(optimum * 0.98, optimum * 1.4)
+    zoom.set_title("the same, 1.0-1.4 x the optimum", fontsize=9)
+    zoom.set_xlabel("episode (5 s of learning each)")
+    zoom.xaxis.get_major_locator().set_params(integer=True)
     n = summaries[0].n_seeds if summaries else 0
     ax.set_title(f"pendulum swing-up: online value iteration, {n} seeds per setting")
     ax.legend(fontsize=8, loc="upper right")

@@ -98,3 +98,19 @@ def test_unknown_blocks_are_named_and_the_script_checks(tmp_path, capsys):
     assert mod.main(["--check", "--root", str(root)]) == 1
     assert "README.md: stale" in capsys.readouterr().out
     assert mod.main(["--root", str(root)]) == 0 and mod.main(["--check", "--root", str(root)]) == 0
+
+
+def test_the_reproduction_summary_gives_back_its_curves_and_gpdp():
+    from torchgpvi.experiments import pendulum as ex
+
+    data = json.loads((ROOT / "docs/data/reproduce_pendulum.json").read_text())
+    summaries, gpdp = ex.summaries_from_results(data)
+    assert [s.setting for s in summaries] == list(data["settings"])
+    for s in summaries:
+        rows = data["settings"][s.setting]["episodes"]
+        np.testing.assert_array_equal(s.median, [r["median"] for r in rows])
+        assert s.rows() == rows  # the same table the run printed
+    assert gpdp is not None and gpdp.median == data["gpdp"]["median"]
+    assert [r.eval_error for r in gpdp.runs] == [r["eval_error"] for r in data["gpdp"]["runs"]]
+    with pytest.raises(InputValidationError, match="results"):
+        ex.summaries_from_results({"optimum": 1.0})

@@ -241,7 +241,29 @@ def _paper_pendulum(root: Path) -> str:
     )
 
 
+def _reproduce_pendulum(root: Path) -> str:
+    """The tables ``torchgpvi reproduce pendulum`` printed, from its ``summary.json``
+    (``docs/data/reproduce_pendulum.json``)."""
+    from torchgpvi.experiments import pendulum as ex
+
+    data = _load(root, "docs/data/reproduce_pendulum.json")
+    opt = float(data["optimum"])
+    summaries, gpdp = ex.summaries_from_results(data)
+    parts = [f"DP optimum: {opt:.3f}"]
+    for s in summaries:
+        m5 = data["settings"][s.setting]["median_from_episode_5"]
+        head = (
+            f"pendulum learning curve: {s.n_seeds} seeds, {s.setting}; "
+            f"median from episode 5: " + ("n/a" if m5 is None else f"{m5 / opt:.3f} x")
+        )
+        parts.append(f"{head}\n{ex.format_curve_table(s)}")
+    if gpdp is not None:
+        parts.append(f"GPDP over {len(gpdp.runs)} seeds:\n{ex.format_gpdp_table(gpdp, opt)}")
+    return "```text\n" + "\n\n".join(parts) + "\n```\n"
+
+
 BLOCKS: dict[str, Callable[[Path], str]] = {
+    "reproduce-pendulum": _reproduce_pendulum,
     "paper-pendulum": _paper_pendulum,
     "readme-status": _readme_status,
     "gpdp-converged": _gpdp_converged,

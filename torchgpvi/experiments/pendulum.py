@@ -79,6 +79,7 @@ __all__ = [
     "write_angle_csv",
     "learning_curve_figure",
     "angle_figure",
+    "summaries_from_results",
 ]
 
 OPTIMAL_ERROR = PENDULUM_OPTIMUM
@@ -229,3 +230,51 @@ def write_angle_csv(path: str | os.PathLike[str], traces: AngleTraces) -> None:
                 row.append(repr(float(traces.optimal_phi[j])))
             row += [repr(float(v)) for v in traces.phi[:, j]]
             w.writerow(row)
+
+
+def summaries_from_results(
+    results: dict,
+) -> tuple[list[CurveSummary], GPDPSummary | None]:
+    """The Fig. 1 data of a ``torchgpvi reproduce pendulum`` results file (its
+    ``summary.json``, loaded): one :class:`CurveSummary` per setting and the GPDP summary, so
+    the figure can be drawn again from the file (:func:`learning_curve_figure`) without
+    rerunning anything.
+
+    Raises:
+        InputValidationError: naming ``results`` if it is not such a file.
+    """
+    try:
+        opt = float(results["optimum"])
+        out = []
+        for name, st in results["settings"].items():
+            rows = st["episodes"]
+
+            def col(key: str, rows: list = rows) -> np.ndarray:
+                return np.array([r[key] for r in rows], float)
+
+            out.append(
+                CurveSummary(
+                    setting=name,
+                    n_seeds=int(rows[0]["n_seeds"]),
+                    optimum=opt,
+                    episodes=col("episode").astype(int),
+                    q25=col("q25"),
+                    median=col("median"),
+                    q75=col("q75"),
+                    ratio=col("ratio"),
+                    balanced=col("balanced").astype(int),
+                    n_dynamics=col("n_dynamics"),
+                    n_value=col("n_value"),
+                    step_ms=col("step_ms"),
+                )
+            )
+        g = results.get("gpdp")
+        gpdp = None
+        if g is not None:
+            runs = tuple(GPDPRun(**{**r, "eval_states": np.zeros((0, 2))}) for r in g["runs"])
+            gpdp = GPDPSummary(runs, float(g["q25"]), float(g["median"]), float(g["q75"]))
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        raise InputValidationError(
+            f"results: not a reproduce-pendulum summary.json ({type(exc).__name__}: {exc})"
+        ) from exc
+    return out, gpdp
