@@ -75,7 +75,7 @@ def time_sweeps(agent, reps: int, *, cold: bool = False, repeated: bool = False)
     dev = agent.device
     gp = agent.dynamics.gp
     for _ in range(2):
-        agent.sweep()
+        agent.sweep(repeated=repeated)
     times = []
     for _ in range(reps):
         if cold:
@@ -84,7 +84,7 @@ def time_sweeps(agent, reps: int, *, cold: bool = False, repeated: bool = False)
             gp.set_targets(gp.targets * (1.0 + 1e-9))
         _sync(dev)
         t0 = time.perf_counter()
-        agent.sweep()
+        agent.sweep(repeated=repeated)
         _sync(dev)
         times.append(time.perf_counter() - t0)
     return Stats.of(times)

@@ -377,7 +377,7 @@ def test_exploration_bonus_is_gp_d_relative_latent_variance_and_only_when_explor
 
 
 def test_repeated_backups_keep_the_linear_map_and_equal_the_eq8_sum_while_the_models_change():
-    """The third backup on unchanged models keeps ``W`` and ``I_R``; every later one is
+    """The second repeated backup on unchanged models keeps ``W`` and ``I_R``; every later one is
     ``I_R + gamma W alpha``: the same Q as the plain eq. 8 sum (grad mode, computed afresh),
     for new targets too. Any model change (GP^d add or projection, GP^v add or eviction,
     hyperparameter rounds) makes the next backup compute the sum again."""
@@ -406,13 +406,21 @@ def test_repeated_backups_keep_the_linear_map_and_equal_the_eq8_sum_while_the_mo
             y = agent.value.targets * (1.0 + 0.1 * torch.rand(len(S), 1, generator=gen))
             agent.value.set_targets(y)  # new targets keep the factor's L: the map holds
             with torch.no_grad():
-                kept = qf.backup(S, A)
+                kept = qf.backup(S, A, repeated=True)
             with torch.enable_grad():
                 plain = qf.backup(S, A)
             assert torch.allclose(kept.q, plain.q.detach(), atol=1e-9, rtol=1e-11), (t, k)
-        # after observe's sweep: backup 2 built W, 3 and 4 used it; where observe ran a
-        # hyperparameter round after its sweep, backup 1 saw new models, 3 built W, 4 used it
-        assert qf.operator_hits == hits + (1 if agent.num_steps % 7 == 0 else 2), t
+        # after observe's sweep: backup 1 built W, 2-4 used it; where observe ran a
+        # hyperparameter round after its sweep, backup 1 saw new models, 2 built W, 3-4 used it
+        assert qf.operator_hits == hits + (2 if agent.num_steps % 7 == 0 else 3), t
+        with torch.no_grad():  # sweeps not marked repeated never build W
+            qf.backup(S, A)
+        h = qf.operator_hits  # (that one used the W kept above)
+        agent.value.set_targets(agent.value.targets)
+        with torch.no_grad():
+            for _ in range(3):
+                qf.backup(S, A)
+        assert qf.operator_hits == h + 3  # W survives new targets
     assert agent.value.n_evicted > 0 and agent.dynamics.n_evicted > 0
 
 
@@ -422,15 +430,18 @@ def test_the_kept_map_is_dropped_when_hyperparameters_change_and_never_kept_past
     agent, _ = scenario_agent(20, 30, 7)
     qf, S, A = agent.q_function, agent.value.inputs, agent.action_grid
     with torch.no_grad():
-        for _ in range(3):  # the third builds W (or uses one the scenario built)
+        for _ in range(5):  # plain sweeps: no W
             qf.backup(S, A)
+        assert qf.operator_hits == 0
+        for _ in range(2):  # the second repeated one builds W
+            qf.backup(S, A, repeated=True)
         h0 = qf.operator_hits
-        before = qf.backup(S, A)
+        before = qf.backup(S, A, repeated=True)
         assert qf.operator_hits == h0 + 1
         for gp in (agent.value.gp, agent.dynamics.gp):  # an in-place hyperparameter step
             p = next(iter(gp.parameters()))
             p.add_(0.3)
-            changed = qf.backup(S, A)
+            changed = qf.backup(S, A, repeated=True)
             assert qf.operator_hits == h0 + 1 and not torch.allclose(changed.q, before.q)
             with torch.enable_grad():
                 plain = qf.backup(S, A)
@@ -443,10 +454,11 @@ def test_the_kept_map_is_dropped_when_hyperparameters_change_and_never_kept_past
     q2.truncation = 0.5  # keeps fewer images than the full sum wherever it can
     with torch.no_grad():
         for _ in range(3):
-            q2.backup(S2, A2)  # the third keeps W (fewer images)
+            q2.backup(S2, A2, repeated=True)  # keeps W (fewer images)
         h = q2.operator_hits
+        assert h > 0
         q2.truncation = 0.0
-        full = q2.backup(S2, A2).q
+        full = q2.backup(S2, A2, repeated=True).q
     assert q2.operator_hits == h
     with torch.enable_grad():
         plain = q2.backup(S2, A2).q.detach()
@@ -454,7 +466,7 @@ def test_the_kept_map_is_dropped_when_hyperparameters_change_and_never_kept_past
     small = type(qf)(qf.next_state, qf.value, qf.reward, qf.gamma, cache_limit=S.shape[0])
     with torch.no_grad():
         for _ in range(4):
-            small.backup(S, A)
+            small.backup(S, A, repeated=True)
     assert small.operator_hits == 0
 
 

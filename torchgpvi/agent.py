@@ -475,7 +475,7 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
         self.logger.record("value/clipped_fraction", clipped)
         return StepInfo(added_d, added_v, clipped, timings)
 
-    def sweep(self) -> torch.Tensor:
+    def sweep(self, *, repeated: bool = False) -> torch.Tensor:
         """One eq. 8 backup of every GP^v target over the action grid (or, with
         ``backup="gradient"``, a coarse grid refined by gradient ascent), checked by the value
         guard (:mod:`torchgpvi.value_guard`: bounds, divergence).
@@ -483,6 +483,11 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
         No host sync in the default ``divergence="warn"`` mode: a diverging sweep is clipped on
         the device and reported when the host next looks (:attr:`divergences`, or the end of
         :meth:`observe`). With ``"raise"`` it is checked at once (one sync) and raises.
+
+        Args:
+            repeated: more sweeps on the same models follow (:meth:`converge_values`, GPDP):
+                let the backup keep its linear map (:meth:`QFunction.backup
+                <torchgpvi.value_iteration.QFunction.backup>`).
 
         Returns:
             0-dim tensor, the fraction of targets clipped (1 if the sweep was not applied).
@@ -509,7 +514,7 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
                     lr=acts.gradient_lr,
                 )
             else:
-                res = self.q_function.backup(self.value.inputs, self.action_grid)
+                res = self.q_function.backup(self.value.inputs, self.action_grid, repeated=repeated)
             out = self.guard.check(res.values, res.expected_reward, self.value.targets[:, 0])
             if self.config.guard.divergence == "raise":
                 self.guard.report(out, self.logger)
@@ -571,7 +576,7 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
         last = None
         while n < limit and len(self.value) > 0:
             before = self.value.targets[:, 0]
-            self.sweep()
+            self.sweep(repeated=True)
             n += 1
             after = self.value.targets[:, 0]
             change = (after - before).abs().max()

@@ -282,7 +282,7 @@ def _learner_main(payload: dict[str, Any], inbox: Any, outbox: Any) -> None:
                     done = agent._sweeps_to_tolerance(agent.config.sweep_limit)
                     converged = True
                 else:
-                    agent.sweep()
+                    agent.sweep(repeated=max_sweeps is None or max_sweeps > 1)
                     done = 1
                 sweep_ms = 1e3 * (time.perf_counter() - t0) / max(done, 1)
                 extra += 1

@@ -232,10 +232,11 @@ class QFunction:
     GP^d, of GP^v's support states or of its hyperparameters, a sweep is linear in GP^v's
     targets: ``Q = I_R + gamma W alpha`` with ``W[(i, a), j] = E[k(s'_ia, x_j)]`` (``m p x
     m``) and ``alpha = K^-1 y``. When a backup finds the models as the previous backup left
-    them for the second time, it keeps ``W`` and ``I_R`` (while ``m p m <= cache_limit``
+    them again and its caller says it is sweeping repeatedly (``backup(..., repeated=True)``:
+    sweeps to a tolerance, GPDP), it keeps ``W`` and ``I_R`` (while ``m p m <= cache_limit``
     elements), and every further backup on those models is one matrix-vector product instead
-    of the eq. 8 sum (the same ``Q`` to round-off). The first two backups after a change never
-    build ``W``, so one or two sweeps per transition cost what they did.
+    of the eq. 8 sum (the same ``Q`` to round-off). Building ``W`` costs about 2.5 sweeps, so
+    the fixed few sweeps per transition of the presets never build it.
 
     Args:
         next_state: the dynamics model.
@@ -308,12 +309,18 @@ class QFunction:
         ev = self.value.expected_mean(mu, var, n_images=n_images)[..., 0]  # GP^v's one output
         return ir + self.gamma * ev, ir
 
-    def backup(self, states: torch.Tensor, actions: torch.Tensor) -> BackupResult:
+    def backup(
+        self, states: torch.Tensor, actions: torch.Tensor, *, repeated: bool = False
+    ) -> BackupResult:
         """Greedy backup of every state over a grid of actions.
 
         Args:
             states: ``m x d``.
             actions: ``p x da`` candidate actions.
+            repeated: the caller is sweeping repeatedly on these models (sweeps to a
+                tolerance, GPDP): from the second such backup on unchanged models ``W`` is
+                built and kept, and the ones after it are a matrix-vector product (see the
+                class docs). A kept ``W`` is used whatever ``repeated`` says.
 
         Without grad mode the dynamics' query side is reused across calls
         (:meth:`NextStateModel.grid`; it follows the value GP's changes when ``states`` is
@@ -325,7 +332,7 @@ class QFunction:
         if torch.is_grad_enabled():
             q, ir = self(states.unsqueeze(1), actions.unsqueeze(0))  # m x p
         else:
-            q, ir = self._backup_q(states, actions)
+            q, ir = self._backup_q(states, actions, repeated)
         values, idx = q.max(dim=1)
         return BackupResult(values, actions[idx], q, ir)
 
@@ -351,7 +358,7 @@ class QFunction:
         )
 
     def _backup_q(
-        self, states: torch.Tensor, actions: torch.Tensor
+        self, states: torch.Tensor, actions: torch.Tensor, repeated: bool
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """``(Q, I_R)``, ``m x p`` each, for :meth:`backup` without grad (see the class docs
         on repeated sweeps)."""
@@ -373,10 +380,11 @@ class QFunction:
         self._op_key, self._op = key, None
         mu, var = self.next_state.grid(states, actions, support=self.value)  # m x p x d
         n_images = self.value_images(states, actions, var)
-        if self._op_seen < 3 or m * p * len(self.value) > self.cache_limit:
+        if not repeated or self._op_seen < 2 or m * p * len(self.value) > self.cache_limit:
             return self.q_from_moments(mu, var, n_images=n_images)
-        # the third backup on unchanged models: repeated sweeps are under way (a learner's
-        # two per transition never pay for W); keep W and I_R for the ones after it
+        # the second backup of repeated sweeps on unchanged models (building W costs about
+        # 2.5 sweeps, so the few sweeps per transition of the defaults never pay for it):
+        # keep W and I_R for the ones after it
         W = self._expected_kernel_rows(mu.reshape(m * p, -1), var.reshape(m * p, -1), n_images)
         ir = self.reward.expected(mu, var)
         self._op = (ir, W)

@@ -124,7 +124,7 @@ def solve_gpdp(
     warmup = train_every if train_sweeps is None else max(train_sweeps, train_every)
     for sweeps in range(1, max_sweeps + 1):
         before = agent.value.targets.clone()
-        agent.sweep()
+        agent.sweep(repeated=True)
         diff = (agent.value.targets - before).abs().max()
         change = float(diff / before.abs().max().clamp_min(1.0))
         if sweeps % train_every == 0 and (train_sweeps is None or sweeps <= train_sweeps):
