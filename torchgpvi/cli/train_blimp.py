@@ -173,8 +173,9 @@ def _by_seed(values: list[Any]) -> Any:
 
 
 def _plotted(result: Any) -> Any:
-    """``result`` with the flights that :func:`torchgpvi.plots.fig4_figure` draws (it has no
-    style for ``fixed_hyperparameters`` yet; that flight is in the CSV and the JSON)."""
+    """``result`` with the three flights of the paper's comparison, which Fig. 4 draws (with
+    eq. 9, without, frozen); the ``fixed_hyperparameters`` flight is in the CSV and the JSON
+    (:func:`torchgpvi.plots.fig4_figure` draws it too when given)."""
     keep = ("projection", "no_projection", "frozen")
     return dataclasses.replace(
         result, flights={k: v for k, v in result.flights.items() if k in keep}
