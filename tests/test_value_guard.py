@@ -59,8 +59,8 @@ def test_non_finite_targets_are_not_applied(monkeypatch):
     before = agent.value.targets.clone()
     real = agent.q_function.backup
 
-    def poisoned(S, A):
-        res = real(S, A)
+    def poisoned(S, A, **kw):
+        res = real(S, A, **kw)
         vals = res.values.clone()
         vals[0] = math.nan
         return type(res)(vals, res.actions, res.q, res.expected_reward)
