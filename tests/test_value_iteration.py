@@ -482,7 +482,7 @@ def test_converge_values_reaches_the_fixed_point_of_the_greedy_backup():
     agent, _ = scenario_agent(40, 60, 11, value_bounds=False, gamma=0.9)
     agent.value.set_targets(torch.zeros(40, 1, dtype=torch.float64))
     n = agent.converge_values(1e-12, 5000, guard=False)
-    assert 1 < n < 5000 and agent._last_converged
+    assert 1 < n < 5000  # no guard: it stopped because a sweep changed less than 1e-12
     qf, S = agent.q_function, agent.value.inputs
     with torch.no_grad():
         greedy = qf.backup(S, agent.action_grid)
@@ -493,7 +493,7 @@ def test_converge_values_reaches_the_fixed_point_of_the_greedy_backup():
     assert torch.allclose(pe.values, y, rtol=1e-8, atol=1e-8)
     # a limit stops it; bad arguments are named and change nothing
     agent.value.set_targets(torch.zeros(40, 1, dtype=torch.float64))
-    assert agent.converge_values(1e-12, 3, guard=False) == 3 and not agent._last_converged
+    assert agent.converge_values(1e-12, 3, guard=False) == 3
     # the guard: it stops at the first sweep that changed the targets more than the one before
     changes = []
     agent.value.set_targets(torch.zeros(40, 1, dtype=torch.float64))

@@ -186,7 +186,6 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
         self.logger = logger if logger is not None else NullLogger()
         self.num_steps = 0
         self.last_backup: BackupResult | None = None
-        self._last_converged = False  # whether the last _sweeps_to_tolerance converged
         self.num_sweeps = 0  # sweeps this object ran (a diagnostic; not checkpointed)
         self.learner: BackgroundLearner | None = None
         self.learner_stats = LearnerStats()
@@ -537,8 +536,8 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
 
         Repeated sweeps on unchanged models reuse the backup's linear map (see
         :class:`~torchgpvi.value_iteration.QFunction`), so each after the second is one
-        matrix-vector product. Where the backup is not a contraction the loop ends at
-        ``max_sweeps`` (the guard still bounds the targets).
+        matrix-vector product. Where the backup is not a contraction the loop ends at the
+        guard or at ``max_sweeps`` (the value guard still bounds the targets).
 
         Args:
             tolerance: the relative change (default ``config.sweep_tolerance``; must be > 0).
@@ -572,7 +571,6 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
         tol = self.config.sweep_tolerance if tolerance is None else tolerance
         guard = self.config.sweep_guard if guard is None else guard
         n = 0
-        self._last_converged = False
         last = None
         while n < limit and len(self.value) > 0:
             before = self.value.targets[:, 0]
@@ -581,7 +579,6 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
             after = self.value.targets[:, 0]
             change = (after - before).abs().max()
             if bool(change <= tol * after.abs().max().clamp_min(1e-12)):
-                self._last_converged = True
                 break
             if guard and last is not None and bool(change > last):
                 break  # the backup expands here: more sweeps would amplify it

@@ -220,7 +220,7 @@ def _learner_main(payload: dict[str, Any], inbox: Any, outbox: Any) -> None:
         transitions = sweeps = extra = reported = 0
         sweeps0 = agent.num_sweeps
         tol = agent.config.sweep_tolerance
-        converged = False  # (with a tolerance) the last free-time sweep changed nothing much
+        converged = False  # (with a tolerance) swept to it since the models last changed
         rounds_started = agent.num_steps // every
         round_gen: Any = None  # the hyperparameter round in progress (a generator)
         sweep_ms, last_pub = float("nan"), 0.0
