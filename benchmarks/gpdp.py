@@ -19,30 +19,16 @@ torch thread each.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 
-import numpy as np
 import torch
 
 from torchgpvi._bench import header, machine, write_json
 from torchgpvi.evaluation import PENDULUM_OPTIMUM
 
 
-def _run(seed: int, kwargs: dict) -> dict:
-    import warnings
-
-    from torchgpvi.baselines.gpdp import run_gpdp
-
-    torch.set_num_threads(1)
-    warnings.simplefilter("ignore")  # divergences are counted below
-    r = run_gpdp(seed, **kwargs)
-    out = {k: v for k, v in dataclasses.asdict(r).items() if k != "eval_states"}
-    out["ratio"] = r.eval_error / PENDULUM_OPTIMUM
-    return out
-
-
 def main(argv: list[str] | None = None) -> dict:
-    from torchgpvi._parallel import add_backend_arguments, parallel_map, use_backend_from
+    from torchgpvi._parallel import add_backend_arguments, use_backend_from
+    from torchgpvi.baselines.gpdp import gpdp_results, run_gpdp_seeds
     from torchgpvi.experiments.doc_blocks import gpdp_report
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -68,30 +54,24 @@ def main(argv: list[str] | None = None) -> dict:
         "tol": a.tol,
         "train_sweeps": train_sweeps,
     }
-    info = machine("cpu")
-    print(header("benchmarks/gpdp.py: GPDP run to a tolerance", info))
+    torch.set_num_threads(1)
+    print(header("benchmarks/gpdp.py: GPDP run to a tolerance", machine("cpu")))
     seeds = list(range(a.first_seed, a.first_seed + a.seeds))
-    rows = parallel_map(
-        _run,
-        [((s, kwargs), {}) for s in seeds],
-        a.jobs,
-        lambda r: print(f"  seed {r['seed']}: {r['ratio']:.3f} x, {r['sweeps']} sweeps"),
+    summary = run_gpdp_seeds(
+        seeds,
+        jobs=a.jobs,
+        quiet=True,  # divergences are in each run's figures
+        on_run=lambda r: print(
+            f"  seed {r.seed}: {r.eval_error / PENDULUM_OPTIMUM:.3f} x, {r.sweeps} sweeps"
+        ),
+        **kwargs,
     )
-    print(gpdp_report(rows, PENDULUM_OPTIMUM))
-    errors = np.array([r["eval_error"] for r in rows])
-    q25, med, q75 = (float(x) for x in np.percentile(errors, [25, 50, 75]))
-    conv = sum(r["converged"] for r in rows)
-    summary = {
-        "median": med,
-        "q25": q25,
-        "q75": q75,
-        "optimum": PENDULUM_OPTIMUM,
-        "converged": conv,
-    }
+    data = gpdp_results(summary, vars(a), PENDULUM_OPTIMUM)
+    print(gpdp_report(data["runs"], PENDULUM_OPTIMUM))
     if a.json:
-        write_json(a.json, {"machine": info, "settings": vars(a), "runs": rows, "summary": summary})
+        write_json(a.json, data)
         print(f"wrote {a.json}")
-    return {"runs": rows, "summary": summary}
+    return data
 
 
 if __name__ == "__main__":

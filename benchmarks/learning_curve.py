@@ -100,9 +100,8 @@ def main(argv: list[str] | None = None) -> int:
     for line in target_lines(curve, summary):
         print(line)
     if args.json:
-        runs = [[r.as_dict() for r in run.records] for run in curve.runs]
         with open(args.json, "w") as f:
-            json.dump({"optimum": OPTIMUM, "args": vars(args), "runs": runs}, f, indent=1)
+            json.dump(ex.curve_results(curve, vars(args), OPTIMUM), f, indent=1)
     return 0
 
 

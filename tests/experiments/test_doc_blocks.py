@@ -35,7 +35,7 @@ def _copy(tmp: Path) -> Path:
 
 def test_a_changed_results_file_makes_its_block_stale_and_rendering_rewrites_it(tmp_path):
     root = _copy(tmp_path)
-    path = root / "docs/data/gpdp_converged.json"
+    path = root / "docs/data/current/gpdp.json"
     data = json.loads(path.read_text())
     data["runs"][0]["eval_error"] = 1000.0  # seed 0 now fails
     path.write_text(json.dumps(data))
@@ -64,13 +64,13 @@ def test_a_changed_results_file_makes_its_block_stale_and_rendering_rewrites_it(
 
 def test_the_readme_status_follows_the_default_curve(tmp_path):
     root = _copy(tmp_path)
-    path = root / "docs/data/exploration/eps0.1.json"
+    path = root / "docs/data/current/curves_seeds_0-9.json"
     data = json.loads(path.read_text())
     for run in data["runs"]:
         for rec in run[4:]:  # episodes 5-10 of every seed: 1.2 x the optimum
             rec["eval_error"] = 1.2 * data["optimum"]
     path.write_text(json.dumps(data))
-    cite = ["README.md", "docs/performance.md", "docs/experiments.md"]  # all three cite it
+    cite = ["README.md", "docs/experiments.md"]  # the status, the paper-vs-ours rows
     assert doc_blocks.sync(root) == cite
     readme = (root / "README.md").read_text()
     assert "from the fifth episode on is 1.20-1.20 x the optimum (seeds 0-9;" in readme
@@ -103,7 +103,7 @@ def test_unknown_blocks_are_named_and_the_script_checks(tmp_path, capsys):
 def test_the_reproduction_summary_gives_back_its_curves_and_gpdp():
     from torchgpvi.experiments import pendulum as ex
 
-    data = json.loads((ROOT / "docs/data/reproduce_pendulum.json").read_text())
+    data = json.loads((ROOT / "docs/data/current/reproduce_pendulum.json").read_text())
     summaries, gpdp = ex.summaries_from_results(data)
     assert [s.setting for s in summaries] == list(data["settings"])
     for s in summaries:

@@ -14,6 +14,7 @@ paper's pendulum (the agent of :func:`~torchgpvi.presets.gpdp_agent`, evaluated 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -35,6 +36,7 @@ __all__ = [
     "GPDPResult",
     "GPDPRun",
     "GPDPSummary",
+    "gpdp_results",
     "run_gpdp",
     "run_gpdp_seeds",
     "solve_gpdp",
@@ -269,6 +271,7 @@ def run_gpdp_seeds(
     *,
     jobs: int = 1,
     on_run: Callable[[GPDPRun], None] | None = None,
+    quiet: bool = False,
     **kwargs: Any,
 ) -> GPDPSummary:
     """:func:`run_gpdp` for every seed, summarised.
@@ -277,6 +280,8 @@ def run_gpdp_seeds(
         seeds: distinct seeds (>= 0).
         jobs: worker processes (1: this process).
         on_run: called with each finished :class:`GPDPRun` (in seed order).
+        quiet: hide the runs' :class:`~torchgpvi.errors.DivergenceWarning` lines (a run that
+            does not converge can raise one per sweep; the guard still clips the targets).
         **kwargs: passed to :func:`run_gpdp` (``n_states``, ``max_sweeps``, ...).
 
     Raises:
@@ -284,5 +289,49 @@ def run_gpdp_seeds(
     """
     seeds = check_seeds(seeds, "seeds")
     jobs = check_int(jobs, "jobs", minimum=1)
-    runs = parallel_map(run_gpdp, [((s,), kwargs) for s in seeds], jobs, on_run)
+    fn = _run_gpdp_quiet if quiet else run_gpdp
+    runs = parallel_map(fn, [((s,), kwargs) for s in seeds], jobs, on_run)
     return summarize_gpdp(runs)
+
+
+def _run_gpdp_quiet(seed: int, **kwargs: Any) -> GPDPRun:
+    """:func:`run_gpdp` with its divergence warnings hidden (module level: picklable)."""
+    import warnings
+
+    from torchgpvi.errors import DivergenceWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DivergenceWarning)
+        return run_gpdp(seed, **kwargs)
+
+
+def gpdp_results(summary: GPDPSummary, settings: dict[str, Any], optimum: float) -> dict[str, Any]:
+    """GPDP over seeds as a results file (``benchmarks/gpdp.py --json``'s format, which
+    :mod:`torchgpvi.experiments.doc_blocks` reads): ``machine``, ``settings``, ``runs`` (per
+    seed the :class:`GPDPRun` fields but the trajectory, and ``ratio`` to ``optimum``) and
+    ``summary`` (median, quartiles, ``optimum``, ``converged``: how many runs converged).
+
+    Args:
+        summary: the runs (:func:`run_gpdp_seeds`).
+        settings: what produced them (JSON-serialisable; ``tol`` is read by the docs).
+        optimum: the reference error (> 0).
+    """
+    from torchgpvi._bench import machine
+
+    runs = []
+    for r in summary.runs:
+        row = {k: v for k, v in dataclasses.asdict(r).items() if k != "eval_states"}
+        row["ratio"] = r.eval_error / optimum
+        runs.append(row)
+    return {
+        "machine": machine("cpu"),
+        "settings": dict(settings),
+        "runs": runs,
+        "summary": {
+            "median": summary.median,
+            "q25": summary.q25,
+            "q75": summary.q75,
+            "optimum": float(optimum),
+            "converged": sum(r.converged for r in summary.runs),
+        },
+    }

@@ -29,10 +29,14 @@ from torchgpvi.statistics import curve_figures
 
 __all__ = [
     "BLOCKS",
+    "CURRENT",
     "DOCUMENTS",
+    "blimp_figures",
+    "current_files",
     "curve_row",
     "curves_table",
     "gpdp_report",
+    "headline",
     "render_block",
     "render_text",
     "sync",
@@ -52,6 +56,33 @@ def _load(root: Path, rel: str) -> dict:
         return json.load(fh)
 
 
+CURRENT = "docs/data/current"
+"""Where ``torchgpvi reproduce all`` writes the results at the current defaults (its
+``index.json`` names each part's files)."""
+
+
+def current_files(root: Path, part: str) -> list[str]:
+    """The results files (relative to ``root``) of one part of ``torchgpvi reproduce all``,
+    from ``docs/data/current/index.json``.
+
+    Raises:
+        InputValidationError: naming the part, if the index or the part is missing.
+    """
+    path = root / CURRENT / "index.json"
+    if not path.exists():
+        raise InputValidationError(f"part: {path} is missing; run `torchgpvi reproduce all`")
+    parts = _load(root, f"{CURRENT}/index.json").get("parts", {})
+    if part not in parts:
+        raise InputValidationError(
+            f"part: {part!r} is not in {path}; run `torchgpvi reproduce all --parts {part}`"
+        )
+    return [f"{CURRENT}/{f}" for f in parts[part]["files"] if f.endswith(".json")]
+
+
+def _current(root: Path, part: str, index: int = 0) -> dict:
+    return _load(root, current_files(root, part)[index])
+
+
 def curve_row(data: dict) -> dict[str, object]:
     """The figures of one ``benchmarks/learning_curve.py --json`` results file: ``seeds``
     (``"0-9"``), ``settings`` (its ``--set`` overrides, or ``"preset"``), ``episodes`` and
@@ -64,6 +95,7 @@ def curve_row(data: dict) -> dict[str, object]:
     first = args.get("first_seed", 0)
     return {
         "seeds": f"{first}-{first + errors.shape[0] - 1}",
+        "n_seeds": errors.shape[0],
         "settings": " ".join(args.get("set", [])) or "preset",
         "episodes": errors.shape[1],
         **fig,
@@ -111,8 +143,8 @@ def curves_table(rows: Sequence[tuple[str, dict[str, object]]]) -> str:
 # ------------------------------------------------------------------ the blocks
 def _readme_status(root: Path) -> str:
     """The README's status sentence: the default agent's curve on seeds 0-9 and 10-19."""
-    own = curve_row(_load(root, "docs/data/exploration/eps0.1.json"))
-    held = curve_row(_load(root, "docs/data/exploration/held_eps0.1.json"))
+    own = curve_row(_current(root, "curves", 0))
+    held = curve_row(_current(root, "curves", 1))
 
     def span(r: dict[str, object]) -> str:
         m = np.asarray(r["median"])[4:]
@@ -124,13 +156,14 @@ def _readme_status(root: Path) -> str:
     n = len(np.asarray(own["median"])[4:])
     e3 = sorted(float(np.asarray(r["median"])[2]) for r in (own, held))
     return (
-        f"Over 10 seeds the (deterministic) agent's median evaluation error from the fifth "
+        f"Over {own['n_seeds']} seeds the (deterministic) agent's median evaluation error from "
+        "the fifth "
         f"episode on is {span(own)} the optimum (seeds {own['seeds']}; {span(held)} on the "
         f"held-out seeds {held['seeds']}), within the paper's 1.10 x in {within(own)} "
         f"({within(held)}) of those {n} episodes; it balances later than the paper's \"after "
         f'episode 2" (median {e3[0]:.2f}-{e3[1]:.2f} x at episode 3). These are '
-        "`docs/data/exploration/eps0.1.json` and `held_eps0.1.json` (the defaults), rendered "
-        "by `scripts/render_docs.py`.\n"
+        f"`{'` and `'.join(current_files(root, 'curves'))}` (the defaults, written by "
+        "`torchgpvi reproduce all`), rendered by `scripts/render_docs.py`.\n"
     )
 
 
@@ -164,8 +197,8 @@ def gpdp_report(runs: Sequence[dict], opt: float) -> str:
 
 
 def _gpdp_converged(root: Path) -> str:
-    """The converged GPDP from ``docs/data/gpdp_converged.json``."""
-    data = _load(root, "docs/data/gpdp_converged.json")
+    """The converged GPDP at the current defaults (``torchgpvi reproduce all``)."""
+    data = _current(root, "gpdp")
     return f"```text\n{gpdp_report(data['runs'], data['summary']['optimum'])}\n```\n"
 
 
@@ -183,7 +216,9 @@ def _sweep_tolerance_curves(root: Path) -> str:
 def _paper_pendulum(root: Path) -> str:
     """The pendulum rows of "the paper's numbers next to ours": the default agent's curve
     (seeds 0-9) and the converged GPDP."""
-    curve = _load(root, "docs/data/exploration/eps0.1.json")
+    curve = _current(root, "curves")
+    curve_file = current_files(root, "curves")[0]
+    gpdp_file = current_files(root, "gpdp")[0]
     opt = curve.get("optimum", PENDULUM_OPTIMUM)
     runs = curve["runs"]
     errors = np.array([[r["eval_error"] for r in run] for run in runs], float)
@@ -191,7 +226,7 @@ def _paper_pendulum(root: Path) -> str:
     n_seeds, n_eps = errors.shape
     med = np.median(errors, axis=0)
     pooled = float(np.median(errors[:, 4:]))
-    gpdp = _load(root, "docs/data/gpdp_converged.json")
+    gpdp = _current(root, "gpdp")
     g_err = np.array([r["eval_error"] for r in gpdp["runs"]])
     g_q25, g_med, g_q75 = np.percentile(g_err, [25, 50, 75])
     g_conv = sum(r["converged"] for r in gpdp["runs"])
@@ -212,7 +247,7 @@ def _paper_pendulum(root: Path) -> str:
             '"reached after the 5th episode" (Fig. 1, no number)',
             f"{g_med:.1f} ({g_med / opt:.3f} x; quartiles {g_q25 / opt:.3f}-{g_q75 / opt:.3f} x),"
             f" {len(g_err)} seeds, {g_conv} converged to {_sci(gpdp['settings']['tol'])} per sweep "
-            "(`benchmarks/gpdp.py`, `docs/data/gpdp_converged.json`)",
+            f"(`{gpdp_file}`)",
         ),
         (
             "pendulum: online, from episode 5",
@@ -236,17 +271,17 @@ def _paper_pendulum(root: Path) -> str:
     lines = ["| quantity | paper | ours |", "|---|---|---|"]
     lines += [f"| {a} | {b} | {c} |" for a, b, c in rows]
     return (
-        "\n".join(lines) + "\n\n(The online rows: `docs/data/exploration/eps0.1.json`, "
-        "`benchmarks/learning_curve.py` at the defaults.)\n"
+        "\n".join(lines) + f"\n\n(The online rows: `{curve_file}`, the default agent, "
+        "written by `torchgpvi reproduce all`.)\n"
     )
 
 
 def _reproduce_pendulum(root: Path) -> str:
-    """The tables ``torchgpvi reproduce pendulum`` printed, from its ``summary.json``
-    (``docs/data/reproduce_pendulum.json``)."""
+    """The tables ``torchgpvi reproduce pendulum`` printed, from its ``summary.json`` (the
+    ``pendulum-figures`` part of ``torchgpvi reproduce all``)."""
     from torchgpvi.experiments import pendulum as ex
 
-    data = _load(root, "docs/data/reproduce_pendulum.json")
+    data = _current(root, "pendulum-figures")
     opt = float(data["optimum"])
     summaries, gpdp = ex.summaries_from_results(data)
     parts = [f"DP optimum: {opt:.3f}"]
@@ -262,12 +297,174 @@ def _reproduce_pendulum(root: Path) -> str:
     return "```text\n" + "\n\n".join(parts) + "\n```\n"
 
 
+def _blimp_mass_change(root: Path) -> str:
+    """The Fig. 4 table over seeds (``torchgpvi train blimp --table`` of the ``blimp`` part)."""
+    from torchgpvi.experiments.blimp import adaptation_table
+
+    (rel,) = current_files(root, "blimp")
+    body = adaptation_table(_load(root, rel))
+    return f"`torchgpvi train blimp --table {rel}` prints:\n\n{body}\n"
+
+
+def blimp_figures(data: dict) -> dict[str, object]:
+    """The headline figures of a ``torchgpvi train blimp --results`` file: the learning flight
+    (``steady_state_error_m`` median, ``within_0.1``: seeds with a steady-state error of at
+    most 0.1 m, the DP baseline's median, the support sizes and value-update times over
+    seeds) and per Fig. 4 flight the seeds that recovered and failed and the median error after
+    the change; ``reproduced``: whether eq. 9 did what the paper's Fig. 4 shows against the
+    frozen policy (the frozen flight fails on most seeds, and with eq. 9 more seeds recover
+    and the median error after the change is lower)."""
+    online = data["online"]["per_seed"]
+    adapt = data["adaptation"]["per_seed"]
+    n = len(online)
+    rec_key = {"projection": "recovery_s", "no_projection": "recovery_s_without_projection"}
+
+    def recovered(name: str) -> int:
+        key = rec_key.get(name, f"recovery_s_{name}")
+        return sum(p.get(key) is not None for p in adapt)
+
+    def after(name: str) -> float:
+        return float(np.median([p["steady_after_m"][name] for p in adapt]))
+
+    flights = [f for f in adapt[0]["steady_after_m"] if adapt[0]["steady_after_m"][f] is not None]
+    fig = {
+        "seeds": n,
+        "steady_state_error_m": float(np.median([p["steady_state_error_m"] for p in online])),
+        "within_0.1": sum(p["steady_state_error_m"] <= 0.1 for p in online),
+        "dp_steady_state_error_m": float(
+            np.median([p["baseline_steady_state_error_m"] for p in online])
+        ),
+        "n_dynamics": [min(p["n_dynamics"] for p in online), max(p["n_dynamics"] for p in online)],
+        "n_value": [min(p["n_value"] for p in online), max(p["n_value"] for p in online)],
+        "value_update_ms": [
+            1e3 * min(p["value_update_s"] for p in online),
+            1e3 * max(p["value_update_s"] for p in online),
+        ],
+        "mass_change_g": 1e3 * adapt[0]["mass_change_kg"],
+        "change_time_s": adapt[0]["change_time_s"],
+        "frozen_fails": sum(bool(p["frozen_fails"]) for p in adapt),
+        "recovered": {f: recovered(f) for f in flights},
+        "failed": {f: sum(bool(p["failed"][f]) for p in adapt) for f in flights},
+        "after_m": {f: after(f) for f in flights},
+    }
+    fig["reproduced"] = bool(
+        "projection" in flights
+        and "frozen" in flights
+        and 2 * fig["frozen_fails"] > n
+        and fig["recovered"]["projection"] > fig["recovered"]["frozen"]
+        and fig["after_m"]["projection"] < fig["after_m"]["frozen"]
+    )
+    return fig
+
+
+def _span(lo: float, hi: float, spec: str = ".0f") -> str:
+    """``lo-hi``, or one number where they agree in the format shown."""
+    a, b = format(lo, spec), format(hi, spec)
+    return a if a == b else f"{a}-{b}"
+
+
+def _paper_blimp(root: Path) -> str:
+    """The blimp rows of "the paper's numbers next to ours", from the ``blimp`` part."""
+    (rel,) = current_files(root, "blimp")
+    f = blimp_figures(_load(root, rel))
+    n = f["seeds"]
+    nd, nv, vu = f["n_dynamics"], f["n_value"], f["value_update_ms"]
+    rec, after = f["recovered"], f["after_m"]
+    label = {"projection": "with eq. 9", "no_projection": "without", "frozen": "frozen"}
+    shown = [k for k in label if k in rec]
+    change = (
+        f"{'reproduced' if f['reproduced'] else 'not reproduced'}: at +{f['mass_change_g']:.0f} g "
+        f"the frozen policy fails on {f['frozen_fails']} of {n} seeds; recovered (of {n}) "
+        + ", ".join(f"{label[k]} {rec[k]}" for k in shown)
+        + "; median steady-state error after the change "
+        + " / ".join(f"{after[k]:.3f}" for k in shown)
+        + " m ("
+        + " / ".join(label[k] for k in shown)
+        + "; the blimp section says why)"
+    )
+    rows = [
+        (
+            "blimp: dynamics support after learning",
+            "69",
+            f"{_span(*nd)} (the preset's budget of 100, informative eviction)",
+        ),
+        ("blimp: value support", "100", f"{_span(*nv)} (100 preloaded)"),
+        (
+            "one update of all ~100 value points",
+            "0.25 s (2009 laptop)",
+            f"{_span(*vu, '.1f')} ms in the {n}-seed blimp run (about 100 x 41 x 100)",
+        ),
+        (
+            "blimp: holds 2 m after learning online",
+            "yes (Fig. 3, real blimp)",
+            f"median steady-state error {f['steady_state_error_m']:.3f} m after the learning "
+            f"flight (simulator; {f['within_0.1']} of {n} seeds within 0.1 m; DP "
+            f"{f['dp_steady_state_error_m']:.3f} m)",
+        ),
+        (
+            f"blimp: mass change at {f['change_time_s']:.0f} s",
+            're-learns, "increases the throttle" (Fig. 4)',
+            change,
+        ),
+    ]
+    lines = ["| quantity | paper | ours |", "|---|---|---|"]
+    lines += [f"| {a} | {b} | {c} |" for a, b, c in rows]
+    return "\n".join(lines) + f"\n\n(The blimp rows: `{rel}`, `torchgpvi reproduce all`.)\n"
+
+
+def headline(root: str | Path = ".") -> dict[str, object]:
+    """The headline figures of whichever parts of ``torchgpvi reproduce all`` have results
+    under ``root`` (what its ``index.json`` records): per learning curve :func:`curve_row`,
+    GPDP's median and quartiles as multiples of the optimum, Fig. 1's medians from episode 5
+    and :func:`blimp_figures`."""
+    root = Path(root)
+    index = _load(root, f"{CURRENT}/index.json") if (root / CURRENT / "index.json").exists() else {}
+    parts = index.get("parts", {})
+    out: dict[str, object] = {}
+    if "curves" in parts:
+        out["curves"] = [curve_row(_load(root, rel)) for rel in current_files(root, "curves")]
+    if "gpdp" in parts:
+        g = _current(root, "gpdp")["summary"]
+        opt = g["optimum"]
+        out["gpdp"] = {
+            "median": g["median"] / opt,
+            "q25": g["q25"] / opt,
+            "q75": g["q75"] / opt,
+            "converged": g["converged"],
+        }
+    if "pendulum-figures" in parts:
+        data = _current(root, "pendulum-figures")
+        opt = float(data["optimum"])
+        out["pendulum-figures"] = {
+            k: None if v["median_from_episode_5"] is None else v["median_from_episode_5"] / opt
+            for k, v in data["settings"].items()
+        }
+    if "blimp" in parts:
+        out["blimp"] = blimp_figures(_current(root, "blimp"))
+    return _plain(out)
+
+
+def _plain(obj: object) -> object:
+    """``obj`` with numpy arrays and scalars as lists and Python numbers (JSON-ready)."""
+    if isinstance(obj, dict):
+        return {k: _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _plain(obj.tolist())
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
 BLOCKS: dict[str, Callable[[Path], str]] = {
     "reproduce-pendulum": _reproduce_pendulum,
     "paper-pendulum": _paper_pendulum,
     "readme-status": _readme_status,
     "gpdp-converged": _gpdp_converged,
     "sweep-tolerance-curves": _sweep_tolerance_curves,
+    "blimp-mass-change": _blimp_mass_change,
+    "paper-blimp": _paper_blimp,
 }
 """Block name -> renderer (the repository root -> the block's markdown)."""
 

@@ -35,6 +35,7 @@ __all__ = [
     "LearningCurve",
     "SeedRun",
     "Setting",
+    "curve_results",
     "nu_settings",
     "run_learning_curves",
     "run_seed",
@@ -361,3 +362,20 @@ def summarize(curve: LearningCurve, optimum: float = PENDULUM_OPTIMUM) -> CurveS
         n_value=np.median(curve.n_value, axis=0),
         step_ms=np.median(curve.step_ms, axis=0),
     )
+
+
+def curve_results(
+    curve: LearningCurve, settings: dict[str, Any], optimum: float = PENDULUM_OPTIMUM
+) -> dict[str, Any]:
+    """A learning curve as a results file (``benchmarks/learning_curve.py --json``'s format,
+    which :mod:`torchgpvi.experiments.doc_blocks` reads): ``optimum``, ``args`` (``settings``:
+    ``first_seed``, ``set`` (the overrides as ``KEY=VALUE``), ...) and ``runs`` (per seed the
+    episode records as dicts).
+
+    Args:
+        curve: the curve.
+        settings: what produced it (JSON-serialisable).
+        optimum: the reference error.
+    """
+    runs = [[r.as_dict() for r in run.records] for run in curve.runs]
+    return {"optimum": float(optimum), "args": dict(settings), "runs": runs}
