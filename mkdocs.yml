@@ -23,6 +23,7 @@ nav:
   - Architecture: architecture.md
   - Public API: api.md
   - Experiments: experiments.md
+  - History of the experiments: history.md
   - Gymnasium: gym.md
   - TensorBoard: tensorboard.md
   - Performance: performance.md

@@ -23,7 +23,7 @@ def test_the_committed_docs_are_rendered_from_the_committed_results_files():
 
 
 def _copy(tmp: Path) -> Path:
-    for rel in ["README.md", "docs/performance.md", "docs/experiments.md", "docs/data"]:
+    for rel in [*doc_blocks.DOCUMENTS, "docs/data"]:
         src, dst = ROOT / rel, tmp / rel
         dst.parent.mkdir(parents=True, exist_ok=True)
         if src.is_dir():
@@ -114,3 +114,37 @@ def test_the_reproduction_summary_gives_back_its_curves_and_gpdp():
     assert [r.eval_error for r in gpdp.runs] == [r["eval_error"] for r in data["gpdp"]["runs"]]
     with pytest.raises(InputValidationError, match="results"):
         ex.summaries_from_results({"optimum": 1.0})
+
+
+def test_the_default_curve_tables_are_the_medians_of_their_files():
+    text = doc_blocks.render_block("default-curves", ROOT)
+    files = doc_blocks.current_files(ROOT, "curves")
+    assert len(files) == 2 and all(f in text for f in files)
+    for rel, part in zip(files, text.split("\n\n")):
+        data = json.loads((ROOT / rel).read_text())
+        errors = np.array([[r["eval_error"] for r in run] for run in data["runs"]])
+        lines = [ln.split() for ln in part.splitlines() if ln.strip()[:1].isdigit()]
+        assert [int(ln[0]) for ln in lines] == list(range(1, errors.shape[1] + 1))
+        for ln, col in zip(lines, errors.T):
+            q25, med, q75 = np.percentile(col, [25, 50, 75])
+            assert ln[1:4] == [f"{q25:.1f}", f"{med:.1f}", f"{q75:.1f}"]
+            assert ln[5] == f"{int((col <= 1.25 * data['optimum']).sum())}/{errors.shape[0]}"
+
+
+def test_the_realtime_block_counts_the_episodes_within_the_target(tmp_path):
+    rt = {
+        "rows": [
+            {"seed": s, "episode": e, "eval_error": 100.0 + s} for s in range(3) for e in (1, 2)
+        ]
+    }
+    opt = doc_blocks.PENDULUM_OPTIMUM
+    sy = {"runs": [[{"eval_error": opt * f} for f in (2.0, 1.05)] for _ in range(2)]}
+    text, figs = doc_blocks.realtime_comparison(rt, sy, start=2)
+    assert figs["synchronous"] == {
+        "episodes": 1,
+        "median_within": 1,
+        "worst_median": pytest.approx(1.05),
+        "fraction_within": 1.0,
+    }
+    assert figs["realtime"]["worst_median"] == pytest.approx(101.0 / opt)
+    assert f"{101.0 / opt:.3f}" in text and "2/2" in text

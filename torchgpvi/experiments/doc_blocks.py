@@ -34,15 +34,17 @@ __all__ = [
     "blimp_figures",
     "current_files",
     "curve_row",
+    "curve_summary",
     "curves_table",
     "gpdp_report",
     "headline",
+    "realtime_comparison",
     "render_block",
     "render_text",
     "sync",
 ]
 
-DOCUMENTS = ("README.md", "docs/performance.md", "docs/experiments.md")
+DOCUMENTS = ("README.md", "docs/performance.md", "docs/experiments.md", "docs/history.md")
 """The documents :func:`sync` looks at by default (relative to the repository root)."""
 
 _BLOCK = re.compile(
@@ -213,6 +215,32 @@ def _sweep_tolerance_curves(root: Path) -> str:
     return f"```text\n{body}\n```\n"
 
 
+EXPLORATION = (
+    "eps0.1",
+    "held_eps0.1",
+    "eps0.03",
+    "held_eps0.03",
+    "eps0.0",
+    "bonus3",
+    "bonus30",
+    "bonus100",
+    "held_bonus100",
+    "eps0.03_bonus3",
+    "eps0.03_bonus30",
+)
+"""The exploration runs of ``docs/data/exploration/`` (issue "Learn in three episodes",
+part 4), in the order of the comparison table."""
+
+
+def _exploration_curves(root: Path) -> str:
+    """The exploration comparison (``benchmarks/compare_curves.py`` of :data:`EXPLORATION`)."""
+    rows = []
+    for name in EXPLORATION:
+        r = curve_row(_load(root, f"docs/data/exploration/{name}.json"))
+        rows.append((r["settings"], r))
+    return f"```text\n{curves_table(rows)}\n```\n"
+
+
 def _paper_pendulum(root: Path) -> str:
     """The pendulum rows of "the paper's numbers next to ours": the default agent's curve
     (seeds 0-9) and the converged GPDP."""
@@ -295,6 +323,181 @@ def _reproduce_pendulum(root: Path) -> str:
     if gpdp is not None:
         parts.append(f"GPDP over {len(gpdp.runs)} seeds:\n{ex.format_gpdp_table(gpdp, opt)}")
     return "```text\n" + "\n\n".join(parts) + "\n```\n"
+
+
+def curve_summary(data: dict):
+    """The :class:`~torchgpvi.experiments.pendulum_curves.CurveSummary` of a learning-curve
+    results file (``benchmarks/learning_curve.py --json``, the ``curves`` part)."""
+    from torchgpvi.experiments.pendulum_curves import BALANCED_FACTOR, CurveSummary
+    from torchgpvi.statistics import episode_quartiles
+
+    runs = data["runs"]
+
+    def field(name: str) -> np.ndarray:
+        return np.array([[r[name] for r in run] for run in runs], float)
+
+    opt = float(data.get("optimum", PENDULUM_OPTIMUM))
+    err = field("eval_error")
+    q25, med, q75 = episode_quartiles(err)
+    return CurveSummary(
+        setting=" ".join(data.get("args", {}).get("set", [])) or "preset",
+        n_seeds=err.shape[0],
+        optimum=opt,
+        episodes=np.arange(1, err.shape[1] + 1),
+        q25=q25,
+        median=med,
+        q75=q75,
+        ratio=med / opt,
+        balanced=np.sum(err <= BALANCED_FACTOR * opt, axis=0),
+        n_dynamics=np.median(field("n_dynamics"), axis=0),
+        n_value=np.median(field("n_value"), axis=0),
+        step_ms=np.median(field("mean_step_ms"), axis=0),
+    )
+
+
+def _default_curves(root: Path) -> str:
+    """The default agent's learning curves on its seeds and the held-out ones (the ``curves``
+    part): per episode the table of ``benchmarks/learning_curve.py``, then the figures the
+    issues ask for (:func:`~torchgpvi.statistics.curve_figures`)."""
+    from torchgpvi.experiments.pendulum import format_curve_table
+
+    parts = []
+    for rel in current_files(root, "curves"):
+        data = _load(root, rel)
+        row = curve_row(data)
+        s = curve_summary(data)
+        med5 = float(np.median(np.asarray(row["median"])[4:])) if s.episodes.size >= 5 else None
+        parts.append(
+            f"seeds {row['seeds']} (`{rel}`), optimum {s.optimum:.3f}:\n"
+            f"{format_curve_table(s)}\n"
+            f"seed-episodes within 1.10x over episodes 3-{row['episodes']}: "
+            f"{100 * row['within_110_from_3']:.0f} %; median within 1.10x from episode "
+            f"{_fmt(row['median_within_110_from'], 'd')}; transitions until the median is within "
+            f"1.05x: {_fmt(row['transitions_to_105'], 'd')}"
+            + ("" if med5 is None else f"; median of the episode medians from 5: {med5:.3f}x")
+        )
+    return "```text\n" + "\n\n".join(parts) + "\n```\n"
+
+
+_WITHIN = 1.10
+
+
+def _realtime_errors(data: dict) -> np.ndarray:
+    """``seeds x episodes`` eval errors of a ``benchmarks/realtime.py`` results file."""
+    rows = data["rows"]
+    seeds = sorted({r["seed"] for r in rows})
+    episodes = max(r["episode"] for r in rows)
+    out = np.full((len(seeds), episodes), np.nan)
+    for r in rows:
+        out[seeds.index(r["seed"]), r["episode"] - 1] = r["eval_error"]
+    return out
+
+
+def _sync_errors(data: dict, rule: str) -> np.ndarray:
+    """``seeds x episodes`` eval errors of an ``eviction.py`` or ``learning_curve.py`` file."""
+    if "errors" in data:  # eviction.py: errors[rule][seed][episode]
+        return np.asarray(data["errors"][rule], dtype=float)
+    runs = data["runs"]  # learning_curve.py: per seed, one record per episode
+    return np.asarray([[ep["eval_error"] for ep in run] for run in runs], dtype=float)
+
+
+def _per_episode(err: np.ndarray) -> list[dict]:
+    """Median ratio, quartiles and seeds within 1.10x per episode (columns of ``err``)."""
+    out = []
+    for e in err.T:
+        r = e[np.isfinite(e)] / PENDULUM_OPTIMUM
+        out.append(
+            {
+                "median_ratio": float(np.median(r)),
+                "q25": float(np.percentile(r, 25)),
+                "q75": float(np.percentile(r, 75)),
+                "within": int((r <= _WITHIN).sum()),
+                "seeds": int(r.size),
+            }
+        )
+    return out
+
+
+def _from_episode(err: np.ndarray, start: int) -> dict:
+    """From episode ``start`` on: episodes with median within 1.10x, fraction of seed-episodes."""
+    tail = err[:, start - 1 :] / PENDULUM_OPTIMUM
+    med = np.nanmedian(tail, axis=0)
+    finite = tail[np.isfinite(tail)]
+    return {
+        "episodes": int(tail.shape[1]),
+        "median_within": int((med <= _WITHIN).sum()),
+        "worst_median": float(med.max()),
+        "fraction_within": float((finite <= _WITHIN).mean()),
+    }
+
+
+def realtime_comparison(
+    realtime: dict, synchronous: dict, rule: str = "informative", start: int = 5
+) -> tuple[str, dict]:
+    """The real-time learning curve beside the synchronous one (``benchmarks/realtime_curve.py``).
+
+    Args:
+        realtime: a ``benchmarks/realtime.py --json`` file (its ``rows``).
+        synchronous: a ``benchmarks/eviction.py --json`` file (``rule`` picks its column) or a
+            ``benchmarks/learning_curve.py --json`` file.
+        rule: the eviction column.
+        start: the first episode of the summary lines.
+
+    Returns:
+        ``(text, figures)``: the per-episode table (median ratio to the optimum, quartiles,
+        seeds within 1.10x) and the summary lines; ``figures`` holds ``realtime`` and
+        ``synchronous`` (episodes with the median within 1.10x from ``start``, the worst such
+        median, the fraction of seed-episodes within 1.10x) and, where both reach ``start``,
+        ``common`` (the same over the episodes both have).
+    """
+    rt, sy = _realtime_errors(realtime), _sync_errors(synchronous, rule)
+    prt, psy = _per_episode(rt), _per_episode(sy)
+    rows = []
+    for ep in range(max(len(prt), len(psy))):
+        cells: list[object] = [ep + 1]
+        for p in (prt, psy):
+            if ep < len(p):
+                x = p[ep]
+                cells += [
+                    f"{x['median_ratio']:.3f}",
+                    f"{x['q25']:.3f}-{x['q75']:.3f}",
+                    f"{x['within']}/{x['seeds']}",
+                ]
+            else:
+                cells += ["", "", ""]
+        rows.append(cells)
+    heads = ["ep", "real-time median", "quartiles", "within 1.10"]
+    lines = [table([*heads, "synchronous median", "quartiles", "within 1.10"], rows)]
+    out: dict = {"realtime": _from_episode(rt, start), "synchronous": _from_episode(sy, start)}
+    for name, f in out.items():
+        lines.append(
+            f"{name}, episodes {start}-{start + f['episodes'] - 1}: median within 1.10x in "
+            f"{f['median_within']} of {f['episodes']} episodes (worst {f['worst_median']:.3f}x); "
+            f"seed-episodes within 1.10x: {100 * f['fraction_within']:.0f} %"
+        )
+    common = min(rt.shape[1], sy.shape[1])
+    if common >= start:
+        both = {k: _from_episode(e[:, :common], start) for k, e in (("realtime", rt), ("sync", sy))}
+        lines.append(
+            f"episodes {start}-{common}, both: seed-episodes within 1.10x "
+            f"{100 * both['realtime']['fraction_within']:.0f} % real-time, "
+            f"{100 * both['sync']['fraction_within']:.0f} % synchronous"
+        )
+        out["common"] = both
+    return "\n".join(lines), out
+
+
+REALTIME_CURVE = "docs/data/realtime_10seeds_20ep_kept_map.json"
+"""The real-time curve of the current defaults (``benchmarks/realtime.py --seeds 10 --episodes
+20``; timing-dependent, so not a part of ``torchgpvi reproduce all``)."""
+
+
+def _realtime_curve(root: Path) -> str:
+    """The real-time learning curve (:data:`REALTIME_CURVE`) beside the synchronous one of
+    the current defaults (the ``curves`` part of ``torchgpvi reproduce all``, seeds 0-9)."""
+    sy = current_files(root, "curves")[0]
+    text, _ = realtime_comparison(_load(root, REALTIME_CURVE), _load(root, sy))
+    return f"`python benchmarks/realtime_curve.py {REALTIME_CURVE} {sy}`:\n\n```text\n{text}\n```\n"
 
 
 def _blimp_mass_change(root: Path) -> str:
@@ -465,6 +668,9 @@ BLOCKS: dict[str, Callable[[Path], str]] = {
     "sweep-tolerance-curves": _sweep_tolerance_curves,
     "blimp-mass-change": _blimp_mass_change,
     "paper-blimp": _paper_blimp,
+    "realtime-curve": _realtime_curve,
+    "default-curves": _default_curves,
+    "exploration-curves": _exploration_curves,
 }
 """Block name -> renderer (the repository root -> the block's markdown)."""
 
