@@ -222,6 +222,48 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
             )
         return config.replace(**extra, **settings) if extra or settings else config
 
+    # ------------------------------------------------------------ moving
+    def _apply(self, fn: Any, recurse: bool = True) -> OnlineValueIteration:
+        """What ``agent.to(device, dtype)``, ``.double()``, ``.float()``, ``.cuda()`` and
+        ``.cpu()`` do: move every tensor (support sets, hyperparameters, buffers) as
+        :class:`torch.nn.Module` does, then follow it: the agent's device and dtype, and every
+        cache derived from the models (factorisations, the backup's query side and kept map,
+        ``act``'s constants) are rebuilt on first use. The generator stays on the CPU.
+
+        Raises:
+            InputValidationError: before anything moves, if the target dtype is not float32 or
+                float64, or a background learner or a hyperparameter thread is running (it
+                holds models on the old device: ``stop_learning()`` first, or move a checkpoint
+                with :meth:`load`'s ``device``).
+        """
+        probe = fn(torch.zeros((), dtype=self._dtype, device=self._device))
+        if probe.dtype not in (torch.float32, torch.float64):
+            raise InputValidationError(
+                f"dtype: an agent computes in float32 or float64, not {probe.dtype}"
+            )
+        learner = getattr(self, "learner", None)
+        if learner is not None and learner.alive:
+            raise InputValidationError(
+                "agent.to(...): the background learner is running on "
+                f"{self._device}; call agent.stop_learning() first (and start_learning() "
+                "after), or move a checkpoint with OnlineValueIteration.load(path, device=...)"
+            )
+        if any(tr.running for tr in self.hyper.trainers.values()):
+            raise InputValidationError(
+                "agent.to(...): a hyperparameter trainer thread is running; stop it first"
+            )
+        for gp in (self.dynamics, self.value):
+            gp.apply_offered()  # offered hyperparameters land before the move
+        self.guard.flush(self.logger)  # its deferred checks hold tensors on the old device
+        super()._apply(fn, recurse)
+        self._device, self._dtype = probe.device, probe.dtype
+        self._box_cpu = tuple(b.to(probe.dtype) for b in self._box_cpu)
+        for gp in (self.dynamics, self.value):
+            gp.gp._data_moved()  # new factors, support features and input version
+        self.q_function.forget()
+        self.grid_greedy.forget()
+        return self
+
     # ------------------------------------------------------------ helpers
     @property
     def device(self) -> torch.device:

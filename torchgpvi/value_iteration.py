@@ -203,6 +203,13 @@ class NextStateModel:
         mu = wrap_periodic(states.unsqueeze(1) + delta, self.periodic)
         return mu, var
 
+    def forget(self) -> None:
+        """Drop the kept queries (after the models moved to another device or dtype); the
+        next :meth:`grid` builds them anew."""
+        self._plan = None
+        self._plan_states = self._plan_actions = None
+        self._follow(None)
+
     def _follow(self, support: OnlineGP | None) -> None:
         """Listen to ``support``'s changes from now on (``None``: to nobody)."""
         if support is not self._support:
@@ -268,6 +275,13 @@ class QFunction:
         self._op: tuple[torch.Tensor, torch.Tensor] | None = None  # (I_R m x p, W mp x m)
         self._op_seen = 0  # backups on the models of _op_key without a kept W
         self.operator_hits = 0  # backups answered from the kept W (a diagnostic)
+
+    def forget(self) -> None:
+        """Drop everything kept between backups (the next-state queries, the variance bound,
+        a kept ``W``), e.g. after the models moved to another device or dtype."""
+        self.next_state.forget()
+        self._var_key, self._var_bound = None, ()
+        self._op_key, self._op, self._op_seen = None, None, 0
 
     def value_images(
         self, states: torch.Tensor, actions: torch.Tensor, var: torch.Tensor
@@ -530,6 +544,10 @@ class GridGreedy:
         self.q = q
         self._key: tuple[object, object] | None = None
         self._pre: dict[str, torch.Tensor] = {}
+
+    def forget(self) -> None:
+        """Drop the kept constants (after the models moved); the next call rebuilds them."""
+        self._key, self._pre = None, {}
 
     def _prepare(self, fd: object, actions: torch.Tensor) -> dict[str, torch.Tensor]:
         """The per-model-version constants for dynamics factor ``fd`` and ``actions``."""
