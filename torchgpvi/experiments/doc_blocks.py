@@ -660,6 +660,24 @@ def _plain(obj: object) -> object:
     return obj
 
 
+def _fig2_runs(root: Path) -> str:
+    """Which of Fig. 2's evaluation runs balanced (the ``pendulum-figures`` part's ``fig2``)."""
+    from torchgpvi.experiments.pendulum_curves import BALANCED_FACTOR
+
+    data = _current(root, "pendulum-figures")
+    opt = float(data["optimum"])
+    fig2 = data["fig2"]
+    errors = [float(e) for e in fig2["errors"]]
+    good = [k + 1 for k, e in enumerate(errors) if e <= BALANCED_FACTOR * opt]
+    bad = [(k + 1, e) for k, e in enumerate(errors) if e > BALANCED_FACTOR * opt]
+    eps = ", ".join(map(str, good)) or "none"
+    rest = ", ".join(f"{k} ({e:.0f})" for k, e in bad) or "none"
+    return (
+        f"Fig. 2 is `{fig2['setting']}`, seed {fig2['seed']}: within {BALANCED_FACTOR} x of the "
+        f"optimum after episodes {eps}; not balanced after episodes {rest}.\n"
+    )
+
+
 BLOCKS: dict[str, Callable[[Path], str]] = {
     "reproduce-pendulum": _reproduce_pendulum,
     "paper-pendulum": _paper_pendulum,
@@ -671,6 +689,7 @@ BLOCKS: dict[str, Callable[[Path], str]] = {
     "realtime-curve": _realtime_curve,
     "default-curves": _default_curves,
     "exploration-curves": _exploration_curves,
+    "fig2-runs": _fig2_runs,
 }
 """Block name -> renderer (the repository root -> the block's markdown)."""
 
