@@ -212,3 +212,48 @@ def test_gpdp_benchmark_reports_each_seed_and_the_quartiles(tmp_path):
     assert res["summary"]["q25"] <= res["summary"]["median"] <= res["summary"]["q75"]
     saved = json.loads(out.read_text())
     assert saved["summary"] == res["summary"] and len(saved["runs"]) == 2
+
+
+def test_sweep_floor_counts_the_terms_a_bounded_cutoff_must_keep():
+    import math
+
+    import numpy as np
+    import torch
+
+    from benchmarks import sweep_floor
+    from torchgpvi.testing import scenario_agent
+
+    agent, _ = scenario_agent(12, 20, 5, seed=1)
+    kept, total = sweep_floor.kept_terms(agent, 1e-6, rows=7)  # blocks of 7 rows
+    # brute force, written out per term: Gaussian q, support point j, image m of the angle
+    with torch.no_grad():
+        q = agent.q_function.backup(agent.value.inputs, agent.action_grid).q
+        mu, var = agent.q_function.next_state.grid(
+            agent.value.inputs, agent.action_grid, support=agent.value
+        )
+    fv = agent.value.gp.factor()
+    mu, var = mu.reshape(-1, 2).numpy(), var.reshape(-1, 2).numpy()
+    X, ell2 = fv.X[0].numpy(), fv.lengthscale[0].numpy() ** 2
+    sf2, alpha = float(fv.outputscale[0]), fv.alpha[0].numpy()
+    M = fv.kernel_kwargs["n_images"]
+    budget = 1e-6 * float(q.abs().max())
+    brute = 0
+    for i in range(mu.shape[0]):
+        s2 = ell2 + var[i]
+        c = sf2 * np.sqrt(np.prod(ell2 / s2))
+        dv = mu[i, 1] - X[:, 1]
+        da = (mu[i, 0] - X[:, 0] + math.pi) % (2 * math.pi) - math.pi  # wrapped
+        terms = [
+            agent.config.gamma
+            * np.abs(alpha)
+            * c
+            * np.exp(-0.5 * ((da + 2 * math.pi * m) ** 2 / s2[0] + dv**2 / s2[1]))
+            for m in range(-M - 1, M + 2)
+        ]
+        t = np.sort(np.concatenate(terms))
+        brute += int((np.cumsum(t) > budget).sum())
+    assert total == mu.shape[0] * len(agent.value) * (2 * M + 2)
+    assert kept == brute and 0 < kept < total
+    loose, _ = sweep_floor.kept_terms(agent, 1e3)
+    strict, _ = sweep_floor.kept_terms(agent, 1e-12)
+    assert loose == 0 and kept < strict
