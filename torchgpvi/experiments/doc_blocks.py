@@ -678,6 +678,32 @@ def _fig2_runs(root: Path) -> str:
     )
 
 
+def _sweep_floor(root: Path) -> str:
+    """``benchmarks/sweep_floor.py``'s table from ``docs/data/sweep_floor.json``."""
+    data = _load(root, "docs/data/sweep_floor.json")
+    fig, m = data["figures"], data["machine"]
+    u = fig["unit_ns"]
+    rows = [
+        [
+            name,
+            c["size"],
+            f"{c['terms'] / 1e6:.2f} M",
+            f"{100 * c['kept'] / c['terms']:.1f} %",
+            f"{c['exp_floor_ms']:.2f}",
+            f"{c['floor_ms']:.2f}",
+            "-" if c["target_ms"] is None else f"{c['target_ms']:g}",
+        ]
+        for name, c in fig["cases"].items()
+    ]
+    heads = ["sweep", "size", "terms", "kept", "exp floor ms", "floor ms", "target ms"]
+    return (
+        f"```text\ncommit {m.get('commit')}, {m.get('date')}, torch {m.get('torch')}, "
+        f"{m.get('torch_threads')} thread; per float64 term in cache: exp {u['exp']:.3f} ns, "
+        f"exponent product {u['product']:.3f} ns, matrix-vector {u['matvec']:.3f} ns\n"
+        f"{table(heads, rows)}\n```\n"
+    )
+
+
 BLOCKS: dict[str, Callable[[Path], str]] = {
     "reproduce-pendulum": _reproduce_pendulum,
     "paper-pendulum": _paper_pendulum,
@@ -690,6 +716,7 @@ BLOCKS: dict[str, Callable[[Path], str]] = {
     "default-curves": _default_curves,
     "exploration-curves": _exploration_curves,
     "fig2-runs": _fig2_runs,
+    "sweep-floor": _sweep_floor,
 }
 """Block name -> renderer (the repository root -> the block's markdown)."""
 
