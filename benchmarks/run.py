@@ -21,7 +21,9 @@ GP^d's targets (an eq. 9 projection), so the dynamics' query-side cache is valid
 sweep right after GP^d's factor changed (new hyperparameters, an eviction) is the "cold" column,
 and a sweep on models no transition changed since the last one (the sweeps a learner runs
 between transitions, which reuse the backup's linear map ``I_R + gamma W alpha`` while it fits
-in ``QFunction.cache_limit``) is the "repeated" column.
+in ``QFunction.cache_limit``) is the "repeated" column. The "cutoff" columns time the sweep
+with a per-term cutoff of 1e-10 on top of the truncation (``value_cutoff``, off by default)
+and give its largest relative Q error against the full sum.
 
 Usage::
 
@@ -105,6 +107,25 @@ def truncation_error(agent) -> tuple[int, float]:
         err = ((cut - full).abs() / full.abs().clamp_min(1e-300)).max()
     n = agent.value.gp.n_images
     return (n if images is None else images), float(err)
+
+
+CUTOFF = 1e-10
+"""The per-term cutoff the "cutoff ms" column times (``value_cutoff``; off by default)."""
+
+
+def cutoff_error(agent, cutoff: float = CUTOFF) -> float:
+    """The largest relative difference of the sweep's Q-values with ``cutoff`` (and the
+    agent's own truncation) from the full eq. 8 sum."""
+    qf = agent.q_function
+    S, A = agent.value.inputs, agent.action_grid
+    old = qf.cutoff, qf.truncation
+    with torch.no_grad():
+        qf.cutoff = cutoff
+        cut = qf.backup(S, A).q
+        qf.cutoff, qf.truncation = 0.0, 0.0
+        full = qf.backup(S, A).q
+        qf.cutoff, qf.truncation = old
+    return float(((cut - full).abs() / full.abs().clamp_min(1e-300)).max())
 
 
 def learned_agent(episodes: int, seed: int, device: torch.device):
@@ -276,6 +297,10 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
         qf.truncation = 0.0
         full = time_sweeps(agent, reps)
         qf.truncation = tol
+        own_cut, qf.cutoff = qf.cutoff, CUTOFF
+        cut = time_sweeps(agent, reps)
+        qf.cutoff = own_cut
+        cut_err = cutoff_error(agent)
         p = agent.action_grid.shape[0]
         rows.append(
             [
@@ -288,6 +313,8 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
                 fmt_ms(full.median),
                 f"{2 * images + 2} of {2 * agent.value.gp.n_images + 2}",
                 f"{err:.1e}",
+                fmt_ms(cut.median),
+                f"{cut_err:.1e}",
                 warm.reps,
             ]
         )
@@ -299,6 +326,8 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
             figures[key + "_full_sum"] = 1e3 * full.median
             figures[key + "_images"] = 2 * images + 2
             figures[key + "_truncation_rel_error"] = err
+            figures[key + "_cutoff"] = 1e3 * cut.median
+            figures[key + "_cutoff_rel_error"] = cut_err
         return warm
 
     paper = sweep_row("sweep, paper's pendulum sizes", 110, 140, a.reps, "sweep_ms_paper")
@@ -347,6 +376,8 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
                 "full sum ms",
                 "images",
                 "trunc. rel err",
+                "cutoff ms",
+                "cutoff rel err",
                 "reps",
             ],
             rows,

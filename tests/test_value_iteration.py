@@ -540,3 +540,34 @@ def test_observe_sweeps_to_the_tolerance_within_the_limit_and_reproducibly():
     y2, n2 = run()
     assert torch.equal(y1, y2) and n1 == n2
     assert len(n1) == 12 and all(0 <= n <= 5 for n in n1) and max(n1) > 0
+
+
+def test_the_sweep_with_a_per_term_cutoff_is_within_its_bound_while_the_models_change():
+    """``value_cutoff`` on top of the default image truncation, step after step of learning:
+    the sweep's Q within ``gamma x sf2 x ||alpha||_1 x (truncation + K x cutoff)`` of the full
+    sum and 1e-6 relative, the same greedy values where the margin allows; off by default."""
+    assert pendulum_agent(0, background=False).q_function.cutoff == 0.0
+    cut = 1e-10
+    agent = pendulum_agent(
+        0, background=False, value_points=40, n_actions=7, train_every=5, value_cutoff=cut
+    )
+    qf, value = agent.q_function, agent.value
+    assert qf.cutoff == cut and agent.config.value.cutoff == cut
+    env = PaperPendulum()
+    obs, _ = env.reset(seed=1)
+    for t in range(30):
+        a = agent.act(obs)
+        nxt, _, _, _, _ = env.step(a)
+        agent.observe(obs, a, nxt)
+        obs = nxt
+        S, A = value.inputs, agent.action_grid
+        with torch.no_grad():
+            got = qf.backup(S, A)
+            qf.cutoff, qf.truncation = 0.0, 0.0
+            full = qf.backup(S, A)
+            qf.cutoff, qf.truncation = cut, agent.config.value.truncation
+        c = value.gp.factor()
+        K = 2 * c.kernel_kwargs["n_images"] + 2
+        bound = agent.config.gamma * c.outputscale * c.alpha.abs().sum() * (1e-10 + K * cut)
+        assert (got.q - full.q).abs().max() <= bound, t
+        assert ((got.q - full.q).abs() <= 1e-6 * full.q.abs()).all(), t

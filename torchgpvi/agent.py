@@ -167,7 +167,12 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
         )
         self.next_state = NextStateModel(self.dynamics, cfg.periodic)
         self.q_function = QFunction(
-            self.next_state, self.value, self.reward, cfg.gamma, cfg.value.truncation
+            self.next_state,
+            self.value,
+            self.reward,
+            cfg.gamma,
+            cfg.value.truncation,
+            cutoff=cfg.value.cutoff,
         )
         self.grid_greedy = GridGreedy(self.q_function)
         self.guard = ValueGuard(cfg.guard, self.reward.bounds, cfg.gamma)

@@ -182,17 +182,25 @@ class ValueConfig(SupportSetConfig):
             omission could change a support point's ``E[k]`` by more than ``truncation``
             times GP^v's signal variance (:class:`~torchgpvi.value_iteration.QFunction`;
             ``0``: every image, the full sum).
+        cutoff: a sweep also drops each eq. 8 term (support point and image) whose kernel
+            factor is below ``cutoff`` (:func:`~torchgpvi.gp.moments.sum_exp_products_cutoff`;
+            ``Q`` then moves by at most ``gamma x cutoff x K x sf2 x ||alpha||_1``); CPU
+            sweeps only, ``0``: off.
     """
 
     budget: int | None = 250
     eviction: Literal["oldest", "informative"] = "informative"
     preload: int = 0
     truncation: float = 1e-10
+    cutoff: float = 0.0
 
     def __post_init__(self) -> None:
         self._check("value")
         V.check_int(self.preload, "value_points", minimum=0)
         V.check_in_range(self.truncation, "value_truncation", 0.0, 1.0)
+        V.check_in_range(self.cutoff, "value_cutoff", 0.0, 1.0)
+        if self.cutoff >= 1.0:
+            raise InputValidationError(f"value_cutoff: expected a bound below 1, got {self.cutoff}")
 
 
 @dataclass(frozen=True)
@@ -308,6 +316,7 @@ FLAT_KEYS: dict[str, tuple[str, str]] = {
     "value_noise_floor": ("value", "noise_floor"),
     "value_points": ("value", "preload"),
     "value_truncation": ("value", "truncation"),
+    "value_cutoff": ("value", "cutoff"),
     "train_every": ("training", "every"),
     "hyper_steps": ("training", "steps"),
     "hyper_lr": ("training", "lr"),

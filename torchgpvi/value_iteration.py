@@ -252,6 +252,9 @@ class QFunction:
         gamma: discount in ``[0, 1)``.
         truncation: the bound above (``0``: the full sum).
         cache_limit: the most elements of a kept ``W`` (``0``: never keep one).
+        cutoff: a CPU sweep also drops each eq. 8 term whose kernel factor is below it
+            (:func:`~torchgpvi.gp.moments.sum_exp_products_cutoff`: ``Q`` moves by at most
+            ``gamma x cutoff x K x sf2 x ||alpha||_1``, ``K`` images per point; ``0``: off).
     """
 
     def __init__(
@@ -262,12 +265,14 @@ class QFunction:
         gamma: float,
         truncation: float = 0.0,
         cache_limit: int = 1 << 23,
+        cutoff: float = 0.0,
     ):
         self.next_state = next_state
         self.value = value
         self.reward = reward
         self.gamma = gamma
         self.truncation = float(truncation)
+        self.cutoff = float(cutoff)
         self.cache_limit = int(cache_limit)
         self._var_key: tuple[object, ...] | None = None
         self._var_bound: tuple[float, ...] = ()
@@ -313,14 +318,20 @@ class QFunction:
         return self.q_from_moments(*self.next_state(states, actions))
 
     def q_from_moments(
-        self, mu: torch.Tensor, var: torch.Tensor, *, n_images: int | None = None
+        self,
+        mu: torch.Tensor,
+        var: torch.Tensor,
+        *,
+        n_images: int | None = None,
+        cutoff: float = 0.0,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """``(Q, I_R)`` for next-state moments ``mu``, ``var`` (``... x d`` each) -> ``...``;
-        ``n_images``: GP^v's periodic images per side (default all: the full sum)."""
+        ``n_images``: GP^v's periodic images per side (default all: the full sum);
+        ``cutoff``: the per-term cutoff (default none)."""
         ir = self.reward.expected(mu, var)
         if len(self.value) == 0:
             return ir, ir
-        ev = self.value.expected_mean(mu, var, n_images=n_images)[..., 0]  # GP^v's one output
+        ev = self.value.expected_mean(mu, var, n_images=n_images, cutoff=cutoff)[..., 0]
         return ir + self.gamma * ev, ir
 
     def backup(
@@ -395,7 +406,7 @@ class QFunction:
         mu, var = self.next_state.grid(states, actions, support=self.value)  # m x p x d
         n_images = self.value_images(states, actions, var)
         if not repeated or self._op_seen < 2 or m * p * len(self.value) > self.cache_limit:
-            return self.q_from_moments(mu, var, n_images=n_images)
+            return self.q_from_moments(mu, var, n_images=n_images, cutoff=self.cutoff)
         # the second backup of repeated sweeps on unchanged models (building W costs about
         # 2.5 sweeps, so the few sweeps per transition of the defaults never pay for it):
         # keep W and I_R for the ones after it

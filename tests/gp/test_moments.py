@@ -14,6 +14,7 @@ import math
 import pytest
 import torch
 
+from torchgpvi.errors import InputValidationError
 from torchgpvi.gp import GaussianProcess, moments
 from torchgpvi.testing import DTYPES, devices, naive_posterior, random_gp, tolerances
 
@@ -267,3 +268,50 @@ def test_truncated_expected_mean_is_within_its_stated_bound_of_the_full_sum(gen,
         assert ((cut - full).abs() <= 1e-6 * full.abs() + 1e-300).all()
         if ell_angle > 1:  # where the rule keeps the images, leaving them out is visible
             assert (zero - full).abs().max() > 1e3 * bound
+
+
+@pytest.mark.parametrize(
+    "periodic, ell_first, k", [((0,), 0.3, 1), ((0,), 1.2, 1), ((), 0.5, 1), ((), 0.4, 2)]
+)
+def test_the_per_term_cutoff_stays_within_its_stated_bound_of_the_full_sum(
+    gen, periodic, ell_first, k
+):
+    """Random GPs (periodic or not, one or two outputs), queries spread over the box: the cut
+    sum moves by at most ``cutoff x sf2 x K x ||alpha||_1`` (and 1e-6 relative) per output,
+    short lengthscales drop most terms, and cutoff 0 is the full sum bit for bit."""
+    cut = 1e-10
+    for _ in range(3):
+        gp = random_gp(gen, 2, k, n=80, periodic=periodic)
+        ell = gp.factor().lengthscale.clone()
+        ell[:, 0] = ell_first
+        gp.set_hyperparameters(lengthscale=ell)
+        mu = torch.rand(700, 2, generator=gen, dtype=torch.float64) * 8 - 4
+        var = 0.05 * torch.rand(700, 2, generator=gen, dtype=torch.float64)
+        c = gp.factor()
+        with torch.no_grad():
+            full = gp.expected_mean(mu, var)
+            got = gp.expected_mean(mu, var, cutoff=cut)
+            assert torch.equal(gp.expected_mean(mu, var, cutoff=0.0), full)
+            kw = c.kernel_kwargs
+            f = c.support_features(kw["n_images"])
+            A = moments.query_features(
+                mu, var, f, c.lengthscale, c.outputscale, kw["periodic"], kw["period"]
+            )
+            w = c.alpha.unsqueeze(1).expand(-1, f.images, -1).reshape(k, -1, 1)
+            _, computed = moments.sum_exp_products_cutoff(A, f.Bt, w, cut, rows=64)
+        bound = cut * c.outputscale * f.images * c.alpha.abs().sum(-1)  # per output
+        assert ((got - full).abs() <= bound).all()
+        assert ((got - full).abs() <= 1e-6 * full.abs().amax(0)).all()
+        total = k * mu.shape[0] * f.Bt.shape[-1]
+        assert 0 < computed < total
+        if periodic and ell_first < 0.6:  # short against the images' span: most terms go
+            assert computed < 0.5 * total
+
+
+def test_the_cutoff_refuses_a_bound_outside_zero_one(gen):
+    gp = random_gp(gen, 2, 1, n=10)
+    mu = torch.zeros(3, 2, dtype=torch.float64)
+    with pytest.raises(InputValidationError, match="cutoff"):
+        gp.expected_mean(mu, mu, cutoff=1.0)
+    with pytest.raises(InputValidationError, match="cutoff"):
+        gp.expected_mean(mu, mu, cutoff=-1e-3)

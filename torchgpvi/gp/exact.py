@@ -422,7 +422,12 @@ class GaussianProcess(SEKernelGP, ChangeSource):
         return as_uncertain(mu, var, **kw)
 
     def expected_mean(
-        self, mu: torch.Tensor, var: torch.Tensor, *, n_images: int | None = None
+        self,
+        mu: torch.Tensor,
+        var: torch.Tensor,
+        *,
+        n_images: int | None = None,
+        cutoff: float = 0.0,
     ) -> torch.Tensor:
         """``E_{x ~ N(mu, diag var)}[m(x)]``, the moment-matched posterior mean (eq. 8).
 
@@ -437,12 +442,18 @@ class GaussianProcess(SEKernelGP, ChangeSource):
             n_images: periodic images per side to sum (default: the kernel's own ``M``; fewer
                 truncate the sum, see :meth:`~torchgpvi.gp.factor.Factor.images_needed` for
                 the number a tolerance allows).
+            cutoff: drop the eq. 8 terms below this bound (see
+                :func:`~torchgpvi.gp.moments.sum_exp_products_cutoff`: each result moves by at
+                most ``cutoff x sf2 x K x ||alpha||_1``, ``K`` periodic images per point); on
+                the CPU without autograd in float64 only (``0``: every term).
 
         Returns:
             ``... x k``.
         """
         if n_images is not None:
             n_images = V.check_int(n_images, "n_images", minimum=0)
+        if not 0.0 <= cutoff < 1.0:
+            raise InputValidationError(f"cutoff: expected a bound in [0, 1), got {cutoff!r}")
         m, vt, batch = self._uncertain(mu, var)
         c = self.factor()
         per = c.kernel_kwargs
@@ -451,7 +462,7 @@ class GaussianProcess(SEKernelGP, ChangeSource):
         args = (c.X, c.alpha, c.lengthscale, c.outputscale)
         if moments._fast_path(m):  # blocks its own temporaries; support side cached
             f = c.support_features(per["n_images"])
-            out = moments.expected_mean(m, vt, *args, **per, features=f)
+            out = moments.expected_mean(m, vt, *args, **per, features=f, cutoff=cutoff)
             return self._out(out, batch)
         (out,) = chunked(lambda ms, vs: (moments.expected_mean(ms, vs, *args, **per),), m, vt)
         return self._out(out, batch)

@@ -47,6 +47,8 @@ __all__ = [
     "image_bound",
     "images_needed",
     "se_cross_kernel",
+    "cutoff_radius",
+    "sum_exp_products_cutoff",
     "query_features",
     "support_features",
 ]
@@ -263,6 +265,74 @@ def _sum_exp_products(A: torch.Tensor, Bt: torch.Tensor, w: torch.Tensor) -> tor
     return out
 
 
+def cutoff_radius(cutoff: float, scale2: torch.Tensor) -> torch.Tensor:
+    """The distance beyond which a term ``exp(-(x - y)^2 / (2 scale2))`` of one coordinate is
+    below ``cutoff``: ``sqrt(2 ln(1 / cutoff) scale2)`` (``scale2 = ell^2 + var``)."""
+    return torch.sqrt(2.0 * math.log(1.0 / cutoff) * scale2)
+
+
+def sum_exp_products_cutoff(
+    A: torch.Tensor, Bt: torch.Tensor, w: torch.Tensor, cutoff: float, rows: int = 256
+) -> tuple[torch.Tensor, int]:
+    """``exp(A @ Bt) @ w`` of the product form (:func:`support_features`,
+    :func:`query_features`) without the terms a per-term cutoff drops.
+
+    The queries are sorted along one coordinate ``k`` (the one whose support spread is widest
+    against its narrowest kernel width) and the support columns (points and periodic images)
+    likewise. A block of ``rows`` consecutive queries, spanning ``[lo, hi]`` in ``k`` with
+    largest ``scale2 = 1 / w_k``, meets only the columns within :func:`cutoff_radius` of that
+    span: every other term has ``exp(-w_k (x_k - y_k)^2 / 2) <= cutoff`` in coordinate ``k``,
+    and the other factors of a term are at most ``c = exp(log c)`` (the query's ``sf2'``). So
+    each query's result moves by at most ``cutoff x c x sum |w_j|`` over the dropped columns,
+    at most ``cutoff x sf2 x K x ||beta||_1`` for ``K`` images per support point. No autograd;
+    the block bounds are read to the host (meant for the CPU, where that costs nothing).
+
+    Args:
+        A: ``b x q x (3d + 1)`` query rows; Bt: ``b x (3d + 1) x N`` support columns;
+            w: ``b x N x 1`` column weights.
+        cutoff: the per-term bound, in ``(0, 1)``.
+        rows: queries per block.
+
+    Returns:
+        ``(b x q result, terms computed)``.
+    """
+    b, q, r = A.shape
+    d = (r - 1) // 3
+    out = A.new_zeros(b, q)
+    computed = 0
+    for o in range(b):
+        a, bt, wv = A[o], Bt[o], w[o, :, 0]
+        wk = -2.0 * a[:, 2 * d : 3 * d]  # q x d: 1 / (ell^2 + var)
+        xk = a[:, d : 2 * d] / wk  # q x d: the centred (wrapped) query coordinates
+        yk = bt[d : 2 * d]  # d x N: the support columns' coordinates
+        span = (yk.amax(1) - yk.amin(1)) * wk.amin(0).sqrt()
+        k = int(span.argmax())
+        oq = torch.argsort(xk[:, k])
+        oy = torch.argsort(yk[k])
+        xs, ys = xk[oq, k], yk[k, oy].contiguous()
+        a_s, bt_s, w_s = a[oq], bt[:, oy], wv[oy]
+        s2 = 1.0 / wk[oq, k]
+        nb = -(-q // rows)
+        pad = nb * rows - q
+        lo = xs[::rows]
+        hi = torch.cat([xs, xs[-1:].expand(pad)]).view(nb, rows)[:, -1]
+        s2max = torch.cat([s2, s2[-1:].expand(pad)]).view(nb, rows).amax(1)
+        rad = cutoff_radius(cutoff, s2max) * (1.0 + 1e-9) + 1e-12  # round-off margin
+        start = torch.searchsorted(ys, lo - rad).tolist()
+        stop = torch.searchsorted(ys, hi + rad, right=True).tolist()
+        res = a.new_zeros(q)
+        for i in range(nb):
+            i0, i1, j0, j1 = i * rows, min(q, (i + 1) * rows), start[i], stop[i]
+            if j1 <= j0:
+                continue
+            e = torch.matmul(a_s[i0:i1], bt_s[:, j0:j1])
+            e.clamp_min_(_LOG_TINY).exp_()
+            res[i0:i1] = torch.mv(e, w_s[j0:j1])
+            computed += (i1 - i0) * (j1 - j0)
+        out[o, oq] = res
+    return out, computed
+
+
 def _fast_path(mu: torch.Tensor) -> bool:
     """The product form is used in float64 (in float32 its cancellation costs ~1e-3)."""
     return mu.dtype == torch.float64
@@ -393,6 +463,7 @@ def expected_mean(
     period: float = 2 * math.pi,
     n_images: int = 1,
     features: SupportFeatures | None = None,
+    cutoff: float = 0.0,
 ) -> torch.Tensor:
     """``E_{x ~ N(mu, diag var)}[sum_i beta_i k(x, x_i)]``: the moment-matched GP mean.
 
@@ -400,6 +471,9 @@ def expected_mean(
         mu: ``q x d``; var: ``q x d`` or ``None``.
         X: ``b x n x d``; beta: ``b x n``; ell: ``b x d``; sf2: ``b``.
         periodic, period, n_images, features: see :func:`expected_kernel`.
+        cutoff: drop the terms below this bound (:func:`sum_exp_products_cutoff`: each result
+            moves by at most ``cutoff x sf2 x K x ||beta||_1``); used on the CPU without
+            autograd in float64, ignored elsewhere (``0``: every term).
 
     Returns:
         ``q x b``.
@@ -412,6 +486,8 @@ def expected_mean(
         if torch.is_grad_enabled() and (A.requires_grad or Bt.requires_grad or bk.requires_grad):
             e = torch.exp(torch.matmul(A, Bt).clamp_min(_LOG_TINY))  # b x q x K n
             return torch.matmul(e, bk).squeeze(-1).transpose(0, 1)
+        if cutoff > 0.0 and mu.device.type == "cpu":
+            return sum_exp_products_cutoff(A, Bt, bk, cutoff)[0].transpose(0, 1)
         return _sum_exp_products(A, Bt, bk).transpose(0, 1)
     kq = expected_kernel(mu, var, X, ell, sf2, periodic, period, n_images)  # b x q x n
     return torch.matmul(kq, beta.unsqueeze(-1)).squeeze(-1).transpose(0, 1)

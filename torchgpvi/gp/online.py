@@ -390,14 +390,19 @@ class OnlineGP(nn.Module):
         return self.gp.predict(x, include_noise=include_noise)
 
     def expected_mean(
-        self, mu: torch.Tensor, var: torch.Tensor, *, n_images: int | None = None
+        self,
+        mu: torch.Tensor,
+        var: torch.Tensor,
+        *,
+        n_images: int | None = None,
+        cutoff: float = 0.0,
     ) -> torch.Tensor:
         """Moment-matched mean at ``x ~ N(mu, diag var)``: ``... x d`` (twice) -> ``... x k``.
 
-        See :meth:`GaussianProcess.expected_mean` (``n_images`` too).
+        See :meth:`GaussianProcess.expected_mean` (``n_images`` and ``cutoff`` too).
         """
         self.apply_offered()
-        return self.gp.expected_mean(mu, var, n_images=n_images)
+        return self.gp.expected_mean(mu, var, n_images=n_images, cutoff=cutoff)
 
     def expected_moments(
         self, mu: torch.Tensor, var: torch.Tensor
