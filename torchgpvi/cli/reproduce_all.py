@@ -20,7 +20,7 @@ the runs' TensorBoard logs and checkpoints to the run folder under ``--logdir``.
 files, settings and seconds, the commit and the machine, and the headline figures. Then (unless
 ``--no-render``) every marked block of the README and the docs is re-rendered from these files
 (:mod:`torchgpvi.experiments.doc_blocks`), so no number in them can be older than the files.
-The default run takes about an hour on a 2-core CPU with ``--jobs 2``; ``--quick`` is a smoke
+The default run took 36 min on a 2-core CPU with ``--jobs 2``; ``--quick`` is a smoke
 test at toy sizes (it may only write into a ``--root`` other than the checkout itself).
 """
 
