@@ -175,3 +175,11 @@ def test_the_blimp_verdict_follows_the_paper_claim():
     fig = doc_blocks.blimp_figures(bad)
     assert fig["reproduced"] is False and fig["recovered"] == dict(zip(names, (0, 0, 0)))
     assert fig["after_m"] == dict(zip(names, (1.8, 1.9, 0.7)))
+
+
+def test_the_first_seed_moves_the_seeds_of_a_part(tmp_path):
+    root = _scratch(tmp_path)
+    argv = ["reproduce", "all", "--quick", "--root", str(root), "--logdir", str(tmp_path / "r")]
+    assert cli_main([*argv, "--seed", "3", "--parts", "gpdp", "--no-progress", "--no-render"]) == 0
+    data = json.loads((root / "docs/data/current/gpdp.json").read_text())
+    assert [r["seed"] for r in data["runs"]] == [3] and data["settings"]["first_seed"] == 3

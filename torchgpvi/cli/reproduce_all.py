@@ -68,11 +68,11 @@ class ReproduceAll(RunArgs):
     parts: tuple[Part, ...] = PARTS  # type: ignore[assignment]
     """the parts to run (the others' files are left as they are)"""
     seeds: int = 10
-    """learning-curve seeds 0..N-1, and the held-out seeds N..2N-1 (>= 1)"""
+    """learning-curve seeds S..S+N-1 (S: --seed), and the held-out seeds S+N..S+2N-1 (>= 1)"""
     episodes: int = 10
     """learning episodes per curve run (>= 1)"""
     gpdp_seeds: int = 10
-    """GPDP seeds 0..N-1 (>= 1)"""
+    """GPDP seeds S..S+N-1 (S: --seed; >= 1)"""
     figure_repeats: int = 5
     """seeds per nu of Fig. 1 (torchgpvi reproduce pendulum --repeats)"""
     blimp_repeats: int = 10
@@ -91,6 +91,7 @@ class ReproduceAll(RunArgs):
 
 def check(args: ReproduceAll) -> None:
     """Every check that can fail, before any work (:class:`CLIError`)."""
+    check_min(args.seed, "--seed", 0, "the first seed of every part")
     for flag, v, what in (
         ("--seeds", args.seeds, "learning-curve seeds"),
         ("--episodes", args.episodes, "episodes per run"),
@@ -141,9 +142,10 @@ def _curves(args: ReproduceAll, root: Path, work: Path) -> dict[str, Any]:
     episodes = 5 if args.quick else args.episodes  # the docs quote episodes 3 and 5
     n = 1 if args.quick else args.seeds
     setting = ex.Setting("preset", {})
+    s0 = args.seed
     (both,) = ex.run_learning_curves(  # own and held-out seeds in one pool
         [setting],
-        list(range(2 * n)),
+        list(range(s0, s0 + 2 * n)),
         episodes,
         jobs=args.jobs,
         on_run=lambda r: print(
@@ -152,8 +154,9 @@ def _curves(args: ReproduceAll, root: Path, work: Path) -> dict[str, Any]:
         ),
     )
     files = []
-    for first in (0, n):
-        curve = dataclasses.replace(both, runs=both.runs[first : first + n])
+    for i in (0, n):
+        curve = dataclasses.replace(both, runs=both.runs[i : i + n])
+        first = s0 + i
         name = f"curves_seeds_{first}-{first + n - 1}.json"
         settings = {
             "seeds": n,
@@ -178,7 +181,7 @@ def _gpdp(args: ReproduceAll, root: Path, work: Path) -> dict[str, Any]:
         if args.quick
         else {"n_states": 400, "max_sweeps": 3000, "tol": 1e-6, "train_sweeps": 300}
     )
-    seeds = list(range(1 if args.quick else args.gpdp_seeds))
+    seeds = list(range(args.seed, args.seed + (1 if args.quick else args.gpdp_seeds)))
     summary = run_gpdp_seeds(
         seeds,
         jobs=args.jobs,
@@ -191,7 +194,7 @@ def _gpdp(args: ReproduceAll, root: Path, work: Path) -> dict[str, Any]:
     # benchmarks/gpdp.py's settings names (what the docs' blocks read)
     named = {
         "seeds": len(seeds),
-        "first_seed": 0,
+        "first_seed": args.seed,
         "states": settings["n_states"],
         "max_sweeps": settings["max_sweeps"],
         "tol": settings["tol"],
@@ -229,7 +232,7 @@ def _pendulum_figures(args: ReproduceAll, root: Path, work: Path) -> dict[str, A
     from torchgpvi.cli import reproduce_pendulum as rp
 
     sub = rp.ReproducePendulum(
-        seed=0,
+        seed=args.seed,
         logdir=str(work),
         name="pendulum_figures",
         progress=args.progress,
@@ -273,7 +276,7 @@ def _blimp(args: ReproduceAll, root: Path, work: Path) -> dict[str, Any]:
         else {}
     )
     sub = tb.TrainBlimp(
-        seed=0,
+        seed=args.seed,
         logdir=str(work),
         name="blimp",
         progress=args.progress,
