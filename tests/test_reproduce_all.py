@@ -4,12 +4,12 @@ re-renders the docs from them (a smoke run at toy sizes into a scratch copy of t
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from tests.experiments.test_doc_blocks import _copy as copy_docs
 from torchgpvi.cli import main as cli_main
 from torchgpvi.errors import InputValidationError
 from torchgpvi.experiments import doc_blocks
@@ -20,15 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def _scratch(tmp: Path) -> Path:
     """A copy of the documents and results files (what the command rewrites)."""
-    root = tmp / "checkout"
-    for rel in [*doc_blocks.DOCUMENTS, "docs/data"]:
-        src, dst = ROOT / rel, root / rel
-        dst.parent.mkdir(parents=True, exist_ok=True)
-        if src.is_dir():
-            shutil.copytree(src, dst)
-        else:
-            shutil.copy(src, dst)
-    return root
+    return copy_docs(tmp / "checkout")
 
 
 @pytest.fixture(scope="module")

@@ -74,6 +74,7 @@ __all__ = [
     "run_adaptation",
     "adaptation_measures",
     "adaptation_table",
+    "recovery_key",
     "ADAPTATION_FLIGHTS",
     "MASS_CHANGE_KG",
     "CHANGE_TIME_S",
@@ -332,13 +333,14 @@ class AdaptationResult:
 
     def summary(self) -> dict[str, Any]:
         """The scalar results (JSON-ready): ``recovery_s``, ``recovery_s_without_projection``,
-        ``recovery_s_frozen`` and ``recovery_s_fixed_hyperparameters`` (band ``band_m``), the
-        settings of the change and the criterion, and every measure per flight."""
+        ``recovery_s_frozen`` and ``recovery_s_fixed_hyperparameters`` (band ``band_m``;
+        :func:`recovery_key`), the settings of the change and the criterion, and every measure
+        per flight."""
         out: dict[str, Any] = {
-            "recovery_s": self.recovery_s["projection"],
-            "recovery_s_without_projection": self.recovery_s["no_projection"],
-            "recovery_s_frozen": self.recovery_s["frozen"],
-            "recovery_s_fixed_hyperparameters": self.recovery_s["fixed_hyperparameters"],
+            **{
+                recovery_key(f): self.recovery_s[f]
+                for f in ("projection", "no_projection", "frozen", "fixed_hyperparameters")
+            },
             "frozen_fails": self.frozen_fails,
             "change_time_s": self.change_time_s,
             "mass_change_kg": self.mass_change_kg,
@@ -548,6 +550,14 @@ def _fmt_s(x: float) -> str:
     return "never" if math.isinf(x) or math.isnan(x) else f"{x:.1f}"
 
 
+def recovery_key(flight: str) -> str:
+    """The results-file key of a Fig. 4 flight's recovery time: ``recovery_s`` (with eq. 9, the
+    paper's flight), ``recovery_s_without_projection``, else ``recovery_s_<flight>``."""
+    return {"projection": "recovery_s", "no_projection": "recovery_s_without_projection"}.get(
+        flight, f"recovery_s_{flight}"
+    )
+
+
 def adaptation_table(results: Mapping[str, Any], goal_m: float = BlimpParams.goal_altitude) -> str:
     """The Fig. 4 table over seeds as Markdown, from a ``torchgpvi train blimp --results`` file.
 
@@ -576,7 +586,6 @@ def adaptation_table(results: Mapping[str, Any], goal_m: float = BlimpParams.goa
         x = np.array(values, dtype=float)
         return f"{np.median(x):.{digits}f} ({np.min(x):.{digits}f}-{np.max(x):.{digits}f})"
 
-    rec_key = {"projection": "recovery_s", "no_projection": "recovery_s_without_projection"}
     lines = [
         f"+{1e3 * first['mass_change_kg']:.0f} g at {first['change_time_s']:.0f} s, "
         f"{len(seeds)} seeds ({seeds[0]}-{seeds[-1]}); recovered = |d| <= {first['band_m']} m for "
@@ -589,7 +598,7 @@ def adaptation_table(results: Mapping[str, Any], goal_m: float = BlimpParams.goa
         "|---|---|---|---|---|---|---|---|",
     ]
     for n in names:
-        key = rec_key.get(n, f"recovery_s_{n}")
+        key = recovery_key(n)
         rec = [math.nan if p.get(key) is None else float(p[key]) for p in per_seed]
         recovered = sum(not math.isnan(r) for r in rec)
         failed = sum(bool(p["failed"][n]) for p in per_seed)
@@ -610,7 +619,7 @@ def adaptation_table(results: Mapping[str, Any], goal_m: float = BlimpParams.goa
     for seed, p in zip(seeds, per_seed):
         cells = []
         for n in names:
-            key = rec_key.get(n, f"recovery_s_{n}")
+            key = recovery_key(n)
             r = math.nan if p.get(key) is None else float(p[key])
             cells.append(f"{_fmt_s(r)} / {float(p['steady_after_m'][n]):.3f}")
         lines.append(f"| {seed} | " + " | ".join(cells) + " |")

@@ -328,30 +328,20 @@ def _reproduce_pendulum(root: Path) -> str:
 def curve_summary(data: dict):
     """The :class:`~torchgpvi.experiments.pendulum_curves.CurveSummary` of a learning-curve
     results file (``benchmarks/learning_curve.py --json``, the ``curves`` part)."""
-    from torchgpvi.experiments.pendulum_curves import BALANCED_FACTOR, CurveSummary
-    from torchgpvi.statistics import episode_quartiles
+    from torchgpvi.experiments.pendulum_curves import summarize_arrays
 
     runs = data["runs"]
 
     def field(name: str) -> np.ndarray:
         return np.array([[r[name] for r in run] for run in runs], float)
 
-    opt = float(data.get("optimum", PENDULUM_OPTIMUM))
-    err = field("eval_error")
-    q25, med, q75 = episode_quartiles(err)
-    return CurveSummary(
-        setting=" ".join(data.get("args", {}).get("set", [])) or "preset",
-        n_seeds=err.shape[0],
-        optimum=opt,
-        episodes=np.arange(1, err.shape[1] + 1),
-        q25=q25,
-        median=med,
-        q75=q75,
-        ratio=med / opt,
-        balanced=np.sum(err <= BALANCED_FACTOR * opt, axis=0),
-        n_dynamics=np.median(field("n_dynamics"), axis=0),
-        n_value=np.median(field("n_value"), axis=0),
-        step_ms=np.median(field("mean_step_ms"), axis=0),
+    return summarize_arrays(
+        " ".join(data.get("args", {}).get("set", [])) or "preset",
+        field("eval_error"),
+        field("n_dynamics"),
+        field("n_value"),
+        field("mean_step_ms"),
+        float(data.get("optimum", PENDULUM_OPTIMUM)),
     )
 
 
@@ -520,11 +510,10 @@ def blimp_figures(data: dict) -> dict[str, object]:
     online = data["online"]["per_seed"]
     adapt = data["adaptation"]["per_seed"]
     n = len(online)
-    rec_key = {"projection": "recovery_s", "no_projection": "recovery_s_without_projection"}
+    from torchgpvi.experiments.blimp import recovery_key
 
     def recovered(name: str) -> int:
-        key = rec_key.get(name, f"recovery_s_{name}")
-        return sum(p.get(key) is not None for p in adapt)
+        return sum(p.get(recovery_key(name)) is not None for p in adapt)
 
     def after(name: str) -> float:
         return float(np.median([p["steady_after_m"][name] for p in adapt]))

@@ -40,6 +40,7 @@ __all__ = [
     "run_learning_curves",
     "run_seed",
     "summarize",
+    "summarize_arrays",
 ]
 
 BALANCED_FACTOR = 1.25
@@ -345,11 +346,30 @@ def summarize(curve: LearningCurve, optimum: float = PENDULUM_OPTIMUM) -> CurveS
     """
     if not isinstance(curve, LearningCurve):
         raise InputValidationError(f"curve: expected a LearningCurve, got {type(curve).__name__}")
+    return summarize_arrays(
+        curve.setting.name, curve.errors, curve.n_dynamics, curve.n_value, curve.step_ms, optimum
+    )
+
+
+def summarize_arrays(
+    setting: str,
+    errors: np.ndarray,
+    n_dynamics: np.ndarray,
+    n_value: np.ndarray,
+    step_ms: np.ndarray,
+    optimum: float = PENDULUM_OPTIMUM,
+) -> CurveSummary:
+    """:func:`summarize` of ``S x E`` arrays (evaluation errors, support sizes, step times),
+    e.g. read back from a results file.
+
+    Raises:
+        InputValidationError: naming ``optimum``.
+    """
     optimum = check_positive(optimum, "optimum")
-    err = curve.errors
+    err = np.asarray(errors, float)
     q25, med, q75 = episode_quartiles(err)
     return CurveSummary(
-        setting=curve.setting.name,
+        setting=setting,
         n_seeds=err.shape[0],
         optimum=optimum,
         episodes=np.arange(1, err.shape[1] + 1),
@@ -358,9 +378,9 @@ def summarize(curve: LearningCurve, optimum: float = PENDULUM_OPTIMUM) -> CurveS
         q75=q75,
         ratio=med / optimum,
         balanced=np.sum(err <= BALANCED_FACTOR * optimum, axis=0),
-        n_dynamics=np.median(curve.n_dynamics, axis=0),
-        n_value=np.median(curve.n_value, axis=0),
-        step_ms=np.median(curve.step_ms, axis=0),
+        n_dynamics=np.median(n_dynamics, axis=0),
+        n_value=np.median(n_value, axis=0),
+        step_ms=np.median(step_ms, axis=0),
     )
 
 
