@@ -5,10 +5,12 @@ from __future__ import annotations
 
 import warnings
 
+import pytest
 import torch
 
+from torchgpvi.config import TrainingConfig
 from torchgpvi.envs import PaperPendulum
-from torchgpvi.errors import TorchGPVIWarning
+from torchgpvi.errors import InputValidationError, TorchGPVIWarning
 from torchgpvi.presets import pendulum_agent
 from torchgpvi.rollout import rollout
 
@@ -66,3 +68,39 @@ def test_a_sliced_schedule_round_is_train_round_and_reports_a_failure_once():
     msgs = [str(w.message) for w in caught if issubclass(w.category, TorchGPVIWarning)]
     assert len(msgs) == 1 and "value hyperparameter training failed" in msgs[0]
     assert b.dynamics.n_trained == 2 and b.value.n_trained == 1  # GP^d's round still ran
+
+
+def test_value_hyperparameters_stay_fixed_after_value_until():
+    """GP^v takes part in the rounds due at 4 and 8 transitions only; GP^d in every round; the
+    values keep being backed up on the fixed hyperparameters."""
+    agent = pendulum_agent(0, background=False, value_points=20, train_every=4, value_train_until=8)
+    ref = pendulum_agent(0, background=False, value_points=20, train_every=4)
+    run(agent, 8)
+    run(ref, 8)
+    fixed = agent.value.hyperparameters()
+    assert agent.value.n_trained == 2
+    run(agent, 12, seed=1)
+    run(ref, 12, seed=1)
+    assert agent.value.n_trained == 2 and ref.value.n_trained == 5
+    assert agent.dynamics.n_trained == ref.dynamics.n_trained >= 3
+    h = agent.value.hyperparameters()
+    for field in ("lengthscale", "outputscale", "noise"):
+        assert torch.equal(getattr(h, field), getattr(fixed, field))
+    assert not torch.equal(ref.value.hyperparameters().lengthscale, fixed.lengthscale)
+    assert agent.num_sweeps == ref.num_sweeps == 20
+    # a round asked for by hand trains both, as before
+    agent.train_hyperparameters()
+    assert agent.value.n_trained == 3
+
+
+@pytest.mark.parametrize("bad", [-1, 1.5, "300", True])
+def test_a_bad_value_until_is_refused_by_name(bad):
+    with pytest.raises(InputValidationError, match="value_train_until"):
+        pendulum_agent(0, background=False, value_train_until=bad)
+
+
+def test_due_point_is_the_newest_multiple_of_every():
+    cfg = TrainingConfig(every=10, value_until=300)
+    assert [cfg.due_point(n) for n in (0, 9, 10, 303, 309, 310)] == [0, 0, 10, 300, 300, 310]
+    assert cfg.trains("value", 300) and not cfg.trains("value", 310)
+    assert cfg.trains("dynamics", 10**6) and TrainingConfig().trains("value", 10**6)

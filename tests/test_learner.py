@@ -34,14 +34,17 @@ def agent():
     a.close()
 
 
-def test_the_learner_does_the_deterministic_work(agent):
+@pytest.mark.parametrize("value_until", [None, 10])
+def test_the_learner_does_the_deterministic_work(value_until):
     """With no free-time sweeps, and each transition waited for, the learner runs the
     synchronous observe's work per transition (its hyperparameter rounds in slices of 5 Adam
     steps): the adopted models equal the deterministic agent's — the support sets exactly, the
     targets and hyperparameters to round-off (the learner publishes between a transition and
-    its round, so its factors are cached and extended at other moments)."""
-    ref = pendulum_agent(0, background=False, **SMALL)
-    lazy = pendulum_agent(0, background=True, max_sweeps=0, **SMALL)
+    its round, so its factors are cached and extended at other moments). So it does where
+    GP^v's hyperparameters stay fixed after the round due at 10 transitions."""
+    kw = {**SMALL, "value_train_until": value_until}
+    ref = pendulum_agent(0, background=False, **kw)
+    lazy = pendulum_agent(0, background=True, max_sweeps=0, **kw)
     assert lazy.config.learner.round_slice == 5 < lazy.config.training.steps
     try:
         for s, a, s1 in transitions(1, 23):
@@ -50,6 +53,7 @@ def test_the_learner_does_the_deterministic_work(agent):
             assert info.added_dynamics is None  # decided in the learner
             lazy.wait_learning()
         assert ref.dynamics.n_trained == lazy.dynamics.n_trained >= 3  # rounds at 10, 15, 20
+        assert ref.value.n_trained == lazy.value.n_trained == (4 if value_until is None else 2)
         assert lazy.learner_stats.transitions == 23 == lazy.num_steps
         for mine, theirs in ((lazy.dynamics, ref.dynamics), (lazy.value, ref.value)):
             assert torch.equal(mine.inputs, theirs.inputs)

@@ -212,18 +212,37 @@ class TrainingConfig:
         steps: Adam steps per round.
         lr: Adam learning rate.
         min_points: no round while a support set is smaller.
+        value_until: GP^v takes part only in the rounds due at or before this many
+            transitions; its hyperparameters stay fixed after (GP^d's rounds go on).
+            ``None``: in every round. GP^v's targets are its own backups, so refitting its
+            hyperparameters to them feeds the values back into the model that produces them;
+            on the pendulum that kept the learned policy wandering long after it was found
+            (``docs/experiments.md``). GPDP's ``train_sweeps`` does the same offline.
     """
 
     every: int = 10
     steps: int = 50
     lr: float = 0.05
     min_points: int = 5
+    value_until: int | None = None
 
     def __post_init__(self) -> None:
         V.check_int(self.every, "train_every", minimum=1)
         V.check_int(self.steps, "hyper_steps", minimum=1)
         V.check_positive(self.lr, "hyper_lr")
         V.check_int(self.min_points, "min_points", minimum=1)
+        if self.value_until is not None:
+            V.check_int(self.value_until, "value_train_until", minimum=0)
+
+    def due_point(self, transitions: int) -> int:
+        """The transition count at which the newest round due after ``transitions``
+        transitions fell due (a multiple of ``every``; 0: none yet)."""
+        return transitions - transitions % self.every
+
+    def trains(self, name: str, due_point: int) -> bool:
+        """Whether model ``name`` (``"dynamics"``, ``"value"``) takes part in the round due at
+        ``due_point`` transitions."""
+        return name != "value" or self.value_until is None or due_point <= self.value_until
 
 
 @dataclass(frozen=True)
@@ -320,6 +339,7 @@ FLAT_KEYS: dict[str, tuple[str, str]] = {
     "train_every": ("training", "every"),
     "hyper_steps": ("training", "steps"),
     "hyper_lr": ("training", "lr"),
+    "value_train_until": ("training", "value_until"),
     "max_sweeps": ("learner", "max_sweeps"),
     "round_slice": ("learner", "round_slice"),
     "value_bounds": ("guard", "bounds"),

@@ -1,7 +1,8 @@
 """When the agent's GPs get new hyperparameters: the schedule of their trainers.
 
 One :class:`~torchgpvi.gp.HyperparameterTrainer` per model (GP^d, GP^v); a synchronous round of
-each runs every ``TrainingConfig.every`` transitions, in the thread that learns — the caller's in
+each runs every ``TrainingConfig.every`` transitions (GP^v's only up to
+``TrainingConfig.value_until`` where that is set), in the thread that learns — the caller's in
 the deterministic mode, the learner process's in the background mode (:mod:`torchgpvi.learner`),
 so a round never blocks control there.
 
@@ -50,24 +51,34 @@ class HyperparameterSchedule:
     def after_step(self, num_steps: int) -> None:
         """Called once per learned transition (``num_steps`` counts them, from 1)."""
         if num_steps % self.config.every == 0:
-            self.train_round()
+            self.train_round(num_steps)
 
-    def train_round(self) -> None:
-        """One synchronous round of every trainer; a failure is reported once and the last good
-        hyperparameters stay in use."""
-        for name, tr in self.trainers.items():
+    def _active(self, due_point: int | None) -> dict[str, HyperparameterTrainer]:
+        """The trainers that take part in the round due at ``due_point`` transitions
+        (``None``: all; :meth:`~torchgpvi.config.TrainingConfig.trains`)."""
+        if due_point is None:
+            return self.trainers
+        return {n: tr for n, tr in self.trainers.items() if self.config.trains(n, due_point)}
+
+    def train_round(self, due_point: int | None = None) -> None:
+        """One synchronous round of every trainer (of those that train at ``due_point``
+        transitions, e.g. not GP^v's after ``TrainingConfig.value_until``; ``None``: all); a
+        failure is reported once and the last good hyperparameters stay in use."""
+        for name, tr in self._active(due_point).items():
             try:
                 tr.step()
             except TrainerError as exc:
                 self.report(name, exc)
 
-    def round_iter(self, slice_steps: int) -> Generator[None, None, None]:
+    def round_iter(
+        self, slice_steps: int, due_point: int | None = None
+    ) -> Generator[None, None, None]:
         """:meth:`train_round` in slices of ``slice_steps`` Adam steps (see
         :meth:`~torchgpvi.gp.HyperparameterTrainer.step_iter`): a generator that yields between
         slices; each model's new hyperparameters are in use as soon as its fit ends, and a
         failure is reported as in :meth:`train_round`. Exhausted, it computes what
         :meth:`train_round` does on the same data."""
-        gens = {name: tr.step_iter(slice_steps) for name, tr in self.trainers.items()}
+        gens = {name: tr.step_iter(slice_steps) for name, tr in self._active(due_point).items()}
         return self._slices(gens)
 
     def _slices(

@@ -242,7 +242,10 @@ def _learner_main(payload: dict[str, Any], inbox: Any, outbox: Any) -> None:
         def start_round() -> None:
             nonlocal round_gen, rounds_started
             rounds_started = agent.num_steps // every
-            round_gen = agent.hyper.round_iter(lc.round_slice or agent.config.training.steps)
+            round_gen = agent.hyper.round_iter(
+                lc.round_slice or agent.config.training.steps,
+                agent.config.training.due_point(agent.num_steps),
+            )
 
         while True:
             due = agent.num_steps // every > rounds_started
