@@ -215,6 +215,20 @@ def _sweep_tolerance_curves(root: Path) -> str:
     return f"```text\n{body}\n```\n"
 
 
+VALUE_UNTIL = (
+    ("GP^v refitted in every round (before)", "docs/data/value_until/refit.json"),
+    ("GP^v fixed after 200 transitions (the default)", "docs/data/value_until/until200.json"),
+)
+"""The synchronous 20-episode curves with and without ``value_train_until``
+(``benchmarks/learning_curve.py --episodes 20``)."""
+
+
+def _value_until_curves(root: Path) -> str:
+    """The 20-episode curves of :data:`VALUE_UNTIL` (``benchmarks/compare_curves.py``)."""
+    body = curves_table([(label, curve_row(_load(root, rel))) for label, rel in VALUE_UNTIL])
+    return f"```text\n{body}\n```\n"
+
+
 EXPLORATION = (
     "eps0.1",
     "held_eps0.1",
@@ -477,7 +491,7 @@ def realtime_comparison(
     return "\n".join(lines), out
 
 
-REALTIME_CURVE = "docs/data/realtime_10seeds_20ep_kept_map.json"
+REALTIME_CURVE = "docs/data/realtime_10seeds_20ep_value_until200.json"
 """The real-time curve of the current defaults (``benchmarks/realtime.py --seeds 10 --episodes
 20``; timing-dependent, so not a part of ``torchgpvi reproduce all``)."""
 
@@ -704,6 +718,7 @@ BLOCKS: dict[str, Callable[[Path], str]] = {
     "realtime-curve": _realtime_curve,
     "default-curves": _default_curves,
     "exploration-curves": _exploration_curves,
+    "value-until-curves": _value_until_curves,
     "fig2-runs": _fig2_runs,
     "sweep-floor": _sweep_floor,
 }
