@@ -216,8 +216,11 @@ class TrainingConfig:
             transitions; its hyperparameters stay fixed after (GP^d's rounds go on).
             ``None``: in every round. GP^v's targets are its own backups, so refitting its
             hyperparameters to them feeds the values back into the model that produces them;
-            on the pendulum that kept the learned policy wandering long after it was found
-            (``docs/experiments.md``). GPDP's ``train_sweeps`` does the same offline.
+            on the pendulum that kept the learned policy wandering long after it was found.
+            Fixed too early, it keeps an agent that has not yet learned from learning: at 200
+            transitions three of the held-out pendulum seeds 10-19 ended 20 episodes at
+            1.85-4.38 x the optimum (``docs/experiments.md``), so no preset sets it.
+            GPDP's ``train_sweeps`` does the same offline.
     """
 
     every: int = 10
