@@ -96,6 +96,35 @@ def test_act_and_observe_never_wait_and_the_learner_keeps_sweeping(agent):
     assert agent.learner_stats.transitions == 32 and agent.learner_stats.adopted > before
 
 
+def test_learner_caught_up_holds_what_it_drained_for_the_next_adoption():
+    """run_realtime's pre-tick wait: learner_caught_up() drains the publications without
+    adopting them; the next adopt_published() adopts them, merged with any newer ones (the
+    free-time sweeps' publications carry only GP^v, so GP^d's new points come from the held)."""
+    with pendulum_agent(0, background=True, max_sweeps=None, **SMALL) as agent:
+        _caught_up_then_adopt(agent)
+
+
+def _caught_up_then_adopt(agent) -> None:
+    for s, a, s1 in transitions(6, 12):
+        agent.observe(s, a, s1)
+    agent.wait_learning()
+    n_dyn, adopted = len(agent.dynamics), agent.learner_stats.adopted
+    for s, a, s1 in transitions(7, 2):  # 14 transitions: no round falls due (every 5)
+        agent.observe(s, a, s1, adopt=False)
+    deadline = time.monotonic() + 60
+    while not agent.learner_caught_up() and time.monotonic() < deadline:
+        time.sleep(0.005)
+    assert agent.learner_caught_up()
+    assert agent.learner_stats.adopted == adopted and len(agent.dynamics) == n_dyn  # held only
+    time.sleep(0.3)  # free-time sweeps publish GP^v alone meanwhile
+    assert agent.adopt_published()
+    assert agent.learner_stats.transitions == agent.num_steps == 14
+    inputs = agent.dynamics.inputs.clone()
+    assert len(agent.dynamics) > n_dyn  # the held publication's GP^d points
+    agent.wait_learning()
+    torch.testing.assert_close(agent.dynamics.inputs, inputs, rtol=0, atol=0)
+
+
 def test_a_learner_failure_is_surfaced_once_and_control_goes_on(agent):
     for s, a, s1 in transitions(4, 10):
         agent.observe(s, a, s1)

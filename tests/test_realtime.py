@@ -113,6 +113,7 @@ def test_background_adoption_runs_in_the_slack_and_counts_towards_the_deadline()
             sleep=clock.sleep,
             warmup=None,
             spin=0.0,
+            adopt_lead=None,
         )
         assert torch.get_num_threads() == 2  # the loop's one thread is restored
     finally:
@@ -125,6 +126,98 @@ def test_background_adoption_runs_in_the_slack_and_counts_towards_the_deadline()
     s = ep.summary()
     assert s["adopt_ms_max"] == pytest.approx(80.0) and s["missed_deadlines"] == 1
     assert ep.sweeps == 0.0
+
+
+class CatchingUpFake(BackgroundFake):
+    """A background agent whose learner publishes transition ``k`` ``publish_s[k]`` seconds
+    after it was observed; adoption costs 2 ms (30 ms at step ``slow``)."""
+
+    def __init__(self, clock: FakeClock, publish_s: list[float], slow: int = -1) -> None:
+        super().__init__(clock, slow)
+        self.publish_s, self.observed_at, self.published = publish_s, [], 0
+        self.adopted_at: list[tuple[float, int]] = []
+        self.act_saw: list[int] = []
+
+    def act(self, s, explore=True):
+        self.act_saw.append(self.learner_stats.transitions)
+        return super().act(s, explore)
+
+    def observe(self, s, a, s1, adopt=True):
+        self.observed_at.append(self.clock.t)
+        super().observe(s, a, s1, adopt)
+
+    def learner_caught_up(self):
+        k = len(self.observed_at) - 1
+        if self.clock.t >= self.observed_at[k] + self.publish_s[k]:
+            self.published = k + 1
+        return self.published >= self.num_steps
+
+    def adopt_published(self):
+        self.learner_caught_up()
+        self.adopted_at.append((self.clock.t, self.published))
+        self.clock.t += 0.030 if self.adoptions == self.slow else 0.002
+        self.adoptions += 1
+        self.learner_stats.transitions = self.published
+        return True
+
+
+def test_adoption_before_the_tick_waits_for_the_latest_transition_until_the_lead():
+    clock = FakeClock()
+    # transition 0 is published 10 ms after observe, 1 after 90 ms (too late for the 25 ms
+    # lead: adopted at the lead without it), 2 after 40 ms; the last one is never waited for
+    agent = CatchingUpFake(clock, publish_s=[0.010, 0.090, 0.040, 1.0], slow=2)
+    ep = run_realtime(
+        PaperPendulum(),
+        agent,
+        10.0,
+        max_steps=4,
+        seed=0,
+        clock=clock,
+        sleep=clock.sleep,
+        warmup=None,
+        spin=0.0,
+        adopt_lead=0.025,
+    )
+    t0 = agent.act_times[0]
+    assert agent.adopt_flags == [False] * 4  # observe only records
+    # observe of tick k ends at k/10 + 25 ms; the adoption before tick k+1 starts when the
+    # transition is published, at the latest 25 ms before the tick
+    starts = [t - t0 for t, _ in agent.adopted_at]
+    np.testing.assert_allclose(starts[:3], [0.030, 0.175, 0.260], atol=1.5e-3)
+    assert [n for _, n in agent.adopted_at[:3]] == [1, 1, 3]
+    assert agent.act_saw == [0, 1, 1, 3]  # the actions' models: all but tick 2's are current
+    # tick 3's adoption (30 ms from 0.260) ends at 0.290 < 0.3: in time; the final one is timed
+    np.testing.assert_allclose(ep.adopt_ms, [2, 2, 30, 2], atol=1.1)
+    assert ep.missed_deadlines == 0
+    np.testing.assert_allclose(np.array(agent.act_times) - t0, [0.0, 0.1, 0.2, 0.3], atol=1e-9)
+
+
+def test_an_adoption_past_the_tick_is_a_missed_deadline_and_moves_the_tick():
+    clock = FakeClock()
+    agent = CatchingUpFake(clock, publish_s=[0.060, 0.010, 0.010], slow=0)
+    ep = run_realtime(
+        PaperPendulum(),
+        agent,
+        10.0,
+        max_steps=3,
+        seed=0,
+        clock=clock,
+        sleep=clock.sleep,
+        warmup=None,
+        spin=0.0,
+        adopt_lead=0.0,
+    )
+    t0 = agent.act_times[0]
+    # the first adoption starts at 0.080 (published 60 ms after observe's start at 0.020)
+    # and takes 30 ms: it ends at 0.110, 10 ms past tick 1, which then starts at 0.110
+    np.testing.assert_allclose(np.array(agent.act_times) - t0, [0.0, 0.110, 0.210], atol=1.5e-3)
+    assert ep.missed_deadlines == 1
+    assert ep.late_ms[0] == pytest.approx(10.0, abs=1.5) and ep.late_ms[1:].max() == 0.0
+
+
+def test_adopt_lead_is_checked():
+    with pytest.raises(InputValidationError, match="adopt_lead"):
+        run_realtime(PaperPendulum(), SlowAgent(FakeClock(), -1), 10.0, adopt_lead=-0.01)
 
 
 class WarmAgent(SlowAgent):

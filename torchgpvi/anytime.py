@@ -22,7 +22,7 @@ import numpy as np
 
 from torchgpvi import checkpoint
 from torchgpvi.errors import TorchGPVIError, TorchGPVIWarning
-from torchgpvi.learner import BackgroundLearner, Publication, adopt
+from torchgpvi.learner import BackgroundLearner, Publication, adopt, merge
 
 __all__ = ["AnytimeMixin", "LearnerStats"]
 
@@ -92,6 +92,9 @@ class AnytimeMixin:
             return False
         if pub is None:
             pub = learner.latest()
+        held, self._held_publication = getattr(self, "_held_publication", None), None
+        if held is not None:  # drained by learner_caught_up: older, its GPs count too
+            pub = held if pub is None else merge(held, pub)
         if pub is not None:
             if pub.dynamics is not None:
                 adopt(self.dynamics, pub.dynamics)
@@ -117,6 +120,21 @@ class AnytimeMixin:
             )
         return pub is not None
 
+    def learner_caught_up(self) -> bool:
+        """Whether the learner has published models that include every transition sent to it
+        (or has failed, or there is none). Takes what it has published meanwhile without
+        adopting it (the next :meth:`adopt_published` does); never blocks.
+        :func:`~torchgpvi.realtime.run_realtime` polls it in a tick's slack so that the tick's
+        action comes from models that include the previous transition."""
+        learner = self.learner
+        if learner is None:
+            return True
+        pub = learner.latest()
+        if pub is not None:
+            held = getattr(self, "_held_publication", None)
+            self._held_publication = pub if held is None else merge(held, pub)
+        return learner.failed is not None or learner.learned >= learner.sent
+
     def start_learning(self) -> None:
         """Start the background learner from the agent's current models (a no-op if one
         runs); ``observe`` then only records and ``act`` answers from published models."""
@@ -124,6 +142,7 @@ class AnytimeMixin:
             return
         if self.learner is not None:
             self.learner.close()
+        self._held_publication = None
         lc = self.config.learner
         payload = checkpoint.payload(self)
         payload["config"] = self.config.replace(background=False).to_dict()
@@ -139,6 +158,7 @@ class AnytimeMixin:
         if self.learner is not None:
             self.learner.close()
             self.learner = None
+        self._held_publication = None
 
     def restart_learning(self) -> None:
         """Start a new learner after a failure, from the models in use (the last published)."""

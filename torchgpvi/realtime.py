@@ -40,6 +40,9 @@ from torchgpvi.rollout import ObsToState, Step, Trajectory, rollout
 
 __all__ = ["RealtimeEpisode", "run_realtime"]
 
+_POLL_S = 0.001
+"""How often :func:`run_realtime` asks whether the learner has caught up (seconds)."""
+
 
 @dataclass(frozen=True)
 class RealtimeEpisode:
@@ -124,6 +127,7 @@ def run_realtime(
     warmup: float | None = 0.005,
     spin: float = 0.005,
     keep_warm: bool = False,
+    adopt_lead: float | None = 0.025,
 ) -> RealtimeEpisode:
     """One episode of ``agent`` in ``env`` at ``hz`` ticks per second of wall time.
 
@@ -151,6 +155,14 @@ def run_realtime(
             tick, then the ``spin``. One warm-up after a sleep does not bring ``act`` back to
             its back-to-back speed (``benchmarks/act_gap.py``); several do, at the cost of the
             window's CPU time on the control core.
+        adopt_lead: background agents: seconds before each tick by which the loop adopts the
+            learner's newest models. Until then it waits (sleeping in 1 ms polls of
+            ``agent.learner_caught_up()``) for the models that include the transition just
+            observed, so that the action comes from them (the deterministic mode's
+            information); if they are not published by then, it adopts what is. ``None``:
+            adopt right after ``observe``, whatever has been published (the previous
+            transition's models at best: actions then lag the data by two transitions).
+            Adoption that runs past the tick counts as a missed deadline.
 
     Returns:
         The :class:`RealtimeEpisode`.
@@ -164,6 +176,8 @@ def run_realtime(
     if warmup is not None:
         check_nonnegative(warmup, "warmup")
     check_nonnegative(spin, "spin")
+    if adopt_lead is not None:
+        check_nonnegative(adopt_lead, "adopt_lead")
     act_ms: list[float] = []
     observe_ms: list[float] = []
     adopt_ms: list[float] = []
@@ -186,8 +200,29 @@ def run_realtime(
             while clock() < t:
                 pass
 
+    caught_up = getattr(agent, "learner_caught_up", None)
+    lead = adopt_lead if background else None
+
+    def adopt_before(tick: float) -> float:
+        """Adopt the newest models by ``tick - lead`` (waiting for the latest transition's
+        until then); the tick, moved to now if the adoption ran past it."""
+        deadline = tick - lead  # type: ignore[operator]
+        if caught_up is not None:
+            while clock() < deadline and not caught_up():
+                sleep(min(_POLL_S, max(deadline - clock(), 0.0)))
+        t0 = clock()
+        agent.adopt_published()
+        now = clock()
+        adopt_ms[-1] += 1e3 * (now - t0)
+        if now > tick:  # the adoption ran past this tick: the previous tick's work was late
+            late_ms[-1] = max(late_ms[-1], 1e3 * (now - tick))
+            tick = now
+        return tick
+
     def policy(s: np.ndarray) -> np.ndarray:
         tick = state["tick"]
+        if tick is not None and lead is not None:
+            tick = adopt_before(tick)
         if tick is not None:  # wait for this tick's time (the first tick starts now)
             if warmup is not None and state["last"] is not None and tick - clock() > warmup:
                 wait_until(tick - warmup)
@@ -225,7 +260,7 @@ def run_realtime(
             else:
                 out = agent.observe(s, a, s1)
             t1 = clock()
-            if background:  # the slack: adopt the learner's newest models for the next act
+            if background and lead is None:  # the slack: adopt the newest models now
                 agent.adopt_published()
             now = clock()
             observe_ms.append(1e3 * (t1 - t0))
@@ -252,7 +287,10 @@ def run_realtime(
     finally:
         torch.set_num_threads(saved_threads)
     if background:
+        t0 = clock()
         agent.adopt_published()
+        if lead is not None and adopt_ms:  # the last tick's adoption (no tick follows)
+            adopt_ms[-1] += 1e3 * (clock() - t0)
         sweeps = float(agent.learner_stats.sweeps - sweeps0)
     else:
         sweeps = math.nan
