@@ -47,16 +47,18 @@ PENDULUM = AgentConfig(
     sweeps=1,
     dynamics=DynamicsConfig(nu=0.2, budget=150, eviction="informative"),
     value=ValueConfig(nu=0.2, budget=250, eviction="informative", noise_floor=30.0, preload=200),
-    training=TrainingConfig(every=10, steps=50),
+    training=TrainingConfig(every=10, steps=50, value_until=300),
 )
 """The agent for :class:`~torchgpvi.envs.PaperPendulum` (|a| <= 5 N m, reward ``-(phi^2 +
 omega^2)``): 200 value states preloaded in ``[-pi, pi) x [-6, 6] rad/s``, ``nu = 0.2`` for both
 support sets, GP^v's noise floor 30, ``gamma = 0.995`` (``docs/experiments.md``). Budgets of 150
 GP^d and 250 GP^v points with informative eviction keep the cost flat however long the agent
 lives; on the 10-seed curve they beat oldest-first from episode 6 (``docs/performance.md``).
-GP^v is refitted in every round: fixing its hyperparameters after 200 transitions
-(``value_train_until=200``) kept seeds 0-9 balanced over 20 episodes, but three of the held-out
-seeds 10-19 had no reliable swing-up by then and never learned one (``docs/history.md``)."""
+GP^v's hyperparameters are fixed after 300 transitions (``value_train_until=300``, the end of
+episode 6; GP^d's rounds go on): refitted in every round, GP^v followed its own backed-up
+targets and balanced seeds wandered off (1.03 x to 1.15-1.25 x); fixed after 300 transitions,
+seeds 0-9 and the held-out 10-19 all stay balanced over 20 episodes. At 200 transitions three
+held-out seeds had no reliable swing-up yet and never learned one (``docs/experiments.md``)."""
 
 BLIMP = AgentConfig(
     state_dim=2,

@@ -216,10 +216,12 @@ def _sweep_tolerance_curves(root: Path) -> str:
 
 
 VALUE_UNTIL = (
-    ("GP^v refitted in every round (the default)", "docs/data/value_until/refit.json"),
+    ("GP^v refitted in every round", "docs/data/value_until/refit.json"),
     ("GP^v fixed after 200 transitions", "docs/data/value_until/until200.json"),
-    ("GP^v refitted in every round (the default)", "docs/data/value_until/held_refit.json"),
+    ("GP^v fixed after 300 transitions (the default)", "docs/data/value_until/until300.json"),
+    ("GP^v refitted in every round", "docs/data/value_until/held_refit.json"),
     ("GP^v fixed after 200 transitions", "docs/data/value_until/held_until200.json"),
+    ("GP^v fixed after 300 transitions (the default)", "docs/data/value_until/held_until300.json"),
 )
 """The synchronous 20-episode curves with and without ``value_train_until``
 (``benchmarks/learning_curve.py --episodes 20``)."""
@@ -493,7 +495,7 @@ def realtime_comparison(
     return "\n".join(lines), out
 
 
-REALTIME_CURVE = "docs/data/realtime_10seeds_20ep_kept_map.json"
+REALTIME_CURVE = "docs/data/realtime_10seeds_20ep_lead_until300.json"
 """The real-time curve of the current defaults (``benchmarks/realtime.py --seeds 10 --episodes
 20``; timing-dependent, so not a part of ``torchgpvi reproduce all``)."""
 
