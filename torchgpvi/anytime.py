@@ -81,8 +81,8 @@ class AnytimeMixin:
         """Adopt the learner's newest publication (or ``pub``) and prepare it for ``act``
         (:meth:`~torchgpvi.value_iteration.GridGreedy.prepare`: the constants are computed here
         rather than in the next ``act``); report a failure once. Never blocks.
-        :func:`~torchgpvi.realtime.run_realtime` calls it in each tick's slack, after
-        ``observe(..., adopt=False)``.
+        :func:`~torchgpvi.realtime.run_realtime` calls it in each tick's slack, just before
+        the next tick (after polling :meth:`learner_caught_up`).
 
         Returns:
             whether new models were adopted.

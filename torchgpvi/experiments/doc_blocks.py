@@ -495,7 +495,7 @@ def realtime_comparison(
     return "\n".join(lines), out
 
 
-REALTIME_CURVE = "docs/data/realtime_10seeds_20ep_lead_until300.json"
+REALTIME_CURVE = "docs/data/realtime_10seeds_20ep_default_rerun.json"
 """The real-time curve of the current defaults (``benchmarks/realtime.py --seeds 10 --episodes
 20``; timing-dependent, so not a part of ``torchgpvi reproduce all``)."""
 
