@@ -57,7 +57,8 @@ lives; on the 10-seed curve they beat oldest-first from episode 6 (``docs/perfor
 GP^v's hyperparameters are fixed after 300 transitions (``value_train_until=300``, the end of
 episode 6; GP^d's rounds go on): refitted in every round, GP^v followed its own backed-up
 targets and balanced seeds wandered off (1.03 x to 1.15-1.25 x); fixed after 300 transitions,
-seeds 0-9 and the held-out 10-19 all stay balanced over 20 episodes. At 200 transitions three
+76 % of seeds 0-9's and 57 % of the held-out seeds 10-19's seed-episodes 5-20 are within
+1.10 x of the optimum (refitted: 52 % and 46 %), and no seed is lost. At 200 transitions three
 held-out seeds had no reliable swing-up yet and never learned one (``docs/experiments.md``)."""
 
 BLIMP = AgentConfig(
