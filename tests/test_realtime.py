@@ -28,6 +28,14 @@ class FakeClock:
         self.t += dt
 
 
+def run_on(clock: FakeClock, agent, steps: int, **kw):
+    """``run_realtime`` at 10 Hz on the fake clock (no warm-up or spin unless ``kw`` says)."""
+    kw = {"warmup": None, "spin": 0.0, **kw}
+    return run_realtime(
+        PaperPendulum(), agent, 10.0, max_steps=steps, seed=0, clock=clock, sleep=clock.sleep, **kw
+    )
+
+
 class SlowAgent:
     """act takes 20 ms, observe 30 ms, except observe at step ``slow`` (150 ms)."""
 
@@ -48,17 +56,7 @@ class SlowAgent:
 def test_ticks_on_the_clock_and_a_missed_deadline_is_counted():
     clock = FakeClock()
     agent = SlowAgent(clock, slow=3)
-    ep = run_realtime(
-        PaperPendulum(),
-        agent,
-        10.0,
-        max_steps=8,
-        seed=0,
-        clock=clock,
-        sleep=clock.sleep,
-        warmup=None,
-        spin=0.0,
-    )
+    ep = run_on(clock, agent, 8)
     t0 = agent.act_times[0]
     # ticks 0-3 on time; tick 3's work ends at 0.3 + 0.17 = 0.47 > 0.4: late by 70 ms,
     # tick 4 starts at once (0.47) and the clock then runs from there
@@ -103,18 +101,7 @@ def test_background_adoption_runs_in_the_slack_and_counts_towards_the_deadline()
     agent = BackgroundFake(clock, slow=2)
     torch.set_num_threads(2)
     try:
-        ep = run_realtime(
-            PaperPendulum(),
-            agent,
-            10.0,
-            max_steps=5,
-            seed=0,
-            clock=clock,
-            sleep=clock.sleep,
-            warmup=None,
-            spin=0.0,
-            adopt_lead=None,
-        )
+        ep = run_on(clock, agent, 5, adopt_lead=None)
         assert torch.get_num_threads() == 2  # the loop's one thread is restored
     finally:
         torch.set_num_threads(1)
@@ -166,18 +153,7 @@ def test_adoption_before_the_tick_waits_for_the_latest_transition_until_the_lead
     # transition 0 is published 10 ms after observe, 1 after 90 ms (too late for the 25 ms
     # lead: adopted at the lead without it), 2 after 40 ms; the last one is never waited for
     agent = CatchingUpFake(clock, publish_s=[0.010, 0.090, 0.040, 1.0], slow=2)
-    ep = run_realtime(
-        PaperPendulum(),
-        agent,
-        10.0,
-        max_steps=4,
-        seed=0,
-        clock=clock,
-        sleep=clock.sleep,
-        warmup=None,
-        spin=0.0,
-        adopt_lead=0.025,
-    )
+    ep = run_on(clock, agent, 4, adopt_lead=0.025)
     t0 = agent.act_times[0]
     assert agent.adopt_flags == [False] * 4  # observe only records
     # observe of tick k ends at k/10 + 25 ms; the adoption before tick k+1 starts when the
@@ -195,18 +171,7 @@ def test_adoption_before_the_tick_waits_for_the_latest_transition_until_the_lead
 def test_an_adoption_past_the_tick_is_a_missed_deadline_and_moves_the_tick():
     clock = FakeClock()
     agent = CatchingUpFake(clock, publish_s=[0.060, 0.010, 0.010], slow=0)
-    ep = run_realtime(
-        PaperPendulum(),
-        agent,
-        10.0,
-        max_steps=3,
-        seed=0,
-        clock=clock,
-        sleep=clock.sleep,
-        warmup=None,
-        spin=0.0,
-        adopt_lead=0.0,
-    )
+    ep = run_on(clock, agent, 3, adopt_lead=0.0)
     t0 = agent.act_times[0]
     # the first adoption starts at 0.080 (published 60 ms after observe's start at 0.020)
     # and takes 30 ms: it ends at 0.110, 10 ms past tick 1, which then starts at 0.110
@@ -236,17 +201,7 @@ class WarmAgent(SlowAgent):
 def test_a_greedy_warm_up_act_on_the_previous_state_runs_before_each_tick():
     clock = FakeClock()
     agent = WarmAgent(clock)
-    ep = run_realtime(
-        PaperPendulum(),
-        agent,
-        10.0,
-        max_steps=4,
-        seed=0,
-        clock=clock,
-        sleep=clock.sleep,
-        warmup=0.005,
-        spin=0.0,
-    )
+    ep = run_on(clock, agent, 4, warmup=0.005)
     t0 = agent.calls[0][0]
     times = np.array([c[0] for c in agent.calls]) - t0
     # tick 0, then (warm-up at k/10 - 5 ms, tick k) for k = 1, 2, 3
@@ -263,18 +218,7 @@ def test_a_greedy_warm_up_act_on_the_previous_state_runs_before_each_tick():
 def test_keep_warm_repeats_the_warm_up_until_the_next_would_reach_the_tick():
     clock = FakeClock()
     agent = WarmAgent(clock)
-    ep = run_realtime(
-        PaperPendulum(),
-        agent,
-        10.0,
-        max_steps=3,
-        seed=0,
-        clock=clock,
-        sleep=clock.sleep,
-        warmup=0.005,
-        spin=0.0,
-        keep_warm=True,
-    )
+    ep = run_on(clock, agent, 3, warmup=0.005, keep_warm=True)
     t0 = agent.calls[0][0]
     times = np.array([c[0] for c in agent.calls]) - t0
     # tick 0; then per tick k: warm-ups at k/10 - 5, -4, -3, -2 ms (each 1 ms; a fifth would

@@ -56,6 +56,7 @@ class AnytimeMixin:
     learner: BackgroundLearner | None
     learner_stats: LearnerStats
     learner_errors: list[str]
+    _held_publication: Publication | None = None  # drained by learner_caught_up, not adopted
 
     def record_transition(
         self, s: np.ndarray, a: np.ndarray, s1: np.ndarray, adopt: bool = True
@@ -92,7 +93,7 @@ class AnytimeMixin:
             return False
         if pub is None:
             pub = learner.latest()
-        held, self._held_publication = getattr(self, "_held_publication", None), None
+        held, self._held_publication = self._held_publication, None
         if held is not None:  # drained by learner_caught_up: older, its GPs count too
             pub = held if pub is None else merge(held, pub)
         if pub is not None:
@@ -131,7 +132,7 @@ class AnytimeMixin:
             return True
         pub = learner.latest()
         if pub is not None:
-            held = getattr(self, "_held_publication", None)
+            held = self._held_publication
             self._held_publication = pub if held is None else merge(held, pub)
         return learner.failed is not None or learner.learned >= learner.sent
 

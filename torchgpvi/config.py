@@ -219,7 +219,7 @@ class TrainingConfig:
             on the pendulum that kept the learned policy wandering long after it was found.
             Fixed too early, it keeps an agent that has not yet learned from learning: at 200
             transitions three of the held-out pendulum seeds 10-19 ended 20 episodes at
-            1.85-4.38 x the optimum (``docs/experiments.md``), so no preset sets it.
+            1.85-4.38 x the optimum; the pendulum preset sets 300 (``docs/experiments.md``).
             GPDP's ``train_sweeps`` does the same offline.
     """
 

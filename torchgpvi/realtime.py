@@ -160,8 +160,8 @@ def run_realtime(
             ``agent.learner_caught_up()``) for the models that include the transition just
             observed, so that the action comes from them (the deterministic mode's
             information); if they are not published by then, it adopts what is. ``None``:
-            adopt right after ``observe``, whatever has been published (the previous
-            transition's models at best: actions then lag the data by two transitions).
+            adopt right after ``observe``, whatever has been published (at best the models
+            without the transition just observed, which the next action then lacks).
             Adoption that runs past the tick counts as a missed deadline.
 
     Returns:
