@@ -500,12 +500,37 @@ REALTIME_CURVE = "docs/data/realtime_10seeds_20ep_default_rerun.json"
 20``; timing-dependent, so not a part of ``torchgpvi reproduce all``)."""
 
 
+SYNC_CURVE = "docs/data/value_until/until300.json"
+"""The synchronous 20-episode curve of seeds 0-9 at the current defaults
+(``benchmarks/learning_curve.py --episodes 20 --set value_train_until=300``; the ``curves``
+part of ``torchgpvi reproduce all`` runs 10 episodes)."""
+
+
 def _realtime_curve(root: Path) -> str:
     """The real-time learning curve (:data:`REALTIME_CURVE`) beside the synchronous one of
-    the current defaults (the ``curves`` part of ``torchgpvi reproduce all``, seeds 0-9)."""
-    sy = current_files(root, "curves")[0]
+    the same seeds over the same 20 episodes (:data:`SYNC_CURVE`)."""
+    sy = SYNC_CURVE
     text, _ = realtime_comparison(_load(root, REALTIME_CURVE), _load(root, sy))
     return f"`python benchmarks/realtime_curve.py {REALTIME_CURVE} {sy}`:\n\n```text\n{text}\n```\n"
+
+
+REALTIME_CURVE_HELD = "docs/data/realtime_10seeds_20ep_seeds10-19.json"
+"""The real-time curve of the current defaults on the held-out seeds 10-19
+(``benchmarks/realtime.py --seeds 10 --first-seed 10 --episodes 20``)."""
+
+SYNC_CURVE_HELD = "docs/data/value_until/held_until300.json"
+"""The synchronous 20-episode curve of the same seeds at the same defaults
+(``benchmarks/learning_curve.py --first-seed 10 --episodes 20 --set value_train_until=300``;
+the ``curves`` part of ``torchgpvi reproduce all`` runs 10 episodes)."""
+
+
+def _realtime_curve_held(root: Path) -> str:
+    """:data:`REALTIME_CURVE_HELD` beside :data:`SYNC_CURVE_HELD`, over 20 episodes."""
+    text, _ = realtime_comparison(_load(root, REALTIME_CURVE_HELD), _load(root, SYNC_CURVE_HELD))
+    return (
+        f"`python benchmarks/realtime_curve.py {REALTIME_CURVE_HELD} {SYNC_CURVE_HELD}`:"
+        f"\n\n```text\n{text}\n```\n"
+    )
 
 
 def _blimp_mass_change(root: Path) -> str:
@@ -720,6 +745,7 @@ BLOCKS: dict[str, Callable[[Path], str]] = {
     "blimp-mass-change": _blimp_mass_change,
     "paper-blimp": _paper_blimp,
     "realtime-curve": _realtime_curve,
+    "realtime-curve-held": _realtime_curve_held,
     "default-curves": _default_curves,
     "exploration-curves": _exploration_curves,
     "value-until-curves": _value_until_curves,
