@@ -136,6 +136,34 @@ def test_realtime_curve_compares_the_two_curves_from_their_files(tmp_path, capsy
     assert "1/3" in capsys.readouterr().out
 
 
+def test_target_odds_pools_the_files_of_a_group(tmp_path, capsys):
+    import json
+
+    from benchmarks import target_odds
+    from torchgpvi.evaluation import PENDULUM_OPTIMUM as OPT
+
+    # real-time layout: 2 seeds x 2 episodes, every seed-episode within 1.10x;
+    # learning_curve.py layout: 2 seeds, one of them at 2x in episode 2
+    rt = {"rows": [{"seed": s, "episode": e, "eval_error": OPT} for s in (0, 1) for e in (1, 2)]}
+    lc = {"runs": [[{"eval_error": OPT}, {"eval_error": OPT * f}] for f in (1.0, 2.0)]}
+    (tmp_path / "rt.json").write_text(json.dumps(rt))
+    (tmp_path / "lc.json").write_text(json.dumps(lc))
+    args = ["--from", "2", "--seeds", "1", "--draws", "4000", "--json", str(tmp_path / "o.json")]
+    out = target_odds.main(
+        [
+            f"--group=good={tmp_path / 'rt.json'}",
+            f"--group=both={tmp_path / 'rt.json'},{tmp_path / 'lc.json'}",
+        ]
+        + args
+    )
+    good, both = out["groups"]["good"], out["groups"]["both"]
+    assert good["meets"] == 1.0 and good["seed_runs"] == 2 and good["within_fraction"] == 1.0
+    assert both["seed_runs"] == 4 and both["within_fraction"] == 0.75
+    assert abs(both["meets"] - 0.75) < 0.03  # one seed-run per draw: 3 of the 4 are within
+    assert json.loads((tmp_path / "o.json").read_text())["groups"]["both"]["seed_runs"] == 4
+    assert "good" in capsys.readouterr().out
+
+
 def test_learning_curve_target_lines_from_a_known_curve():
     """The learning figures of ``learning_curve.py`` on a made-up curve of two seeds: the
     seed-episodes within 1.10x from episode 3, the episode from which the median stays within

@@ -3,6 +3,8 @@
 * Over seeds (learning curves, ``S x E`` = seeds x episodes): :func:`episode_quartiles` (the
   quartile band of Fig. 1) and :func:`from_episode_median` (the pooled median from episode 5
   that the docs quote).
+  :func:`run_target_odds` resamples seed-runs to estimate how often a run of ``n`` seeds meets
+  a per-episode median target.
 * Over a time series of the distance to a goal ``d`` (the blimp, Fig. 3 and Fig. 4):
   :func:`steady_state_error` (mean ``|d|`` over the last ``window`` seconds),
   :func:`settling_time` (from when every later window's mean ``|d|`` stays within ``band``),
@@ -25,6 +27,7 @@ __all__ = [
     "from_episode_median",
     "integrated_error",
     "recovery_time",
+    "run_target_odds",
     "settling_time",
     "steady_state_error",
 ]
@@ -199,4 +202,61 @@ def curve_figures(ratios: np.ndarray, total_steps: np.ndarray) -> dict[str, obje
         "median_within_110_from": stays,
         "transitions_to_105": int(total_steps[first]) if first is not None else None,
         "episode_to_105": first + 1 if first is not None else None,
+    }
+
+
+def run_target_odds(
+    ratios: np.ndarray,
+    seeds: int = 10,
+    first: int = 5,
+    bound: float = 1.10,
+    draws: int = 10_000,
+    seed: int = 0,
+) -> dict[str, object]:
+    """How often a run of ``seeds`` seed-runs would have its median within ``bound`` in every
+    episode from ``first``: a bootstrap over the seed-runs (rows) of ``ratios``.
+
+    Each draw takes ``seeds`` rows with replacement (the seed-runs are treated as independent
+    draws of one agent, so rows of repeated runs of the same seeds count separately) and
+    counts the episodes ``first .. E`` whose median over the drawn rows is within ``bound``.
+
+    Args:
+        ratios: ``S x E`` evaluation errors over the optimum (seed-runs x episodes), finite.
+        seeds: seed-runs per simulated run (>= 1).
+        first: the first episode of the target (1-based, ``<= E``).
+        bound: the median's bound (> 0).
+        draws: bootstrap draws (>= 1).
+        seed: seeds ``numpy.random.default_rng``.
+
+    Returns:
+        ``meets`` (the fraction of draws within ``bound`` in every episode), ``episodes``
+        (``E - first + 1``), ``mean_within`` (the mean count of such episodes), ``within_q05`` /
+        ``within_q50`` / ``within_q95`` (that count's quantiles), ``seed_runs`` (``S``).
+
+    Raises:
+        InputValidationError: naming the bad argument.
+    """
+    r = np.asarray(ratios, dtype=np.float64)
+    if r.ndim != 2 or r.shape[0] < 1 or not np.isfinite(r).all():
+        raise InputValidationError(f"ratios: expected a finite S x E array, got shape {r.shape}")
+    check_int(seeds, "seeds", minimum=1)
+    check_int(first, "first", minimum=1)
+    if first > r.shape[1]:
+        raise InputValidationError(f"first: {first} is past the last episode ({r.shape[1]})")
+    check_positive(bound, "bound")
+    check_int(draws, "draws", minimum=1)
+    check_int(seed, "seed", minimum=0)
+    idx = np.random.default_rng(seed).integers(0, r.shape[0], size=(draws, seeds))
+    med = np.median(r[idx][:, :, first - 1 :], axis=1)  # draws x episodes
+    within = (med <= bound).sum(axis=1)
+    n = r.shape[1] - first + 1
+    q05, q50, q95 = np.quantile(within, [0.05, 0.5, 0.95])
+    return {
+        "meets": float((within == n).mean()),
+        "episodes": n,
+        "mean_within": float(within.mean()),
+        "within_q05": float(q05),
+        "within_q50": float(q50),
+        "within_q95": float(q95),
+        "seed_runs": int(r.shape[0]),
     }

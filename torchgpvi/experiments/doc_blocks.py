@@ -33,6 +33,7 @@ __all__ = [
     "DOCUMENTS",
     "blimp_figures",
     "current_files",
+    "curve_errors",
     "curve_row",
     "curve_summary",
     "curves_table",
@@ -407,6 +408,13 @@ def _sync_errors(data: dict, rule: str) -> np.ndarray:
         return np.asarray(data["errors"][rule], dtype=float)
     runs = data["runs"]  # learning_curve.py: per seed, one record per episode
     return np.asarray([[ep["eval_error"] for ep in run] for run in runs], dtype=float)
+
+
+def curve_errors(data: dict, rule: str = "informative") -> np.ndarray:
+    """``seed-runs x episodes`` eval errors of a learning-curve results file: the rows of
+    ``benchmarks/realtime.py --json``, the runs of ``benchmarks/learning_curve.py --json`` or
+    ``rule``'s column of ``benchmarks/eviction.py --json``."""
+    return _realtime_errors(data) if "rows" in data else _sync_errors(data, rule)
 
 
 def _per_episode(err: np.ndarray) -> list[dict]:
