@@ -517,9 +517,11 @@ part of ``torchgpvi reproduce all`` runs 10 episodes)."""
 def _realtime_curve(root: Path) -> str:
     """The real-time learning curve (:data:`REALTIME_CURVE`) beside the synchronous one of
     the same seeds over the same 20 episodes (:data:`SYNC_CURVE`)."""
-    sy = SYNC_CURVE
-    text, _ = realtime_comparison(_load(root, REALTIME_CURVE), _load(root, sy))
-    return f"`python benchmarks/realtime_curve.py {REALTIME_CURVE} {sy}`:\n\n```text\n{text}\n```\n"
+    text, _ = realtime_comparison(_load(root, REALTIME_CURVE), _load(root, SYNC_CURVE))
+    return (
+        f"`python benchmarks/realtime_curve.py {REALTIME_CURVE} {SYNC_CURVE}`:"
+        f"\n\n```text\n{text}\n```\n"
+    )
 
 
 REALTIME_CURVE_HELD = "docs/data/realtime_10seeds_20ep_seeds10-19.json"
