@@ -74,7 +74,9 @@ def test_ticks_on_the_clock_and_a_missed_deadline_is_counted():
 
 class BackgroundFake(SlowAgent):
     """A background agent: observe only records (5 ms), adoption in the slack costs 40 ms, and
-    60 ms at step ``slow`` (then the tick runs late)."""
+    80 ms at step ``slow`` (then the tick runs late)."""
+
+    adopt_s = (0.040, 0.080)  # an adoption's cost: usually, at step ``slow``
 
     def __init__(self, clock: FakeClock, slow: int) -> None:
         super().__init__(clock, slow)
@@ -89,10 +91,15 @@ class BackgroundFake(SlowAgent):
         self.num_steps += 1
         self.steps += 1
 
+    def published(self) -> int:
+        """The transitions in the learner's newest publication (here: all)."""
+        return self.num_steps
+
     def adopt_published(self):
-        self.clock.t += 0.080 if self.adoptions == self.slow else 0.040
+        n = self.published()
+        self.clock.t += self.adopt_s[self.adoptions == self.slow]
         self.adoptions += 1
-        self.learner_stats.transitions = self.num_steps
+        self.learner_stats.transitions = n
         return True
 
 
@@ -119,9 +126,11 @@ class CatchingUpFake(BackgroundFake):
     """A background agent whose learner publishes transition ``k`` ``publish_s[k]`` seconds
     after it was observed; adoption costs 2 ms (30 ms at step ``slow``)."""
 
+    adopt_s = (0.002, 0.030)
+
     def __init__(self, clock: FakeClock, publish_s: list[float], slow: int = -1) -> None:
         super().__init__(clock, slow)
-        self.publish_s, self.observed_at, self.published = publish_s, [], 0
+        self.publish_s, self.observed_at, self.n_published = publish_s, [], 0
         self.adopted_at: list[tuple[float, int]] = []
         self.act_saw: list[int] = []
 
@@ -136,16 +145,13 @@ class CatchingUpFake(BackgroundFake):
     def learner_caught_up(self):
         k = len(self.observed_at) - 1
         if self.clock.t >= self.observed_at[k] + self.publish_s[k]:
-            self.published = k + 1
-        return self.published >= self.num_steps
+            self.n_published = k + 1
+        return self.n_published >= self.num_steps
 
-    def adopt_published(self):
+    def published(self) -> int:
         self.learner_caught_up()
-        self.adopted_at.append((self.clock.t, self.published))
-        self.clock.t += 0.030 if self.adoptions == self.slow else 0.002
-        self.adoptions += 1
-        self.learner_stats.transitions = self.published
-        return True
+        self.adopted_at.append((self.clock.t, self.n_published))
+        return self.n_published
 
 
 def test_adoption_before_the_tick_waits_for_the_latest_transition_until_the_lead():
