@@ -104,3 +104,80 @@ def test_due_point_is_the_newest_multiple_of_every():
     assert [cfg.due_point(n) for n in (0, 9, 10, 303, 309, 310)] == [0, 0, 10, 300, 300, 310]
     assert cfg.trains("value", 300) and not cfg.trains("value", 310)
     assert cfg.trains("dynamics", 10**6) and TrainingConfig().trains("value", 10**6)
+
+
+# ------------------------------------------------------------------ the data-growth schedule
+def test_the_doubling_schedule_fires_at_doubling_sizes_then_every_every_max():
+    cfg = TrainingConfig(every=10, schedule="doubling", every_max=200)
+    fired = [n for n in range(1, 1001) if cfg.due(n)]
+    assert fired == [10, 20, 40, 80, 160, 200, 400, 600, 800, 1000]
+    for n in range(0, 1001):  # the count and the newest due point agree with the firings
+        assert cfg.rounds_until(n) == sum(f <= n for f in fired)
+        assert cfg.due_point(n) == max((f for f in fired if f <= n), default=0)
+    # every_max <= every: one round every `every` transitions, as the old schedule
+    for every_max in (10, 3):
+        same = TrainingConfig(every=10, schedule="doubling", every_max=every_max)
+        assert [n for n in range(1, 101) if same.due(n)] == list(range(10, 101, 10))
+
+
+def test_the_every_schedule_is_the_old_one():
+    cfg = TrainingConfig(every=10)
+    assert cfg.schedule == "every" and cfg.optimizer == "adam"
+    assert [n for n in range(0, 61) if cfg.due(n)] == [10, 20, 30, 40, 50, 60]
+    assert [cfg.rounds_until(n) for n in (0, 9, 10, 19, 20, 2000)] == [0, 0, 1, 1, 2, 200]
+
+
+def test_the_agent_runs_its_rounds_at_the_due_points_warm_started():
+    """Rounds at 2, 4, 8 then 12, 16 transitions; each later round starts from the
+    hyperparameters the previous one published (the trainer's warm start)."""
+    agent = pendulum_agent(
+        0,
+        background=False,
+        value_points=20,
+        train_every=2,
+        train_schedule="doubling",
+        train_every_max=4,
+    )
+    assert agent.hyper.due(8) and not agent.hyper.due(6) and agent.hyper.rounds_until(16) == 5
+    starts: list[torch.Tensor] = []
+    published: list[torch.Tensor] = []
+    tr = agent.trainers["value"]
+
+    def recording_fit(gp, steps, lr):
+        starts.append(gp.hyperparameters().lengthscale.clone())
+        published.append(agent.value.hyperparameters().lengthscale.clone())
+        return gp.fit(steps=steps, lr=lr)
+
+    tr.fit_fn = recording_fit
+    at = []
+    for t in range(16):
+        run(agent, 1, seed=t)
+        if len(tr.history) > len(at):
+            at.append(agent.num_steps)
+    assert at == [2, 4, 8, 12, 16]
+    assert agent.value.n_trained == 5
+    for s, p in zip(starts[1:], published[1:]):  # lengthscales are not standardised
+        assert torch.allclose(s, p)
+
+
+@pytest.mark.parametrize(
+    ("kw", "name"),
+    [
+        ({"train_schedule": "sometimes"}, "train_schedule"),
+        ({"train_every_max": 0}, "train_every_max"),
+        ({"train_every_max": 2.5}, "train_every_max"),
+        ({"hyper_optimizer": "sgd"}, "hyper_optimizer"),
+    ],
+)
+def test_a_bad_schedule_setting_is_refused_by_name(kw, name):
+    with pytest.raises(InputValidationError, match=name):
+        pendulum_agent(0, background=False, **kw)
+
+
+def test_lbfgs_rounds_run_through_the_schedule():
+    agent = pendulum_agent(
+        0, background=False, value_points=20, train_every=6, hyper_optimizer="lbfgs"
+    )
+    run(agent, 12)
+    assert agent.trainers["value"].optimizer == "lbfgs"
+    assert agent.value.n_trained == 2 and not agent.trainer_errors

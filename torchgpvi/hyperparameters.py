@@ -1,10 +1,12 @@
 """When the agent's GPs get new hyperparameters: the schedule of their trainers.
 
 One :class:`~torchgpvi.gp.HyperparameterTrainer` per model (GP^d, GP^v); a synchronous round of
-each runs every ``TrainingConfig.every`` transitions (GP^v's only up to
-``TrainingConfig.value_until`` where that is set), in the thread that learns — the caller's in
-the deterministic mode, the learner process's in the background mode (:mod:`torchgpvi.learner`),
-so a round never blocks control there.
+each runs at the transitions :meth:`TrainingConfig.due <torchgpvi.config.TrainingConfig.due>`
+names (every ``TrainingConfig.every`` transitions, or at doubling data sizes with
+``schedule="doubling"``; GP^v's only up to ``TrainingConfig.value_until`` where that is set),
+warm-started from the hyperparameters in use, in the thread that learns — the caller's in
+the deterministic mode, the learner process's in the background mode
+(:mod:`torchgpvi.learning.worker`), so a round never blocks control there.
 
 **One failure path.** A round that fails is recorded in :attr:`HyperparameterSchedule.errors`,
 logged under ``errors/trainer_<model>`` and warned about once
@@ -30,7 +32,7 @@ class HyperparameterSchedule:
 
     Args:
         models: e.g. ``{"dynamics": gp_d, "value": gp_v}``.
-        config: rounds, steps, learning rate.
+        config: when rounds fall due, their steps, learning rate and optimizer.
         logger: receives ``errors/trainer_<name>`` texts (settable later).
     """
 
@@ -41,7 +43,11 @@ class HyperparameterSchedule:
         self.models = dict(models)
         self.trainers = {
             name: HyperparameterTrainer(
-                gp, steps=config.steps, lr=config.lr, min_points=config.min_points
+                gp,
+                steps=config.steps,
+                lr=config.lr,
+                min_points=config.min_points,
+                optimizer=config.optimizer,
             )
             for name, gp in self.models.items()
         }
@@ -49,9 +55,21 @@ class HyperparameterSchedule:
         self.errors: list[BaseException] = []
 
     def after_step(self, num_steps: int) -> None:
-        """Called once per learned transition (``num_steps`` counts them, from 1)."""
-        if num_steps % self.config.every == 0:
+        """Called once per learned transition (``num_steps`` counts them, from 1): the round
+        due there, if any (:meth:`due`)."""
+        if self.due(num_steps):
             self.train_round(num_steps)
+
+    def due(self, num_steps: int) -> bool:
+        """Whether a round falls due at the ``num_steps``-th transition
+        (:meth:`TrainingConfig.due <torchgpvi.config.TrainingConfig.due>`)."""
+        return self.config.due(num_steps)
+
+    def rounds_until(self, num_steps: int) -> int:
+        """How many rounds fell due in the first ``num_steps`` transitions
+        (:meth:`TrainingConfig.rounds_until <torchgpvi.config.TrainingConfig.rounds_until>`;
+        a process that merges late rounds compares it with the rounds it started)."""
+        return self.config.rounds_until(num_steps)
 
     def _active(self, due_point: int | None) -> dict[str, HyperparameterTrainer]:
         """The trainers that take part in the round due at ``due_point`` transitions

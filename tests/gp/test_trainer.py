@@ -271,3 +271,36 @@ def test_a_sliced_round_checks_its_slice_at_once_and_fails_like_step(gen):
         list(tr.step_iter(2))
     assert torch.equal(gp.hyperparameters().lengthscale, good.lengthscale)
     assert len(tr.errors) == 1 and not tr.failed
+
+
+def test_lbfgs_reaches_the_optimum_of_a_long_adam_fit():
+    """The quasi-Newton fit (17 function evaluations here) ends where 400 Adam steps at
+    lr 0.1 end, on the same exact marginal likelihood."""
+    adam, lbfgs = (sine_gp(torch.Generator().manual_seed(5), n=40).gp for _ in range(2))
+    adam.fit(steps=400, lr=0.1)
+    losses = lbfgs.fit(steps=50, lr=1.0, optimizer="lbfgs")
+    assert len(losses) < 40
+    assert float(lbfgs.mll()) == pytest.approx(float(adam.mll()), abs=1e-6)
+    ha, hb = adam.hyperparameters(), lbfgs.hyperparameters()
+    for field in ("lengthscale", "outputscale", "noise"):
+        assert torch.allclose(getattr(ha, field), getattr(hb, field), rtol=5e-3)
+
+
+def test_an_lbfgs_trainer_round_improves_the_likelihood_and_runs_as_one_slice():
+    a, b = (sine_gp(torch.Generator().manual_seed(5), n=60) for _ in range(2))
+    before = float(a.gp.mll())
+    ref = HyperparameterTrainer(a, steps=30, optimizer="lbfgs").step()
+    assert ref is not None and float(a.gp.mll()) > before
+    gen = HyperparameterTrainer(b, steps=30, optimizer="lbfgs").step_iter(5)
+    with pytest.raises(StopIteration) as stop:
+        next(gen)  # an L-BFGS round is not sliced
+    assert stop.value.value.loss == ref.loss
+    assert torch.equal(a.hyperparameters().lengthscale, b.hyperparameters().lengthscale)
+
+
+def test_a_bad_optimizer_is_refused_by_name(gen):
+    gp = sine_gp(gen, n=10)
+    with pytest.raises(InputValidationError, match="optimizer"):
+        HyperparameterTrainer(gp, optimizer="sgd")
+    with pytest.raises(InputValidationError, match="optimizer"):
+        gp.gp.fit_iter(5, 0.1, optimizer="newton")

@@ -4,9 +4,9 @@ GPyTorch provides the model (:class:`gpytorch.models.ExactGP`), the kernel
 (``ScaleKernel(RBFKernel(ard_num_dims=d))``, eq. 4, made periodic in angle coordinates by
 :class:`~torchgpvi.gp.kernels.PeriodicImagesKernel`), the Gaussian likelihood and the exact
 marginal log likelihood. :class:`SEKernelGP` builds them from a :class:`GPConfig`, reads and
-writes the hyperparameters (:class:`Hyperparameters`), and fits them by Adam. The posterior, its
-cached factorisation and the online updates are :class:`~torchgpvi.gp.GaussianProcess`'s, which
-derives from it.
+writes the hyperparameters (:class:`Hyperparameters`), and fits them by Adam (or L-BFGS). The
+posterior, its cached factorisation and the online updates are
+:class:`~torchgpvi.gp.GaussianProcess`'s, which derives from it.
 
 Shapes: ``n`` points, ``d`` inputs, ``k`` outputs (a batch of ``k`` independent GPs on the same
 inputs, one hyperparameter set each).
@@ -313,29 +313,44 @@ class SEKernelGP(nn.Module):
             self.likelihood.train(was_training)
 
     def fit(
-        self, steps: int = 100, lr: float = 0.05, *, should_stop: Callable[[], bool] | None = None
+        self,
+        steps: int = 100,
+        lr: float = 0.05,
+        *,
+        should_stop: Callable[[], bool] | None = None,
+        optimizer: str = "adam",
     ) -> list[float]:
-        """Maximise the exact marginal likelihood with Adam.
+        """Maximise the exact marginal likelihood with Adam (or L-BFGS).
 
         Uses :class:`gpytorch.mlls.ExactMarginalLogLikelihood` (per output, priors counted once
         per output) summed over the outputs.
 
         Args:
-            steps: Adam steps.
-            lr: learning rate.
+            steps: Adam steps (L-BFGS iterations).
+            lr: learning rate (L-BFGS: the first trial step of each strong-Wolfe line search;
+                1 is the usual choice).
             should_stop: checked before every step; returning True ends the fit early.
+            optimizer: ``"adam"`` or ``"lbfgs"`` (``torch.optim.LBFGS`` with a strong-Wolfe
+                line search, run whole; it stops early at its own tolerances).
 
         Returns:
-            The loss (negative MLL per data point, summed over outputs) before each step.
+            The loss (negative MLL per data point, summed over outputs) before each Adam
+            step, or at each L-BFGS function evaluation.
         """
-        losses = list(self.fit_iter(steps, lr, should_stop=should_stop))
+        losses = list(self.fit_iter(steps, lr, should_stop=should_stop, optimizer=optimizer))
         return torch.stack(losses).tolist() if losses else []
 
     def fit_iter(
-        self, steps: int = 100, lr: float = 0.05, *, should_stop: Callable[[], bool] | None = None
+        self,
+        steps: int = 100,
+        lr: float = 0.05,
+        *,
+        should_stop: Callable[[], bool] | None = None,
+        optimizer: str = "adam",
     ) -> Iterator[torch.Tensor]:
-        """:meth:`fit` one Adam step at a time: the caller may do other work between steps
-        (the background learner takes queued transitions between slices of a round).
+        """:meth:`fit` one step at a time: the caller may do other work between steps
+        (the background learner takes queued transitions between slices of a round). An
+        L-BFGS fit runs whole at the first ``next`` and then yields its losses.
 
         The arguments are checked at once; the steps run as the iterator is consumed, and
         consumed to the end it computes exactly what :meth:`fit` does. Between two steps the
@@ -343,19 +358,58 @@ class SEKernelGP(nn.Module):
         set until the iterator ends or is closed).
 
         Args:
-            steps, lr, should_stop: as for :meth:`fit`.
+            steps, lr, should_stop, optimizer: as for :meth:`fit`.
 
         Returns:
-            An iterator of 0-dim loss tensors (before each step; no host sync).
+            An iterator of 0-dim loss tensors (before each step; no host sync with Adam).
 
         Raises:
-            InputValidationError: naming ``steps`` or ``lr``, or when the GP has no data.
+            InputValidationError: naming ``steps``, ``lr`` or ``optimizer``, or when the GP
+                has no data.
         """
         steps = V.check_int(steps, "steps", minimum=0)
         lr = V.check_positive(lr, "lr")
+        if optimizer not in ("adam", "lbfgs"):
+            raise InputValidationError(
+                f"optimizer: expected one of 'adam', 'lbfgs', got {optimizer!r}"
+            )
         if self.num_data == 0:
             raise InputValidationError("inputs: cannot fit a GP without data")
+        if optimizer == "lbfgs":
+            return self._lbfgs_steps(steps, lr, should_stop)
         return self._fit_steps(steps, lr, should_stop)
+
+    def _lbfgs_steps(
+        self, steps: int, lr: float, should_stop: Callable[[], bool] | None
+    ) -> Iterator[torch.Tensor]:
+        """L-BFGS for at most ``steps`` iterations in one ``LBFGS.step`` (the optimizer's
+        own stopping rules end it earlier); yields the loss of every function evaluation
+        afterwards (one slice: its curvature pairs live only inside the call)."""
+        params = list(self.parameters())
+        flags = [p.requires_grad for p in params]
+        for p in params:
+            p.requires_grad_(True)
+        opt = torch.optim.LBFGS(params, lr=lr, max_iter=steps, line_search_fn="strong_wolfe")
+        losses: list[torch.Tensor] = []
+
+        def closure() -> torch.Tensor:
+            opt.zero_grad(set_to_none=True)
+            loss = -self.mll()
+            loss.backward()
+            losses.append(loss.detach())
+            return loss
+
+        try:
+            if steps and (should_stop is None or not should_stop()):
+                with torch.enable_grad():
+                    opt.step(closure)
+            yield from losses
+        finally:
+            self.model.eval()
+            self.likelihood.eval()
+            for p, f in zip(params, flags):
+                p.requires_grad_(f)
+            self._hyperparameters_changed()
 
     def _fit_steps(
         self, steps: int, lr: float, should_stop: Callable[[], bool] | None

@@ -66,12 +66,14 @@ class HyperparameterTrainer:
 
     Args:
         target: the online GP to train.
-        steps: Adam steps per round.
-        lr: Adam learning rate.
+        steps: Adam steps per round (L-BFGS iterations).
+        lr: Adam learning rate (L-BFGS uses 1, the usual first trial step of its line search).
         min_points: rounds are skipped while the support set is smaller.
         interval: seconds to wait between background rounds.
         fit_fn: ``fit_fn(gp, steps, lr) -> losses``; the default is ``gp.fit`` (a hook for
             custom objectives and for fault-injection tests).
+        optimizer: the default fit's, ``"adam"`` or ``"lbfgs"``
+            (:meth:`~torchgpvi.gp.model.SEKernelGP.fit`).
 
     Use either ``start()``/``stop()`` (or ``with trainer:``) for background training, or call
     :meth:`step` from the owner's thread for reproducible runs.
@@ -86,6 +88,7 @@ class HyperparameterTrainer:
         min_points: int = 3,
         interval: float = 0.0,
         fit_fn: FitFn | None = None,
+        optimizer: str = "adam",
     ) -> None:
         if not isinstance(target, OnlineGP):
             raise InputValidationError(f"target: expected an OnlineGP, got {type(target).__name__}")
@@ -95,6 +98,11 @@ class HyperparameterTrainer:
         self.min_points = V.check_int(min_points, "min_points", minimum=1)
         self.interval = V.check_nonnegative(interval, "interval")
         self.fit_fn: FitFn = fit_fn or _default_fit
+        if optimizer not in ("adam", "lbfgs"):
+            raise InputValidationError(
+                f"optimizer: expected one of 'adam', 'lbfgs', got {optimizer!r}"
+            )
+        self.optimizer = optimizer
         self.history: list[TrainingRound] = []
         self.errors: list[BaseException] = []
         self._error: BaseException | None = None  # a background failure, until restart()
@@ -135,15 +143,21 @@ class HyperparameterTrainer:
                 noise=(start.noise / rms.square()).clamp_min(cfg.noise_floor * 1.01),
             )
         # (first round: the data-driven initialisation GaussianProcess did on construction)
+        lr = self.lr if self.optimizer == "adam" else 1.0
+        if self.optimizer != "adam":
+            slice_steps = None  # an L-BFGS fit runs whole (its losses come after it)
         if self.fit_fn is _default_fit and interruptible:  # stop() interrupts a round
-            losses = gp.fit(steps=self.steps, lr=self.lr, should_stop=self._stop.is_set)
+            losses = gp.fit(
+                steps=self.steps, lr=lr, should_stop=self._stop.is_set, optimizer=self.optimizer
+            )
             if self._stop.is_set():
                 return None
-        elif self.fit_fn is _default_fit and slice_steps is not None:
+        elif self.fit_fn is _default_fit:  # in slices (none with slice_steps=None)
             steps = []
-            for i, loss in enumerate(gp.fit_iter(self.steps, self.lr)):
+            fit = gp.fit_iter(self.steps, lr, optimizer=self.optimizer)
+            for i, loss in enumerate(fit):
                 steps.append(loss)
-                if (i + 1) % slice_steps == 0 and i + 1 < self.steps:
+                if slice_steps and (i + 1) % slice_steps == 0 and i + 1 < self.steps:
                     yield  # the caller's turn; the private copy waits
             losses = torch.stack(steps).tolist() if steps else []
         else:
