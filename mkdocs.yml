@@ -48,8 +48,7 @@ nav:
       - torchgpvi.wrappers: reference/wrappers.md
       - torchgpvi.envs: reference/envs.md
       - torchgpvi.baselines: reference/baselines.md
-      - torchgpvi.learner: reference/learner.md
-      - torchgpvi.anytime: reference/anytime.md
+      - torchgpvi.learning: reference/learning.md
       - torchgpvi.checkpoint: reference/checkpoint.md
       - torchgpvi.logging: reference/logging.md
       - torchgpvi.settings: reference/settings.md

@@ -9,7 +9,7 @@ of each GP, on one torch thread.
 The sum over ``training.every`` transitions, against the control period, says whether a learner
 that did the deterministic mode's work per transition could keep up (at 10 Hz it has 100 ms per
 transition); the real-time learner merges rounds that fall due while one runs
-(``torchgpvi.learner``). Needs the CPU to itself.
+(``torchgpvi.learning``). Needs the CPU to itself.
 """
 
 from __future__ import annotations

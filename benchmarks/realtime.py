@@ -38,7 +38,9 @@ def run_seed(seed: int, episodes: int, hz: float, background: bool, **overrides)
     with pendulum_agent(seed, background=background, **overrides) as agent:
         for ep in range(1, episodes + 1):
             t0 = time.perf_counter()
-            res = run_realtime(env, agent, hz, seed=seed if ep == 1 else None)
+            res = run_realtime(
+                env, agent, hz, seed=seed if ep == 1 else None, start_learner=background
+            )
             wall = time.perf_counter() - t0
             agent.wait_learning()
             err, _ = pendulum_evaluator(agent)

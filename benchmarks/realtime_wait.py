@@ -53,7 +53,7 @@ def main(argv: list[str] | None = None) -> dict:
     print(header("benchmarks/realtime_wait.py: how the real-time loop waits", info))
     env = PaperPendulum()
     lat = {m: {"act": [], "observe": [], "adopt": [], "missed": 0} for m in MODES}
-    with pendulum_agent(a.seed) as agent:
+    with pendulum_agent(a.seed, background=True) as agent:
         for ep in range(a.warmup_episodes):
             run_realtime(env, agent, a.hz, max_steps=a.steps, seed=a.seed if ep == 0 else None)
             agent.wait_learning()

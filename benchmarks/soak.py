@@ -4,7 +4,7 @@ The agent runs Algorithm 1 continuously (50-step episodes from ``[-pi, 0]``, eps
 by default as the user runs it: the preset's real-time agent (background learner, support-set
 budgets with informative eviction) stepped on the wall clock by
 :func:`torchgpvi.realtime.run_realtime` at ``--hz``. ``--hz 0`` runs free (no clock; a
-background learner then lags and drops what exceeds its backlog, which is counted); ``--sync``
+background learner then lags, and catches up at the end: nothing is dropped); ``--sync``
 uses the deterministic agent. Per window of steps it reports the median and 99th percentile
 step time (free-running: act + env step + observe; on the clock the whole tick, the wait
 included, so there the act / observe / adoption p99 are the work), act / observe / adoption p99,
@@ -130,7 +130,7 @@ def soak(
             try:
                 kw = {"max_steps": steps - t, "seed": seed if first else None, "on_step": on_step}
                 if clocked:
-                    ep = run_realtime(env, agent, hz, **kw)  # type: ignore[arg-type]
+                    ep = run_realtime(env, agent, hz, start_learner=background, **kw)  # type: ignore[arg-type]
                     for i in range(len(ep.act_ms)):  # the episode's steps into the windows
                         t += 1
                         lat["act"].append(float(ep.act_ms[i]))
@@ -165,7 +165,7 @@ def soak(
         "n_dynamics_final": len(agent.dynamics),
         "n_value_final": len(agent.value),
         "learner_errors": len(agent.learner_errors),
-        "transitions_dropped": agent.learner.dropped if agent.learner is not None else 0,
+        "transitions_dropped": agent.learner_stats.dropped,
         "missed_deadlines": int((np.asarray(lat["late"]) > 0).sum()),
         "act_ms_p99": p99(lat["act"]),
         "observe_ms_p99": p99(lat["observe"]),

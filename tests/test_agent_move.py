@@ -96,7 +96,7 @@ def test_a_bad_dtype_is_refused_before_anything_moves(tmp_path):
 
 
 def test_a_running_learner_is_named_and_after_stopping_the_move_works():
-    agent = pendulum_agent(4, value_points=30)  # the real-time agent: a learner runs
+    agent = pendulum_agent(4, value_points=30, background=True)  # a learner process runs
     try:
         with pytest.raises(InputValidationError, match="stop_learning"):
             agent.float()

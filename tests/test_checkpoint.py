@@ -12,7 +12,7 @@ import torch
 from torchgpvi import checkpoint
 from torchgpvi.agent import OnlineValueIteration
 from torchgpvi.envs import PaperPendulum
-from torchgpvi.errors import CheckpointError
+from torchgpvi.errors import CheckpointError, InputValidationError
 from torchgpvi.presets import blimp_agent, pendulum_agent
 from torchgpvi.rollout import rollout
 from torchgpvi.testing import agent_state, assert_same_state
@@ -118,3 +118,72 @@ def test_the_value_guard_counters_survive_a_round_trip(tmp_path):
     agent.save(tmp_path / "a.pt")
     loaded = OnlineValueIteration.load(tmp_path / "a.pt")
     assert loaded.guard.reward_scale == 12.5 and loaded.divergences == 3
+
+
+def test_a_checksum_rejects_every_single_bit_flip_that_changes_the_models(tmp_path):
+    """40 single bits flipped at seeded random positions of the file: each either fails to load
+    (CheckpointError) or, where the bit lies in zip bookkeeping that does not reach the data,
+    loads the very same agent. None loads different numbers."""
+    agent = pendulum_agent(0, background=False, value_points=10)
+    run(agent, 20)
+    path = tmp_path / "agent.pt"
+    agent.save(path)
+    good = path.read_bytes()
+    reference = agent_state(OnlineValueIteration.load(path))
+    rng = np.random.default_rng(0)
+    rejected = 0
+    for pos in rng.choice(len(good), size=40, replace=False):
+        bad = bytearray(good)
+        bad[pos] ^= 1 << int(rng.integers(8))
+        flipped = tmp_path / f"flip{pos}.pt"
+        flipped.write_bytes(bytes(bad))
+        try:
+            loaded = OnlineValueIteration.load(flipped)
+        except CheckpointError:
+            rejected += 1
+            continue
+        assert_same_state(reference, agent_state(loaded))
+    assert rejected >= 20  # most of the file is tensor data
+
+
+def test_a_changed_number_with_an_intact_container_is_refused_by_the_checksum(tmp_path):
+    agent = pendulum_agent(0, background=False, value_points=10)
+    run(agent, 10)
+    path = tmp_path / "agent.pt"
+    agent.save(path)
+    ck = torch.load(path, weights_only=True)
+    key = next(k for k, v in ck["state_dict"].items() if v.is_floating_point() and v.numel())
+    ck["state_dict"][key] = ck["state_dict"][key].clone()
+    ck["state_dict"][key].view(-1)[0] += 1e-9  # a valid file, a wrong number
+    torch.save(ck, path)
+    with pytest.raises(CheckpointError, match="checksum"):
+        OnlineValueIteration.load(path)
+    # a version-2 file (no checksum) is still read
+    agent.save(path)
+    v2 = {k: v for k, v in torch.load(path, weights_only=True).items() if k != "sha256"}
+    v2["version"] = 2
+    torch.save(v2, tmp_path / "v2.pt")
+    assert_same_state(
+        agent_state(agent), agent_state(OnlineValueIteration.load(tmp_path / "v2.pt"))
+    )
+
+
+def test_save_creates_missing_folders(tmp_path):
+    agent = pendulum_agent(0, background=False, value_points=5)
+    path = tmp_path / "runs" / "deep" / "agent.pt"
+    agent.save(path)
+    assert sorted(p.name for p in path.parent.iterdir()) == ["agent.pt"]
+    assert OnlineValueIteration.load(path).num_steps == agent.num_steps
+
+
+@pytest.mark.parametrize("device", ["cuda:99", "mps", "not-a-device"])
+def test_a_missing_device_at_load_blames_the_device_not_the_file(tmp_path, device):
+    agent = pendulum_agent(0, background=False, value_points=5)
+    path = tmp_path / "agent.pt"
+    agent.save(path)
+    with pytest.raises(InputValidationError, match="^device: ") as info:
+        OnlineValueIteration.load(path, device=device)
+    assert "checkpoint" not in str(info.value) and str(path) not in str(info.value)
+    # the device is checked before the file is read: a missing file still blames the device
+    with pytest.raises(InputValidationError, match="^device: "):
+        OnlineValueIteration.load(tmp_path / "missing.pt", device=device)

@@ -156,3 +156,19 @@ def test_help_shows_defaults_choices_and_units():
         "--agent.dynamics.nu",
     ):
         assert piece in text, piece
+
+
+def test_a_starved_real_time_episode_gets_one_warning_line():
+    from types import SimpleNamespace
+
+    from torchgpvi.cli.train_pendulum import STARVED, starved_warning
+
+    def rec(sweeps):
+        rt = None if sweeps is None else {"sweeps_per_step": sweeps}
+        return SimpleNamespace(episode=4, realtime=rt)
+
+    line = starved_warning(rec(0.3))
+    assert line is not None and "\n" not in line
+    assert "episode 4" in line and "0.30 sweeps per step" in line and "starved" in line
+    assert starved_warning(rec(STARVED)) is None and starved_warning(rec(1.2)) is None
+    assert starved_warning(rec(None)) is None  # not on the wall clock: nothing to starve

@@ -14,7 +14,7 @@ import torch
 
 from torchgpvi.agent import OnlineValueIteration
 from torchgpvi.envs import PaperPendulum
-from torchgpvi.errors import TorchGPVIError, TorchGPVIWarning
+from torchgpvi.errors import LearnerError, TorchGPVIError, TorchGPVIWarning
 from torchgpvi.presets import pendulum_agent
 from torchgpvi.rollout import rollout
 
@@ -130,7 +130,8 @@ def test_a_learner_failure_is_surfaced_once_and_control_goes_on(agent):
         agent.observe(s, a, s1)
     agent.wait_learning()
     targets = agent.value.targets.clone()
-    agent.learner.send(np.zeros(5), np.zeros(1), np.zeros(5))  # a transition it cannot take
+    # a transition the process cannot take, past the agent's checks
+    agent.learner._proc.inbox.put(("transition", np.zeros(5), np.zeros(1), np.zeros(5)))
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         deadline = time.time() + 30
@@ -147,11 +148,16 @@ def test_a_learner_failure_is_surfaced_once_and_control_goes_on(agent):
     assert len(ours) == 1 and "learner failed" in str(ours[0].message)
     assert len(agent.learner_errors) == 1 and "state" in agent.learner_errors[0]
     assert torch.equal(agent.value.targets, targets)  # the last published models stay
-    agent.restart_learning()
+    with pytest.raises(LearnerError, match="restart_learning"):  # its models miss some
+        agent.wait_learning()
+    missed = agent.learner.pending
+    assert missed > 0
+    agent.restart_learning()  # learns the transitions the failed one missed, then new ones
     for s, a, s1 in transitions(6, 5):
         agent.observe(s, a, s1)
     agent.wait_learning()
-    assert agent.learner.failed is None and agent.learner_stats.transitions == 5
+    assert agent.learner.failed is None
+    assert agent.learner_stats.transitions == agent.num_steps and agent.learner.pending == 0
 
 
 def test_a_killed_learner_is_reported(agent):
@@ -170,7 +176,7 @@ def test_close_is_idempotent_and_stops_the_process():
         learner = agent.learner
         assert learner.alive
         pid = learner.pid
-    assert agent.learner is None and not learner.alive
+    assert not learner.alive and not agent.learner.alive
     with pytest.raises(ProcessLookupError):  # the process is gone
         os.kill(pid, 0)
     agent.close()
@@ -181,7 +187,7 @@ def test_a_background_checkpoint_holds_what_was_learned(tmp_path, agent):
         agent.observe(s, a, s1)
     agent.save(tmp_path / "a.pt")  # waits for the learner first
     loaded = OnlineValueIteration.load(tmp_path / "a.pt", background=False)
-    assert loaded.learner is None and loaded.num_steps == 12
+    assert not loaded.learner.background and loaded.num_steps == 12
     assert torch.equal(loaded.value.targets, agent.value.targets)
     assert torch.equal(loaded.dynamics.inputs, agent.dynamics.inputs)
 
@@ -189,7 +195,7 @@ def test_a_background_checkpoint_holds_what_was_learned(tmp_path, agent):
 def test_a_reader_that_skips_publications_keeps_the_gps_they_carried():
     """A publication leaves out a GP unchanged since the previous one; merging keeps the
     skipped publication's GP and both lists of trainer errors."""
-    from torchgpvi.learner import Publication, merge
+    from torchgpvi.learning import Publication, merge
 
     def pub(dynamics, value, errs):
         return Publication(dynamics, value, 1, 1, 0.0, 0, 1.0, trainer_errors=errs)
@@ -211,7 +217,7 @@ def test_the_learner_keeps_up_with_a_burst_and_trains_in_slices():
         agent.wait_learning()
         stats = agent.learner_stats
         n = len(batch)
-        assert agent.learner.dropped == 0 and stats.transitions == n == agent.num_steps == 100
+        assert stats.dropped == 0 and stats.transitions == n == agent.num_steps == 100
         assert agent.value.n_trained >= 1 and agent.dynamics.n_trained >= 1
         assert agent.value.n_trained <= n // 5  # due rounds merge while one runs
         assert stats.sweeps >= 1 and torch.isfinite(agent.value.targets).all()

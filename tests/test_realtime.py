@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 import torch
 
-from torchgpvi.anytime import LearnerStats
 from torchgpvi.envs import PaperPendulum
 from torchgpvi.errors import InputValidationError
+from torchgpvi.learning import LearnerStats
 from torchgpvi.presets import pendulum_agent
 from torchgpvi.realtime import run_realtime
 
@@ -80,7 +81,7 @@ class BackgroundFake(SlowAgent):
 
     def __init__(self, clock: FakeClock, slow: int) -> None:
         super().__init__(clock, slow)
-        self.learner = object()
+        self.learner = SimpleNamespace(background=True)  # a process learner's flag
         self.learner_stats = LearnerStats(published=clock.t)
         self.adopt_flags: list[bool] = []
         self.adoptions = 0

@@ -82,9 +82,7 @@ def test_learn_counts_environment_steps_across_episodes():
     env = pendulum(max_steps=10)
     agent = OnlineValueIteration.from_env(env, reward(), value_points=10, **TINY)
     seen = []
-    out = agent.learn(
-        env, 25, callback=lambda info: seen.append((info.num_timesteps, info.episode))
-    )
+    out = agent.learn(25, callback=lambda info: seen.append((info.num_timesteps, info.episode)))
     assert out is agent and agent.num_steps == 25
     assert [n for n, _ in seen] == list(range(1, 26))
     assert [e for _, e in seen] == [1] * 10 + [2] * 10 + [3] * 5
@@ -93,9 +91,9 @@ def test_learn_counts_environment_steps_across_episodes():
 def test_a_callback_returning_false_stops_learning():
     env = pendulum()
     agent = OnlineValueIteration.from_env(env, reward(), value_points=10, **TINY)
-    agent.learn(env, 50, callback=lambda info: info.num_timesteps < 7)
+    agent.learn(50, callback=lambda info: info.num_timesteps < 7, env=env)
     assert agent.num_steps == 7
-    agent.learn(env, 3, callback=lambda info: None)  # None continues
+    agent.learn(3, callback=lambda info: None, env=env)  # None continues
     assert agent.num_steps == 10
 
 
@@ -108,7 +106,7 @@ def test_learn_and_predict_reject_bad_input_before_any_step():
     with pytest.raises(InputValidationError, match="env"):
         agent.learn(gym.make("Pendulum-v1"), 5)  # 3 observed coordinates, the agent has 2
     with pytest.raises(InputValidationError, match="callback"):
-        agent.learn(env, 5, callback=3)
+        agent.learn(5, callback=3, env=env)
     for bad in (np.zeros(3), np.zeros((2, 3)), [np.nan, 0.0], np.zeros((1, 1, 2))):
         with pytest.raises(InputValidationError, match="observation"):
             agent.predict(bad)

@@ -153,3 +153,38 @@ def check_int(value: object, name: str, *, minimum: int | None = None) -> int:
     if minimum is not None and v < minimum:
         raise InputValidationError(f"{name}: must be >= {minimum}, got {v}")
     return v
+
+
+def check_device(spec: object, name: str = "device") -> torch.device:
+    """``spec`` as a :class:`torch.device` that exists on this machine.
+
+    Raises:
+        InputValidationError: naming ``name`` and saying what to do (not a device, a torch
+            build without CUDA, no visible CUDA device, an index past the devices).
+    """
+    try:
+        dev = torch.device(spec)  # type: ignore[arg-type]
+    except (RuntimeError, TypeError, ValueError):
+        raise InputValidationError(
+            f"{name}: {spec}: not a torch device; use cpu, cuda or cuda:N"
+        ) from None
+    if dev.type == "cpu":
+        return dev
+    if dev.type != "cuda":
+        raise InputValidationError(f"{name}: {spec}: torchgpvi runs on cpu or cuda; use cpu")
+    if torch.version.cuda is None and getattr(torch.version, "hip", None) is None:
+        raise InputValidationError(
+            f"{name}: {spec}: this torch build ({torch.__version__}) has no CUDA; install a "
+            "CUDA build (see the README: TORCH_SPEC) or use cpu"
+        )
+    if not torch.cuda.is_available():
+        raise InputValidationError(
+            f"{name}: {spec}: no CUDA device is visible (torch.cuda.is_available() is False); "
+            "check the driver and CUDA_VISIBLE_DEVICES, or use cpu"
+        )
+    count = torch.cuda.device_count()
+    if (dev.index or 0) >= count:
+        raise InputValidationError(
+            f"{name}: {spec}: only {count} CUDA device(s); use cuda:0..cuda:{count - 1}"
+        )
+    return dev

@@ -13,7 +13,13 @@ itself (:mod:`torchgpvi.value_iteration`). Per transition ``(s_t, a_t, s_{t+1})`
 * GP^v adds ``s_t`` if it is farther than its ``nu`` from its support states, with the initial
   target ``R(s_{t+1}) + gamma V(s_{t+1})`` (line 11);
 * all GP^v targets are backed up by eq. 8 over the action grid (``sweeps`` times), guarded;
-* hyperparameters get a round every ``training.every`` steps, or train in the background.
+* hyperparameters get a round every ``training.every`` steps.
+
+*When* that work runs is the agent's :class:`~torchgpvi.learning.Learner`'s to decide: the
+in-process learner (the default) runs it inside ``observe``; the process learner
+(``background=True``, the real-time pacing) in a background process, which calls the same
+public steps (:meth:`~OnlineValueIteration.check_transition`,
+:meth:`~OnlineValueIteration.learn_transition`, :meth:`~OnlineValueIteration.sweep`).
 
 Predicting the *change* of the state keeps GP^d's zero prior mean at "nothing moves", far better
 than a zero next state for a system that moves little per step.
@@ -25,7 +31,6 @@ import math
 import os
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -33,16 +38,19 @@ import torch
 from torch import nn
 
 from torchgpvi import _validation as V
-from torchgpvi import checkpoint, settings
-from torchgpvi.anytime import AnytimeMixin, LearnerStats
+from torchgpvi import checkpoint, sb3, settings
 from torchgpvi.config import AgentConfig
-from torchgpvi.errors import CheckpointError, InputValidationError, TorchGPVIError
+from torchgpvi.errors import (
+    CheckpointError,
+    InputValidationError,
+    LearnerError,
+    TorchGPVIError,
+)
 from torchgpvi.gp.online import OnlineGP
 from torchgpvi.hyperparameters import HyperparameterSchedule
-from torchgpvi.learner import BackgroundLearner
-from torchgpvi.logging import Logger, NullLogger
+from torchgpvi.learning import InProcessLearner, Learner, LearnerStats, ProcessLearner, StepInfo
+from torchgpvi.logging import Logger, NullLogger, log_models
 from torchgpvi.rewards import Reward
-from torchgpvi.sb3 import SB3Mixin
 from torchgpvi.utils import wrap_periodic
 from torchgpvi.value_guard import ValueGuard
 from torchgpvi.value_iteration import (
@@ -58,18 +66,15 @@ __all__ = ["OnlineValueIteration", "StepInfo"]
 
 _NUMPY_DTYPES = {torch.float64: np.float64, torch.float32: np.float32}
 
-
-@dataclass
-class StepInfo:
-    """What :meth:`OnlineValueIteration.observe` did (for logging and tests)."""
-
-    added_dynamics: bool | None
-    added_value: bool | None
-    clipped_fraction: float
-    timings_ms: dict[str, float] = field(default_factory=dict)
+STATE_LIMIT_WIDTHS = 100.0
+"""A state coordinate more than this many widths of the state box outside the box is rejected
+(``state`` / ``next_state`` by name): finite but absurd (a sensor glitch, ``1e200``), it would
+overflow the kernels and the reward, and poison both GPs."""
+STATE_LIMIT_ABS = 1e6
+"""Without a state box, the largest ``|coordinate|`` accepted."""
 
 
-class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
+class OnlineValueIteration(nn.Module):
     """The paper's agent (Algorithm 1) with epsilon-greedy exploration.
 
     Two equivalent forms::
@@ -95,7 +100,14 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
             on top of ``config`` if one is given.
 
     ``act`` and ``observe`` take and return numpy arrays (the environment boundary); everything
-    inside is torch on ``device``.
+    inside is torch on ``device``. ``from_env`` / ``learn`` / ``predict`` / ``save`` / ``load``
+    are Stable-Baselines3's shape (:mod:`torchgpvi.sb3`).
+
+    Who learns, and when, is the agent's :attr:`learner`: an
+    :class:`~torchgpvi.learning.InProcessLearner` by default (every transition learned inside
+    ``observe``: right for ``learn``, ``rollout`` and any hand loop on a simulator), a
+    :class:`~torchgpvi.learning.ProcessLearner` with ``background=True`` (the wall clock's
+    pacing: ``act`` and ``observe`` never wait).
 
     Raises:
         InputValidationError: naming the bad argument or setting.
@@ -190,13 +202,15 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
         self._box_np = (np.asarray(cfg.actions.low), np.asarray(cfg.actions.high))
         self.logger = logger if logger is not None else NullLogger()
         self.num_steps = 0
+        self.num_timesteps = 0  # environment steps of learn() (SB3's counter)
+        self.env: Any = None  # the env from_env / set_env bound (SB3's get_env())
+        self.state_names: tuple[str, ...] | None = None
         self.last_backup: BackupResult | None = None
         self.num_sweeps = 0  # sweeps this object ran (a diagnostic; not checkpointed)
-        self.learner: BackgroundLearner | None = None
-        self.learner_stats = LearnerStats()
-        self.learner_errors: list[str] = []
+        self._limits = self._state_limits(cfg)
         if value_states is not None:
             self.value.add(value_states, torch.zeros(value_states.shape[0], 1, **kw))
+        self.learner: Learner = InProcessLearner(self)
         if cfg.background:
             self.start_learning()
 
@@ -247,7 +261,7 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
                 f"dtype: an agent computes in float32 or float64, not {probe.dtype}"
             )
         learner = getattr(self, "learner", None)
-        if learner is not None and learner.alive:
+        if learner is not None and learner.background and learner.alive:
             raise InputValidationError(
                 "agent.to(...): the background learner is running on "
                 f"{self._device}; call agent.stop_learning() first (and start_learning() "
@@ -341,11 +355,34 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
             return None
         return x.astype(np_dtype, copy=True)
 
+    @staticmethod
+    def _state_limits(cfg: AgentConfig) -> tuple[np.ndarray, np.ndarray]:
+        """The ``d`` bounds beyond which a state is absurd (:data:`STATE_LIMIT_WIDTHS`)."""
+        if cfg.state_low is None:
+            lim = np.full(cfg.state_dim, STATE_LIMIT_ABS)
+            return -lim, lim
+        low, high = np.asarray(cfg.state_low), np.asarray(cfg.state_high)
+        width = STATE_LIMIT_WIDTHS * (high - low)
+        return low - width, high + width
+
+    def _check_magnitude(self, arr: np.ndarray, name: str) -> None:
+        low, high = self._limits
+        bad = (arr < low) | (arr > high)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise InputValidationError(
+                f"{name}: coordinate {i} = {arr[i]:.6g} is outside [{low[i]:.6g}, "
+                f"{high[i]:.6g}] ({STATE_LIMIT_WIDTHS:g} widths of the state box around it, or "
+                f"|x| <= {STATE_LIMIT_ABS:g} without one): not a state of this system"
+            )
+
     def _state_np(self, s: object, name: str) -> np.ndarray | None:
         """The numpy case of :meth:`_state` checked in numpy (not wrapped); ``None``: not it."""
         arr = self._numpy_input(s, self.config.state_dim)
-        if arr is not None and not np.isfinite(arr).all():
-            raise InputValidationError(f"{name}: contains NaN or inf")
+        if arr is not None:
+            if not np.isfinite(arr).all():
+                raise InputValidationError(f"{name}: contains NaN or inf")
+            self._check_magnitude(arr, name)
         return arr
 
     def _action_np(self, a: object, name: str = "action") -> np.ndarray | None:
@@ -374,6 +411,9 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
                 raise InputValidationError(
                     f"{name}: expected shape ({self.config.state_dim},), got {tuple(t.shape)}"
                 )
+            low, high = (torch.as_tensor(b, dtype=t.dtype, device=t.device) for b in self._limits)
+            if bool(((t < low) | (t > high)).any()):  # the general path: one sync
+                self._check_magnitude(t.detach().cpu().double().numpy(), name)
         return wrap_periodic(t, self.config.periodic)
 
     def _action(self, a: object, name: str = "action") -> torch.Tensor:
@@ -441,71 +481,98 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
                 low, high = self._box_cpu
                 return (low + r * (high - low)).numpy()
         bonus = self.config.exploration_bonus if explore else 0.0
-        return self.greedy_action(s, bonus).detach().cpu().numpy()
+        with self.learner.control_threads():
+            return self.greedy_action(s, bonus).detach().cpu().numpy()
 
     # ------------------------------------------------------------ observe
     def observe(
         self, state: object, action: object, next_state: object, *, adopt: bool = True
     ) -> StepInfo:
-        """Lines 3-14 of Algorithm 1 for one transition.
-
-        In background mode the transition is only queued for the learner, and (``adopt``) the
-        learner's newest models are adopted (:meth:`adopt_published`); a real-time loop passes
-        ``adopt=False`` and adopts in the tick's slack instead.
+        """Lines 3-14 of Algorithm 1 for one transition, run by the agent's :attr:`learner`:
+        learned before this returns (the in-process learner), or sent to the learner process,
+        adopting (``adopt``) what it published (the process learner; a real-time loop passes
+        ``adopt=False`` and adopts in the tick's slack instead).
 
         Args:
             state: ``d`` state ``s_t``; action: ``da`` action ``a_t`` (within the bounds);
             next_state: ``d`` observed ``s_{t+1}``.
-            adopt: background mode: also adopt what the learner published (ignored in the
-                deterministic mode, where ``observe`` learns itself).
+            adopt: the process learner: also adopt what it published (ignored otherwise).
 
         Raises:
-            InputValidationError: naming the bad argument; the agent is unchanged then.
+            InputValidationError: naming the bad argument (``state``, ``action``,
+                ``next_state``: shape, NaN/inf, bounds, a state far outside the state box);
+                everything is checked before anything changes, so the agent is unchanged.
         """
-        if self.learner is not None:  # the learner validates and wraps again; send numpy
+        return self.learner.observe(state, action, next_state, adopt)
+
+    def check_transition(
+        self, state: object, action: object, next_state: object, *, numpy: bool = False
+    ) -> tuple[Any, Any, Any]:
+        """One transition validated at the boundary, as a learner takes it.
+
+        Args:
+            state, next_state: ``d`` states (finite, within :data:`STATE_LIMIT_WIDTHS` box
+                widths of the state box); action: ``da`` (within the bounds, clipped onto them).
+            numpy: return numpy arrays (to send to a process; not wrapped), else tensors on the
+                agent's device with the angles wrapped.
+
+        Returns:
+            ``(s, a, s1)``.
+
+        Raises:
+            InputValidationError: naming the bad argument.
+        """
+        if numpy:
             fast = (
                 self._state_np(state, "state"),
                 self._action_np(action),
                 self._state_np(next_state, "next_state"),
             )
             if all(x is not None for x in fast):  # checked in numpy: no tensor, no host sync
-                return self.record_transition(*fast, adopt)  # type: ignore[arg-type]
+                return fast
         s = self._state(state, "state")
         a = self._action(action)
         s1 = self._state(next_state, "next_state")
-        if self.learner is not None:
-            arrays = (x.detach().cpu().numpy() for x in (s, a, s1))
-            return self.record_transition(*arrays, adopt)
-        return self._learn(s, a, s1, sweeps=self.config.sweeps, train=True)
+        if numpy:
+            return tuple(x.detach().cpu().numpy() for x in (s, a, s1))  # type: ignore[return-value]
+        return s, a, s1
 
-    def _learn(
+    def learn_transition(
         self, s: torch.Tensor, a: torch.Tensor, s1: torch.Tensor, *, sweeps: int, train: bool
     ) -> StepInfo:
-        """Algorithm 1's learning from one validated transition: GP^d add or project, GP^v
-        addition, ``sweeps`` backups and (``train``) the hyperparameter schedule. The
-        deterministic ``observe`` passes the configured ``sweeps`` and ``train=True``; the
-        background learner batches queued transitions (one set of sweeps per batch) and runs
-        the rounds itself, in slices."""
+        """Algorithm 1's learning from one transition checked by :meth:`check_transition`:
+        GP^d add or project, GP^v addition, ``sweeps`` backups and (``train``) the
+        hyperparameter rounds due. The in-process learner passes the configured ``sweeps`` and
+        ``train=True``; the learner process batches queued transitions (one set of sweeps per
+        batch) and runs the rounds itself, in slices.
+
+        Args:
+            s, s1: ``d`` states; a: ``da`` action (tensors on the agent's device, wrapped).
+            sweeps: backups of every GP^v target after the additions.
+            train: run the hyperparameter rounds due at this transition.
+        """
         t = {"start": time.perf_counter()}
-        # GP^d: add or project (lines 3-8); the target is the wrapped state change
-        added_d = self.dynamics.observe(
-            torch.cat([s, a]), wrap_periodic(s1 - s, self.config.periodic)
-        )
-        t["dynamics"] = time.perf_counter()
-        # GP^v: add s_t with R(s_{t+1}) + gamma V(s_{t+1}) (lines 10-12)
+        # everything that can fail on the data is computed before anything changes
+        target_d = wrap_periodic(s1 - s, self.config.periodic)  # d
         added_v = self.value.is_new(s)
         if added_v:
             with torch.no_grad():
                 v1 = self.value.predict(s1.unsqueeze(0))[0]  # 1 x 1 (0 for an empty GP^v)
                 y = self.reward(s1.unsqueeze(0)).unsqueeze(-1) + self.config.gamma * v1
+        # GP^d: add or project (lines 3-8); the target is the wrapped state change
+        added_d = self.dynamics.observe(torch.cat([s, a]), target_d)
+        t["dynamics"] = time.perf_counter()
+        # GP^v: add s_t with R(s_{t+1}) + gamma V(s_{t+1}) (lines 10-12)
+        if added_v:
             self.value.add(s.unsqueeze(0), y)
         t["value_add"] = time.perf_counter()
         # eq. 8 backups of all value targets (line 13)
         clipped = 0.0
+        n0 = self.num_sweeps
         for _ in range(sweeps):
             clipped = float(self.sweep())
         if sweeps and self.config.sweep_tolerance > 0:
-            self._sweeps_to_tolerance(self.config.sweep_limit - sweeps)
+            self.sweep_to_tolerance(self.config.sweep_limit - sweeps)
         self.guard.flush(self.logger)
         t["sweep"] = time.perf_counter()
         self.num_steps += 1
@@ -519,7 +586,7 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
         for k, v in timings.items():
             self.logger.record(f"time/{k}_ms", v)
         self.logger.record("value/clipped_fraction", clipped)
-        return StepInfo(added_d, added_v, clipped, timings)
+        return StepInfo(added_d, added_v, clipped, timings, self.num_sweeps - n0)
 
     def sweep(self, *, repeated: bool = False) -> torch.Tensor:
         """One eq. 8 backup of every GP^v target over the action grid (or, with
@@ -542,9 +609,10 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
             DivergenceError: with ``divergence="raise"`` when the sweep diverges (the targets
                 stay).
         """
-        if self.learner is not None:
+        if self.learner.background:
             raise TorchGPVIError(
-                "sweep: the background learner sweeps in this mode (see wait_learning())"
+                "sweep: the background learner sweeps in this mode (see wait_learning(), or "
+                "stop_learning() to sweep here)"
             )
         if len(self.value) == 0:
             return torch.zeros((), dtype=self._dtype, device=self._device)
@@ -595,9 +663,10 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
         Returns:
             the number of sweeps run.
         """
-        if self.learner is not None:
+        if self.learner.background:
             raise TorchGPVIError(
-                "converge_values: the background learner sweeps in this mode (see wait_learning())"
+                "converge_values: the background learner sweeps in this mode (see "
+                "wait_learning(), or stop_learning() to sweep here)"
             )
         tol = self.config.sweep_tolerance if tolerance is None else tolerance
         tol = V.check_in_range(tol, "tolerance", 0.0, math.inf, low_inclusive=False)
@@ -605,16 +674,17 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
         limit = V.check_int(limit, "max_sweeps", minimum=0)
         if guard is not None and not isinstance(guard, bool):
             raise InputValidationError(f"guard: expected a bool, got {guard!r}")
-        n = self._sweeps_to_tolerance(limit, tol, guard)
+        n = self.sweep_to_tolerance(limit, tol, guard)
         self.guard.flush(self.logger)
         return n
 
-    def _sweeps_to_tolerance(
+    def sweep_to_tolerance(
         self, limit: int, tolerance: float | None = None, guard: bool | None = None
     ) -> int:
         """At most ``limit`` sweeps, stopping after the first whose largest target change is
         within the tolerance or (``guard``) larger than the sweep before's (one host sync per
-        sweep: the stopping rule)."""
+        sweep: the stopping rule); defaults from the config. The sweep-to-tolerance rule of
+        :meth:`converge_values` and of the learners; returns the sweeps run."""
         tol = self.config.sweep_tolerance if tolerance is None else tolerance
         guard = self.config.sweep_guard if guard is None else guard
         n = 0
@@ -646,17 +716,118 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
     def log_models(self) -> None:
         """Record support-set sizes and hyperparameters to the logger (no dump; tags named
         after the coordinates: :func:`torchgpvi.logging.log_models`)."""
-        from torchgpvi.logging import log_models
-
         log_models(self, self.logger)
+
+    # ------------------------------------------------------------ learning
+    @property
+    def learner_stats(self) -> LearnerStats:
+        """Where the :attr:`learner` stands (:class:`~torchgpvi.learning.LearnerStats`)."""
+        return self.learner.stats
+
+    @property
+    def learner_errors(self) -> list[str]:
+        """Every learner failure so far (each was warned about once)."""
+        return self.learner.errors
+
+    def models_adopted(self) -> None:
+        """Called by a learner after it put models computed elsewhere into GP^d / GP^v:
+        prepares ``act``'s constants now rather than in the next ``act``."""
+        self.grid_greedy.prepare(self.action_grid)
+
+    def adopt_published(self) -> bool:
+        """Adopt the newest models the learner published (never blocks; ``False`` with the
+        in-process learner, whose models are always current).
+        :func:`~torchgpvi.realtime.run_realtime` calls it in each tick's slack, just before
+        the next tick (after polling :meth:`learner_caught_up`)."""
+        return self.learner.adopt()
+
+    def learner_caught_up(self) -> bool:
+        """Whether published models include every observed transition (always with the
+        in-process learner); never blocks."""
+        return self.learner.caught_up()
+
+    def start_learning(self) -> None:
+        """Learn in a background process from now on (the real-time pacing; a no-op if one
+        runs): ``observe`` only sends, ``act`` answers from published models. After a
+        failure it starts a new process, which first learns every transition the old one
+        missed.
+
+        Raises:
+            LearnerError: if the process does not start (the learner in use stays).
+        """
+        old = self.learner
+        if old.background and old.alive:
+            return
+        pending = old.detach() if old.background else None
+        learned = pending[0][0] if pending else self.learner_stats.transitions
+        dropped = self.learner_stats.dropped
+        if not old.background:
+            learned = self.num_steps
+        try:
+            self.learner = ProcessLearner(self, pending, learned=learned, dropped=dropped)
+        except LearnerError:
+            if pending:  # nothing is lost: learn them here
+                self._learn_here(pending)
+            raise
+
+    def restart_learning(self) -> None:
+        """Start a new learner process after a failure, from the models in use; it learns the
+        transitions observed since those models were published first."""
+        self.start_learning()
+
+    def stop_learning(self, timeout: float | None = None) -> None:
+        """Learn in ``observe`` again (the in-process learner; idempotent). A running learner
+        process is waited for (``timeout``); whatever it did not learn (it had failed, hung or
+        timed out) is learned here, so no transition is lost."""
+        old = self.learner
+        if not old.background:
+            return
+        if old.alive:
+            try:
+                old.flush(timeout)
+            except LearnerError:
+                pass  # hung or failed: its transitions are learned below
+        pending = old.detach()
+        self.learner = InProcessLearner(self)
+        self.learner.stats.dropped = old.stats.dropped
+        self._learn_here(pending)
+
+    def _learn_here(self, pending: Any) -> None:
+        """Learn handed-over transitions in this process (nothing observed is lost)."""
+        if not pending:
+            return
+        self.num_steps = pending[0][0]
+        for _, s, a, s1 in pending:
+            self.learner.observe(s, a, s1)
+
+    def wait_learning(self, timeout: float | None = None) -> None:
+        """Block until the models in use include every observed transition (for evaluations
+        between episodes, checkpoints, tests; never in a control loop). A no-op with the
+        in-process learner.
+
+        Args:
+            timeout: seconds (default ``config.learner.flush_timeout``).
+
+        Raises:
+            LearnerError: if the learner process has failed (its models miss transitions:
+                :meth:`restart_learning`).
+            LearnerTimeoutError: past ``timeout``, or as soon as its heartbeat stops.
+        """
+        self.learner.flush(timeout)
 
     # -------------------------------------------------------- checkpoints
     def save(self, path: str | os.PathLike[str]) -> None:
-        """Write a checkpoint atomically (:mod:`torchgpvi.checkpoint`).
+        """Write a checkpoint atomically (:mod:`torchgpvi.checkpoint`), creating missing
+        folders; with the process learner, after waiting for it (:meth:`wait_learning`), so
+        that the checkpoint's models and step count match.
 
         It holds the configuration as plain data, the support sets, the hyperparameters, the
-        generator's state, the step counter and the value guard's counters; it loads with
-        ``torch.load(..., weights_only=True)``.
+        generator's state, the step counter, the value guard's counters and a checksum; it
+        loads with ``torch.load(..., weights_only=True)``.
+
+        Raises:
+            LearnerError, LearnerTimeoutError: the learner could not be waited for; nothing is
+                written.
         """
         self.wait_learning()
         checkpoint.write(checkpoint.payload(self), path)
@@ -676,15 +847,19 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
         Args:
             path: the file.
             reward: required if the agent was saved with a custom reward class.
-            device: where to put the models.
+            device: where to put the models (checked first: a device this machine lacks is an
+                error naming ``device``, not the file).
             logger: logger of the loaded agent.
             **overrides: settings to change on the loaded agent (e.g. ``projection="none"``;
                 see :meth:`~torchgpvi.config.AgentConfig.replace`). The support sets and
                 hyperparameters are loaded as saved.
 
         Raises:
-            CheckpointError: if the file is corrupt, foreign or of another version.
+            InputValidationError: naming ``device`` if it does not exist here.
+            CheckpointError: if the file is corrupt (its checksum), foreign or of another
+                version.
         """
+        device = V.check_device(device)
         ck = checkpoint.read(path)
         try:
             agent = checkpoint.restore(cls, ck, reward, device, logger, **overrides)
@@ -694,10 +869,149 @@ class OnlineValueIteration(SB3Mixin, AnytimeMixin, nn.Module):
             raise CheckpointError(f"path: {path} holds an inconsistent checkpoint ({exc})") from exc
         return agent
 
+    @classmethod
+    def from_payload(cls, payload: dict[str, Any]) -> OnlineValueIteration:
+        """The agent a learner process rebuilds from :func:`~torchgpvi.checkpoint.payload`
+        data (in-process learning)."""
+        return checkpoint.restore(cls, payload)
+
     def close(self) -> None:
-        """Stop the background learner and close the logger (idempotent)."""
-        self.stop_learning()
+        """Stop a learner process and close the logger (idempotent; returns within about a
+        second)."""
+        self.learner.close()
         self.logger.close()
+
+    # ------------------------------------------- Stable-Baselines3's shape
+    @classmethod
+    def from_env(
+        cls,
+        env: Any,
+        reward: Reward,
+        *,
+        seed: int = 0,
+        device: torch.device | str = "cpu",
+        dtype: torch.dtype = torch.float64,
+        logger: Logger | None = None,
+        tensorboard_log: str | os.PathLike[str] | None = None,
+        **settings: Any,
+    ) -> OnlineValueIteration:
+        """An agent for ``env``, bound to it (``agent.env``): sizes, bounds and defaults from
+        its ``Box`` spaces (:func:`torchgpvi.sb3.settings_from_spaces`).
+
+        Args:
+            env: a Gymnasium env with flat ``Box`` spaces; its observation is the state (``d``).
+            reward: the reward of the state (``d``), e.g. a
+                :class:`~torchgpvi.rewards.QuadraticReward` towards the goal.
+            seed: seeds the agent's generator and the preloaded value states.
+            device, dtype, logger: see :class:`OnlineValueIteration`.
+            tensorboard_log: a folder: each :meth:`learn` logs to a new TensorBoard run in it
+                (``<tb_log_name>_<n>``), as in Stable-Baselines3.
+            **settings: any agent setting (flat, e.g. ``nu_dynamics=0.1``; or sections); each
+                overrides the derived one.
+
+        Raises:
+            InputValidationError: naming the space, reward or setting that does not fit.
+        """
+        derived, names = sb3.env_settings(env, reward, settings)
+        agent = cls(reward, seed=seed, device=device, dtype=dtype, logger=logger, **derived)
+        if names is not None and len(names) == agent.config.state_dim:
+            agent.state_names = names
+        agent.tensorboard_log = tensorboard_log
+        agent.set_env(env)
+        return agent
+
+    def get_env(self) -> Any:
+        """The env :meth:`from_env` or :meth:`set_env` bound (``None``: none)."""
+        return self.env
+
+    def set_env(self, env: Any) -> None:
+        """Bind ``env`` (its observation must be the agent's state): :meth:`learn`'s default.
+
+        Raises:
+            InputValidationError: naming ``env`` if its spaces do not fit the agent.
+        """
+        sb3.check_env_fits(env, self.config.state_dim, self.config.action_dim)
+        self.env = env
+
+    def learn(
+        self,
+        total_timesteps: int | Any,
+        callback: sb3.Callback | None = None,
+        log_interval: int = 1,
+        tb_log_name: str = "OnlineValueIteration",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+        *,
+        env: Any = None,
+        seed: int | None = None,
+        options: Any = None,
+        **legacy: Any,
+    ) -> OnlineValueIteration:
+        """Algorithm 1 online for ``total_timesteps`` environment steps of the bound env
+        (:func:`torchgpvi.sb3.learn`; Stable-Baselines3's signature; ``learn(env, n)``, the
+        earlier form, still works).
+
+        Args:
+            total_timesteps: environment steps (>= 1).
+            callback: called after every step with a :class:`~torchgpvi.sb3.LearnStep`;
+                returning ``False`` stops learning at once.
+            log_interval: episodes between logger dumps of ``rollout/ep_rew_mean``,
+                ``time/fps`` and ``time/total_timesteps``.
+            tb_log_name: the TensorBoard run's name in ``tensorboard_log`` (if set).
+            reset_num_timesteps: start :attr:`num_timesteps` from 0 (else continue it).
+            progress_bar: a tqdm bar over the steps, and over the learner's catch-up after
+                them with the process learner.
+            env: the env (default: the bound one, :meth:`get_env`).
+            seed: seeds the env's first reset (default: the agent's ``seed`` the first time
+                this agent learns on this env, as SB3 seeds its env with the model's seed;
+                later calls continue the env's random stream); options: passed to every
+                ``env.reset``.
+
+        Returns:
+            the agent itself (``agent.learn(...).save(...)`` chains, as in SB3).
+
+        Raises:
+            InputValidationError: naming ``total_timesteps``, ``env`` or ``callback`` before
+                any step.
+        """
+        return sb3.learn(
+            self,
+            total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+            env=env,
+            seed=seed,
+            options=options,
+            **legacy,
+        )
+
+    def predict(
+        self,
+        observation: Any,
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, None]:
+        """Actions for observations, vectorised: ``d -> da`` or ``n x d -> n x da``
+        (:func:`torchgpvi.sb3.predict`). Greedy by default: unlike SB3's stochastic policies,
+        the agent's only randomness is exploration, which an evaluation should not see.
+
+        Args:
+            observation: ``d`` or ``n x d`` states (numpy, torch or nested lists).
+            state, episode_start: ignored (SB3's recurrent-policy arguments).
+            deterministic: greedy actions (``True``) or epsilon-greedy ones.
+
+        Returns:
+            ``(actions, None)``: ``da`` or ``n x da`` numpy actions in the bounds.
+
+        Raises:
+            InputValidationError: naming ``observation`` (shape, non-finite values).
+        """
+        with self.learner.control_threads():
+            return sb3.predict(self, observation, deterministic)
 
     def __enter__(self) -> OnlineValueIteration:
         return self

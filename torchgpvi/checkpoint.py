@@ -6,14 +6,18 @@ A checkpoint is a plain dictionary of tensors, numbers, strings and lists (no pi
 * ``config``: :meth:`~torchgpvi.config.AgentConfig.to_dict` of the agent's configuration;
 * ``dtype``, ``reward`` (the built-in reward classes by name and buffers; ``custom`` otherwise);
 * ``state_dict`` (support sets, hyperparameters, buffers; on the CPU), ``rng`` (the agent's
-  generator state), ``num_steps`` and ``guard`` (the value guard's counters).
+  generator state), ``num_steps`` and ``guard`` (the value guard's counters);
+* ``sha256``: a checksum of all of the above (every tensor's bytes, every key and value), so
+  that a corrupted file is refused rather than loaded with wrong numbers (a flipped bit in a
+  tensor's data is invisible to the zip container ``torch.load`` reads).
 
-Version 1 (before the nested configuration) is refused with a :class:`CheckpointError` that
-names it.
+Version 2 (no checksum) is still read; version 1 (before the nested configuration) is refused
+with a :class:`CheckpointError` that names it.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 import tempfile
 from typing import Any
@@ -26,6 +30,7 @@ from torchgpvi.rewards import QuadraticReward, Reward, SaturatingReward
 __all__ = [
     "FORMAT",
     "VERSION",
+    "checksum",
     "payload",
     "read",
     "restore",
@@ -36,7 +41,8 @@ __all__ = [
 ]
 
 FORMAT = "torchgpvi.OnlineValueIteration"
-VERSION = 2
+VERSION = 3
+_READABLE = (2, 3)  # 2: the same data without the checksum
 _REWARDS: dict[str, type[Reward]] = {
     "QuadraticReward": QuadraticReward,
     "SaturatingReward": SaturatingReward,
@@ -78,15 +84,43 @@ def reward_from_spec(spec: dict[str, Any], dtype: torch.dtype) -> Reward:
     return cls(spec["weights"], spec["target"], periodic=spec["periodic"], dtype=dtype)
 
 
+def _feed(h: Any, obj: Any) -> None:
+    """Feed ``obj`` to the hash ``h`` canonically (types, shapes, bytes, sorted keys)."""
+    if isinstance(obj, torch.Tensor):
+        t = obj.detach().cpu().contiguous()
+        h.update(f"T{t.dtype}{tuple(t.shape)}".encode())
+        h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+    elif isinstance(obj, dict):
+        h.update(b"D%d" % len(obj))
+        for key in sorted(obj, key=repr):
+            _feed(h, key)
+            _feed(h, obj[key])
+    elif isinstance(obj, (list, tuple)):
+        h.update(b"L%d" % len(obj))
+        for v in obj:
+            _feed(h, v)
+    else:
+        h.update(repr((type(obj).__name__, obj)).encode())
+
+
+def checksum(payload: dict[str, Any]) -> str:
+    """The SHA-256 of a checkpoint's data (without ``format``, ``version``, ``sha256``)."""
+    h = hashlib.sha256()
+    _feed(h, {k: v for k, v in payload.items() if k not in ("format", "version", "sha256")})
+    return h.hexdigest()
+
+
 def write(payload: dict[str, Any], path: str | os.PathLike[str]) -> None:
-    """Write ``payload`` (with ``format`` and ``version`` added) atomically to ``path``.
+    """Write ``payload`` (with ``format``, ``version`` and its ``sha256`` added) atomically to
+    ``path``, creating missing folders (as Stable-Baselines3's ``save`` does).
 
     A temporary file in the same folder is written, flushed and fsynced, then renamed over
     ``path``; on any failure it is removed and ``path`` is untouched.
     """
-    payload = {"format": FORMAT, "version": VERSION, **payload}
+    payload = {"format": FORMAT, "version": VERSION, "sha256": checksum(payload), **payload}
     path = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".pt", dir=folder)
     try:
         with os.fdopen(fd, "wb") as f:
@@ -105,7 +139,8 @@ def read(path: str | os.PathLike[str]) -> dict[str, Any]:
 
     Raises:
         FileNotFoundError: if there is no such file.
-        CheckpointError: if it is corrupt, foreign or of another version (naming it).
+        CheckpointError: if it is corrupt (unreadable, or its checksum does not match), foreign
+            or of another version (naming it).
     """
     try:
         ck = torch.load(os.fspath(path), map_location="cpu", weights_only=True)
@@ -117,11 +152,15 @@ def read(path: str | os.PathLike[str]) -> dict[str, Any]:
         ) from exc
     if not isinstance(ck, dict) or ck.get("format") != FORMAT:
         raise CheckpointError(f"path: {path} is not a torchgpvi agent checkpoint")
-    if ck.get("version") != VERSION:
+    if ck.get("version") not in _READABLE:
         raise CheckpointError(
             f"path: checkpoint version {ck.get('version')} is not supported (this torchgpvi "
             f"reads version {VERSION}; version 1 predates the nested AgentConfig: retrain, or "
             "load it with torchgpvi 0.1)"
+        )
+    if ck["version"] >= 3 and ck.get("sha256") != checksum(ck):
+        raise CheckpointError(
+            f"path: {path} is corrupted (its SHA-256 checksum does not match its contents)"
         )
     return ck
 
@@ -171,6 +210,7 @@ def restore(
     agent.load_state_dict(ck["state_dict"])
     agent.generator.set_state(ck["rng"])
     agent.num_steps = int(ck["num_steps"])
+    agent.learner_stats.transitions = agent.num_steps
     agent.guard.load_state_dict(ck["guard"])
     agent.config = config
     if config.background:

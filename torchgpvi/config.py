@@ -10,8 +10,9 @@ from their arguments. Its parts:
   threshold ``nu``, an optional budget, the noise floor; GP^d's eq. 9 projection; GP^v's
   preloaded states.
 * :class:`TrainingConfig`: the hyperparameter rounds (Adam on the exact marginal likelihood).
-* ``background`` and :class:`LearnerConfig`: learning in a background process (the real-time
-  mode, the default) or synchronously in ``observe`` (the deterministic mode).
+* ``background`` and :class:`LearnerConfig`: learning synchronously in ``observe`` (the
+  in-process learner, the default: every loop not bound to the wall clock) or in a background
+  process (the real-time pacing).
 * :class:`GuardConfig`: the value guard (reward bounds, divergence detection).
 
 The flat keyword names of the published keyword form (``nu_dynamics=0.2``, ``n_actions=41``,
@@ -208,9 +209,10 @@ class TrainingConfig:
     """Hyperparameter rounds: Adam on the exact marginal likelihood, on a private copy.
 
     Attributes:
-        every: transitions between rounds (in the learner process in background mode).
-        steps: Adam steps per round.
-        lr: Adam learning rate.
+        every: transitions between rounds (in the learner process in background mode); with
+            ``schedule="doubling"``, the first round's.
+        steps: Adam steps per round (L-BFGS iterations with ``optimizer="lbfgs"``).
+        lr: Adam learning rate (L-BFGS starts each line search at 1 instead).
         min_points: no round while a support set is smaller.
         value_until: GP^v takes part only in the rounds due at or before this many
             transitions; its hyperparameters stay fixed after (GP^d's rounds go on).
@@ -221,6 +223,20 @@ class TrainingConfig:
             transitions three of the held-out pendulum seeds 10-19 ended 20 episodes at
             1.85-4.38 x the optimum; the pendulum preset sets 300 (``docs/experiments.md``).
             GPDP's ``train_sweeps`` does the same offline.
+        schedule: when rounds fall due (:meth:`due`). ``"every"``: every ``every``
+            transitions. ``"doubling"``: as the data grows, at ``every``, ``2 every``,
+            ``4 every``... transitions while that is below ``every_max``, then at every
+            multiple of ``every_max``; each round warm-starts from the hyperparameters in use.
+            The support sets fill their budgets in the first few hundred transitions, after
+            which a round every 10 transitions refits nearly the same data: on Pendulum-v1
+            (``from_env`` defaults, 2,000 steps) the rounds were 80 % of the learning time
+            (``docs/performance.md``).
+        every_max: ``schedule="doubling"``'s longest gap between rounds (one below ``every``
+            counts as ``every``).
+        optimizer: ``"adam"`` (the design card's) or ``"lbfgs"`` (``torch.optim.LBFGS`` with
+            a strong-Wolfe line search on the same objective, a quasi-Newton fit like
+            ``botorch.fit_gpytorch_mll``'s; at most ``steps`` iterations, ending early at its
+            tolerances; a round runs whole, not in the background learner's slices).
     """
 
     every: int = 10
@@ -228,6 +244,9 @@ class TrainingConfig:
     lr: float = 0.05
     min_points: int = 5
     value_until: int | None = None
+    schedule: Literal["every", "doubling"] = "every"
+    every_max: int = 200
+    optimizer: Literal["adam", "lbfgs"] = "adam"
 
     def __post_init__(self) -> None:
         V.check_int(self.every, "train_every", minimum=1)
@@ -236,11 +255,45 @@ class TrainingConfig:
         V.check_int(self.min_points, "min_points", minimum=1)
         if self.value_until is not None:
             V.check_int(self.value_until, "value_train_until", minimum=0)
+        _choice(self.schedule, "train_schedule", ("every", "doubling"))
+        V.check_int(self.every_max, "train_every_max", minimum=1)
+        _choice(self.optimizer, "hyper_optimizer", ("adam", "lbfgs"))
+
+    def _gap(self) -> int:
+        """The doubling schedule's gap once it stops doubling."""
+        return max(self.every, self.every_max)
+
+    def _doubling_points(self, transitions: int) -> list[int]:
+        """The doubling schedule's due points below ``every_max``, up to ``transitions``."""
+        out, n = [], self.every
+        while n < self._gap() and n <= transitions:
+            out.append(n)
+            n *= 2
+        return out
+
+    def due(self, transitions: int) -> bool:
+        """Whether a round falls due when the ``transitions``-th transition is learned."""
+        return transitions >= 1 and self.due_point(transitions) == transitions
+
+    def rounds_until(self, transitions: int) -> int:
+        """How many rounds fell due in the first ``transitions`` transitions (a count that
+        grows by one at each due point: the background learner compares it with the rounds it
+        started)."""
+        if transitions < 1:
+            return 0
+        if self.schedule == "every":
+            return transitions // self.every
+        return len(self._doubling_points(transitions)) + transitions // self._gap()
 
     def due_point(self, transitions: int) -> int:
         """The transition count at which the newest round due after ``transitions``
-        transitions fell due (a multiple of ``every``; 0: none yet)."""
-        return transitions - transitions % self.every
+        transitions fell due (0: none yet)."""
+        if self.schedule == "every":
+            return transitions - transitions % self.every
+        if transitions >= self._gap():
+            return transitions - transitions % self._gap()
+        points = self._doubling_points(transitions)
+        return points[-1] if points else 0
 
     def trains(self, name: str, due_point: int) -> bool:
         """Whether model ``name`` (``"dynamics"``, ``"value"``) takes part in the round due at
@@ -250,7 +303,8 @@ class TrainingConfig:
 
 @dataclass(frozen=True)
 class LearnerConfig:
-    """The background learner (:mod:`torchgpvi.learner`; used when ``AgentConfig.background``).
+    """The process learner (:mod:`torchgpvi.learning.process`; used when
+    ``AgentConfig.background``).
 
     Attributes:
         max_sweeps: extra sweeps the learner runs between two transitions when it has the time
@@ -261,8 +315,15 @@ class LearnerConfig:
             (``docs/performance.md``).
         threads: torch intra-op threads of the learner process.
         start_timeout: seconds to wait for the learner process to start.
-        max_backlog: transitions that may wait for the learner; beyond, new ones are dropped
-            (and counted) rather than letting the queue grow without bound.
+        max_backlog: observed transitions kept until models that learned from them are
+            adopted (what a dead learner's successor learns after ``restart_learning()``);
+            beyond, the oldest are let go: still learned by a running process, lost (counted
+            in ``learner_stats.dropped`` and warned about once) only if none runs. About 0.4
+            kB each.
+        flush_timeout: seconds ``wait_learning``, ``save`` and ``learn``'s end wait for the
+            learner before raising :class:`~torchgpvi.errors.LearnerTimeoutError`.
+        heartbeat_timeout: seconds without a heartbeat (beaten every 0.2 s) after which the
+            learner process counts as hung (stopped or frozen) and a wait raises at once.
         round_slice: Adam steps of a hyperparameter round between which the learner takes
             the transitions queued meanwhile (``None``: a round runs whole). A round of
             ``training.steps`` takes about 1 s at the pendulum's budgets on a 2-core CPU; run
@@ -272,8 +333,10 @@ class LearnerConfig:
     max_sweeps: int | None = 1
     threads: int = 1
     start_timeout: float = 60.0
-    max_backlog: int = 1000
+    max_backlog: int = 100_000
     round_slice: int | None = 5
+    flush_timeout: float = 120.0
+    heartbeat_timeout: float = 5.0
 
     def __post_init__(self) -> None:
         if self.max_sweeps is not None:
@@ -281,6 +344,8 @@ class LearnerConfig:
         V.check_int(self.threads, "learner_threads", minimum=1)
         V.check_positive(self.start_timeout, "start_timeout")
         V.check_int(self.max_backlog, "max_backlog", minimum=1)
+        V.check_positive(self.flush_timeout, "flush_timeout")
+        V.check_positive(self.heartbeat_timeout, "heartbeat_timeout")
         if self.round_slice is not None:
             V.check_int(self.round_slice, "round_slice", minimum=1)
 
@@ -343,7 +408,13 @@ FLAT_KEYS: dict[str, tuple[str, str]] = {
     "hyper_steps": ("training", "steps"),
     "hyper_lr": ("training", "lr"),
     "value_train_until": ("training", "value_until"),
+    "train_schedule": ("training", "schedule"),
+    "train_every_max": ("training", "every_max"),
+    "hyper_optimizer": ("training", "optimizer"),
     "max_sweeps": ("learner", "max_sweeps"),
+    "max_backlog": ("learner", "max_backlog"),
+    "flush_timeout": ("learner", "flush_timeout"),
+    "heartbeat_timeout": ("learner", "heartbeat_timeout"),
     "round_slice": ("learner", "round_slice"),
     "value_bounds": ("guard", "bounds"),
     "divergence": ("guard", "divergence"),
@@ -381,10 +452,14 @@ class AgentConfig:
             expanding part dominates from there on).
         dynamics, value: the two support sets.
         training: hyperparameter rounds.
-        background: learn in a background process (:mod:`torchgpvi.learner`): ``act`` answers
-            from the latest published models, ``observe`` records and returns. ``False``: the
-            deterministic mode, the same work synchronously in ``observe`` (reproducible).
-        learner: the background learner's settings.
+        background: learn in a background process (the process learner,
+            :mod:`torchgpvi.learning.process`): ``act`` answers from the latest published
+            models, ``observe`` sends and returns; the pacing of a loop on the wall clock
+            (``run_realtime``, ``--realtime HZ``). ``False`` (the default): the in-process
+            learner, the same work synchronously in ``observe``, every transition learned and
+            the run reproducible: the pacing of every loop not bound to the wall clock
+            (``learn``, ``rollout``, a hand loop on a simulator).
+        learner: the process learner's settings.
         guard: the value guard.
         seed: seeds the agent's generator and the preloaded states.
     """
@@ -404,7 +479,7 @@ class AgentConfig:
     dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
     value: ValueConfig = field(default_factory=ValueConfig)
     training: TrainingConfig = field(default_factory=TrainingConfig)
-    background: bool = True
+    background: bool = False
     learner: LearnerConfig = field(default_factory=LearnerConfig)
     guard: GuardConfig = field(default_factory=GuardConfig)
     seed: int = 0

@@ -27,6 +27,15 @@ class TrainerError(TorchGPVIError, RuntimeError):
     """The background hyperparameter trainer failed; ``__cause__`` holds the original error."""
 
 
+class LearnerError(TorchGPVIError, RuntimeError):
+    """The background learner process failed, hung or ended; its models cannot be waited for."""
+
+
+class LearnerTimeoutError(LearnerError, TimeoutError):
+    """Waiting for the background learner (``wait_learning``, ``flush``, ``save``) ran past its
+    timeout, or its heartbeat stopped (a hung process): nothing was written or adopted."""
+
+
 class CheckpointError(TorchGPVIError, ValueError):
     """A checkpoint file is corrupt, foreign or of an incompatible version."""
 

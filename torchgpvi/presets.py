@@ -106,8 +106,10 @@ def pendulum_agent(
     logger: Logger | None = None,
     **overrides: Any,
 ) -> OnlineValueIteration:
-    """The agent for :class:`~torchgpvi.envs.PaperPendulum` (:data:`PENDULUM`): the real-time
-    agent (a background learner); ``background=False`` gives the deterministic one.
+    """The agent for :class:`~torchgpvi.envs.PaperPendulum` (:data:`PENDULUM`), learning in
+    process (every transition in ``observe``: the pacing of a simulator, reproducible);
+    ``background=True``, or :func:`~torchgpvi.realtime.run_realtime` (which starts it), gives
+    the process learner of the wall clock.
 
     Args:
         seed: seeds the agent's generator and the preloaded value support states.
@@ -128,8 +130,8 @@ def blimp_agent(
     logger: Logger | None = None,
     **overrides: Any,
 ) -> OnlineValueIteration:
-    """The agent for :class:`~torchgpvi.envs.Blimp` (:data:`BLIMP`; reward ``-d^2``): the
-    real-time agent; ``background=False`` gives the deterministic one.
+    """The agent for :class:`~torchgpvi.envs.Blimp` (:data:`BLIMP`; reward ``-d^2``), learning
+    in process; ``background=True`` gives the process learner of the wall clock.
 
     Args:
         seed: seeds the agent's generator and the preloaded value support states.

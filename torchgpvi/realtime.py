@@ -8,11 +8,13 @@ until the next tick. A tick whose act + step + observe + adoption ends after the
 is a *missed deadline*; the loop then starts the next tick at once (it does not try to catch up by
 skipping ticks, so the episode keeps its number of steps).
 
-With the background agent (``AgentConfig.background``) ``act`` answers from the latest published
-models and ``observe`` only queues the transition, so both stay short while the learner uses the
-rest of each period; :class:`RealtimeEpisode` records what that looked like: act, observe and
-adoption latencies, missed deadlines, sweeps the learner ran per step and the age of the values
-each action came from.
+The loop runs the agent with the process learner (the wall clock's pacing; an agent built with
+``background=False`` is switched by ``agent.start_learning()``, unless ``start_learner=False``):
+``act`` answers from the latest published models and ``observe`` only sends the transition, so
+both stay short while the learner uses the rest of each period, and when it falls behind it
+skips sweeps and rounds, never data. :class:`RealtimeEpisode` records what that looked like:
+act, observe and adoption latencies, missed deadlines, sweeps the learner ran per step and the
+age of the values each action came from.
 
 The loop runs torch with ``threads`` intra-op threads (default 1, restored afterwards): the
 learner process has the other cores, and a second control thread waiting on a busy core made
@@ -128,6 +130,7 @@ def run_realtime(
     spin: float = 0.005,
     keep_warm: bool = False,
     adopt_lead: float | None = 0.025,
+    start_learner: bool = True,
 ) -> RealtimeEpisode:
     """One episode of ``agent`` in ``env`` at ``hz`` ticks per second of wall time.
 
@@ -163,6 +166,12 @@ def run_realtime(
             adopt right after ``observe``, whatever has been published (at best the models
             without the transition just observed, which the next action then lacks).
             Adoption that runs past the tick counts as a missed deadline.
+        start_learner: an agent that learns in process (``background=False``) gets the
+            process learner first (``agent.start_learning()``, the wall clock's pacing: ``act``
+            and ``observe`` never wait for learning); it stays for later episodes, until
+            ``agent.stop_learning()``. ``False`` runs the agent as it is: every ``observe``
+            then learns inline, and a tick that takes longer than the period is counted as a
+            missed deadline.
 
     Returns:
         The :class:`RealtimeEpisode`.
@@ -184,8 +193,11 @@ def run_realtime(
     late_ms: list[float] = []
     ages: list[float] = []
     behind: list[int] = []
+    background = bool(getattr(getattr(agent, "learner", None), "background", False))
+    if learn and start_learner and not background and hasattr(agent, "start_learning"):
+        agent.start_learning()
+        background = True
     stats = getattr(agent, "learner_stats", None)
-    background = getattr(agent, "learner", None) is not None
     sweeps0 = stats.sweeps if background and stats is not None else 0
     state: dict[str, Any] = {"tick": None, "last": None}
 

@@ -1,13 +1,18 @@
 """A Stable-Baselines3-shaped face of the agent: ``from_env``, ``learn``, ``predict``.
 
-:class:`~torchgpvi.OnlineValueIteration` inherits :class:`SB3Mixin`; the paper's loop (``act`` /
-``observe``) stays as it is, and these methods are built on it::
+The functions here implement :meth:`~torchgpvi.OnlineValueIteration.from_env`,
+:meth:`~torchgpvi.OnlineValueIteration.learn` and
+:meth:`~torchgpvi.OnlineValueIteration.predict` on top of the paper's loop (``act`` /
+``observe``); they take the agent as an argument and never import it::
 
     env = torchgpvi.wrappers.CosSinToAngle(gym.make("Pendulum-v1"))
     agent = OnlineValueIteration.from_env(env, QuadraticReward([1.0, 0.1], periodic=[0]))
-    agent.learn(env, total_timesteps=2_000)
+    agent.learn(total_timesteps=2_000)                # the bound env (agent.get_env())
     action, _ = agent.predict(observation)            # d -> da;  n x d -> n x da
     agent.save("agent.pt"); agent = OnlineValueIteration.load("agent.pt", device="cpu")
+
+``learn`` uses the agent's learner as it is: the in-process learner by default, so every
+transition of a simulator is learned, however fast the env steps.
 
 The observation of the env given to ``from_env`` / ``learn`` is the agent's state; adapt it with
 the Gymnasium wrappers of :mod:`torchgpvi.wrappers`.
@@ -24,15 +29,19 @@ values ``docs/experiments.md`` measured) and overridden by any setting given:
 * GP^v's noise floor is ``(0.12 x (max r - min r))^2`` over the preloaded states (the
   pendulum: 30);
 * the periodic coordinates are the env's ``periodic`` attribute (set by
-  :class:`~torchgpvi.wrappers.CosSinToAngle` and the package's envs), else the reward's.
+  :class:`~torchgpvi.wrappers.CosSinToAngle` and the package's envs), else the reward's;
+* hyperparameter rounds as the data grows (``train_schedule="doubling"``,
+  :data:`FROM_ENV_SCHEDULE`) unless a ``training`` section is given.
 """
 
 from __future__ import annotations
 
 import math
+import time
+import weakref
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -41,16 +50,23 @@ from gymnasium import spaces
 
 from torchgpvi import _validation as V
 from torchgpvi import settings as numerics
+from torchgpvi.config import ValueConfig
 from torchgpvi.errors import InputValidationError
+from torchgpvi.logging import TensorBoardLogger
 from torchgpvi.rewards import Reward
 from torchgpvi.rollout import Step, rollout
+from torchgpvi.utils import wrap_periodic
 from torchgpvi.wrappers import env_attr
 
-if TYPE_CHECKING:
-    from torchgpvi.agent import OnlineValueIteration
-    from torchgpvi.logging import Logger
-
-__all__ = ["LearnStep", "SB3Mixin", "settings_from_spaces"]
+__all__ = [
+    "Callback",
+    "LearnStep",
+    "check_env_fits",
+    "env_settings",
+    "learn",
+    "predict",
+    "settings_from_spaces",
+]
 
 NU_FRACTION = 0.032
 """``nu`` as a fraction of the smallest box width (the pendulum preset: 0.2 / 2 pi)."""
@@ -58,11 +74,17 @@ VALUE_POINTS_PER_DIM = 100
 """Preloaded GP^v states per state dimension (the pendulum preset: 200 for d = 2)."""
 VALUE_NOISE_FRACTION = 0.12
 """GP^v's noise standard deviation as a fraction of the reward's range over the state box."""
+FROM_ENV_SCHEDULE = "doubling"
+"""``from_env``'s hyperparameter schedule (``train_schedule``): rounds at 10, 20, 40, 80, 160
+transitions, then every 200 (:class:`~torchgpvi.config.TrainingConfig`). On Pendulum-v1 it
+learns 2,000 steps in a fraction of the time of a round every 10 transitions, at the same
+return (``benchmarks/learn_speed.py``, ``docs/data/learn_speed.json``)."""
 
 
 @dataclass(frozen=True)
 class LearnStep:
-    """What a :meth:`SB3Mixin.learn` callback receives after each environment step.
+    """What a :meth:`~torchgpvi.OnlineValueIteration.learn` callback receives after each
+    environment step.
 
     Attributes:
         num_timesteps: environment steps of this ``learn`` call so far (this one included).
@@ -96,7 +118,8 @@ def settings_from_spaces(
     reward: Reward,
     periodic: Sequence[int] | None = None,
 ) -> dict[str, Any]:
-    """The settings :meth:`SB3Mixin.from_env` derives from the spaces (see the module docs).
+    """The settings :meth:`~torchgpvi.OnlineValueIteration.from_env` derives from the spaces
+    (see the module docs).
 
     Args:
         observation_space: flat ``Box`` of ``d`` coordinates (the agent's state).
@@ -160,8 +183,6 @@ def settings_from_spaces(
 def _value_budget(settings: dict[str, Any]) -> int | None:
     """GP^v's budget as ``settings`` leave it (a flat key, a ``value`` section, or the
     default)."""
-    from torchgpvi.config import ValueConfig
-
     if "capacity_value" in settings:
         return settings["capacity_value"]
     section = settings.get("value")
@@ -172,181 +193,209 @@ def _value_budget(settings: dict[str, Any]) -> int | None:
     return ValueConfig().budget
 
 
-class SB3Mixin:
-    """``from_env``, ``learn`` and ``predict`` in Stable-Baselines3's shape (``save`` / ``load``
-    are the agent's own). Mixed into :class:`~torchgpvi.OnlineValueIteration`."""
+def env_settings(
+    env: gym.Env, reward: Reward, settings: dict[str, Any]
+) -> tuple[dict[str, Any], tuple[str, ...] | None]:
+    """What ``from_env`` builds the agent from: the derived settings with ``settings`` on top,
+    and the env's state names (``None``: it has none)."""
+    periodic = env_attr(env, "periodic")
+    derived = settings_from_spaces(
+        env.observation_space,
+        env.action_space,
+        reward,
+        None if periodic is None else tuple(periodic),
+    )
+    cap = _value_budget(settings)
+    if cap is not None and "value_points" in derived and "value_points" not in settings:
+        derived["value_points"] = min(derived["value_points"], int(cap))  # fits the budget
+    if "training" not in settings:  # rounds as the data grows (a section given wins whole)
+        derived["train_schedule"] = FROM_ENV_SCHEDULE
+    derived.update(settings)
+    names = env_attr(env, "state_names")
+    return derived, None if names is None else tuple(str(n) for n in names)
 
-    state_names: tuple[str, ...] | None = None
-    """The state coordinates' names, from the env given to :meth:`from_env` (TensorBoard tags)."""
 
-    @classmethod
-    def from_env(
-        cls,
-        env: gym.Env,
-        reward: Reward,
-        *,
-        seed: int = 0,
-        device: torch.device | str = "cpu",
-        dtype: torch.dtype = torch.float64,
-        logger: Logger | None = None,
-        **settings: Any,
-    ) -> OnlineValueIteration:
-        """An agent for ``env``: sizes, bounds and defaults from its ``Box`` spaces.
-
-        Args:
-            env: a Gymnasium env (wrapped as needed) with flat ``Box`` observation and action
-                spaces; its observation is the agent's state (``d``).
-            reward: the reward of the state (``d``), e.g. a
-                :class:`~torchgpvi.rewards.QuadraticReward` towards the goal.
-            seed: seeds the agent's generator and the preloaded value states.
-            device, dtype, logger: see :class:`~torchgpvi.OnlineValueIteration`.
-            **settings: any agent setting (flat, e.g. ``nu_dynamics=0.1``, ``gamma=0.99``,
-                ``capacity_dynamics=300``; or sections); each overrides the derived one
-                (:func:`settings_from_spaces`).
-
-        Returns:
-            the agent; ``agent.state_names`` holds the env's coordinate names if it has them.
-
-        Raises:
-            InputValidationError: naming the space, reward or setting that does not fit.
-        """
-        periodic = env_attr(env, "periodic")
-        derived = settings_from_spaces(
-            env.observation_space,
-            env.action_space,
-            reward,
-            None if periodic is None else tuple(periodic),
+def check_env_fits(env: Any, state_dim: int, action_dim: int, name: str = "env") -> None:
+    """Raise :class:`InputValidationError` naming ``name`` unless ``env`` has flat ``Box``
+    spaces of ``state_dim`` observations and ``action_dim`` actions."""
+    if not isinstance(env, gym.Env):
+        raise InputValidationError(f"{name}: expected a gymnasium Env, got {type(env).__name__}")
+    obs = _flat_box(env.observation_space, name)
+    if obs.shape != (state_dim,):
+        raise InputValidationError(
+            f"{name}: observation shape {obs.shape} != the agent's state ({state_dim},)"
         )
-        cap = _value_budget(settings)
-        if cap is not None and "value_points" in derived and "value_points" not in settings:
-            derived["value_points"] = min(derived["value_points"], int(cap))  # fits the budget
-        derived.update(settings)
-        agent = cls(reward, seed=seed, device=device, dtype=dtype, logger=logger, **derived)
-        names = env_attr(env, "state_names")
-        if names is not None and len(names) == agent.config.state_dim:
-            agent.state_names = tuple(str(n) for n in names)
-        return agent
+    act = _flat_box(env.action_space, name)
+    if act.shape != (action_dim,):
+        raise InputValidationError(
+            f"{name}: action shape {act.shape} != the agent's action ({action_dim},)"
+        )
 
-    def learn(
-        self,
-        env: gym.Env,
-        total_timesteps: int,
-        callback: Callback | None = None,
-        progress_bar: bool = False,
-        *,
-        seed: int | None = None,
-        options: Mapping[str, Any] | None = None,
-    ) -> OnlineValueIteration:
-        """Algorithm 1 online for ``total_timesteps`` environment steps.
 
-        Episodes run through :func:`torchgpvi.rollout.rollout` with the agent as its learner
-        (epsilon-greedy ``act``, ``observe`` on every transition); an episode ends when the env
-        terminates or truncates, and the last one is cut at the step budget.
+def _tensorboard_logger(agent: Any, tb_log_name: str, reset: bool) -> None:
+    """A new TensorBoard run ``<tensorboard_log>/<tb_log_name>_<n>`` for this ``learn``, as
+    SB3 does (``n``: one past the highest there; the same run continues when not ``reset``)."""
+    root = getattr(agent, "tensorboard_log", None)
+    if root is None or (not reset and getattr(agent, "_tb_run", None) is not None):
+        return
+    import os
 
-        Args:
-            env: the env (its observation is the state; the one given to :meth:`from_env`).
-            total_timesteps: environment steps (>= 1).
-            callback: called after every step with a :class:`LearnStep`; returning ``False``
-                stops learning at once (``None``, ``True`` or anything else continues). Unlike
-                Stable-Baselines3's ``BaseCallback``, a plain callable, and only ``False``
-                stops.
-            progress_bar: a tqdm bar over the steps (needs ``tqdm``, a dependency).
-            seed: seeds the env's first reset (later episodes continue its random stream).
-            options: passed to every ``env.reset``.
+    os.makedirs(root, exist_ok=True)
+    taken = [
+        int(d.rsplit("_", 1)[1])
+        for d in os.listdir(root)
+        if d.startswith(tb_log_name + "_") and d.rsplit("_", 1)[1].isdigit()
+    ]
+    path = os.path.join(root, f"{tb_log_name}_{max(taken, default=0) + 1}")
+    if getattr(agent, "_tb_run", None) is not None:
+        agent.logger.close()
+    agent.logger = TensorBoardLogger(path)
+    agent._tb_run = path
 
-        Returns:
-            the agent itself (``agent.learn(...).save(...)`` chains, as in SB3).
 
-        Raises:
-            InputValidationError: naming ``total_timesteps`` or ``env`` before any step.
-        """
-        total = V.check_int(total_timesteps, "total_timesteps", minimum=1)
-        obs = _flat_box(env.observation_space, "env")
-        if obs.shape != (self.config.state_dim,):
-            raise InputValidationError(
-                f"env: observation shape {obs.shape} != the agent's state "
-                f"({self.config.state_dim},)"
+def learn(
+    agent: Any,
+    total_timesteps: Any,
+    *,
+    callback: Callback | None = None,
+    log_interval: int = 1,
+    tb_log_name: str = "OnlineValueIteration",
+    reset_num_timesteps: bool = True,
+    progress_bar: bool = False,
+    env: gym.Env | None = None,
+    seed: int | None = None,
+    options: Mapping[str, Any] | None = None,
+) -> Any:
+    """:meth:`~torchgpvi.OnlineValueIteration.learn` (see there).
+
+    Episodes run through :func:`torchgpvi.rollout.rollout` with the agent as its learner
+    (epsilon-greedy ``act``, ``observe`` on every transition); an episode ends when the env
+    terminates or truncates, and the last one is cut at the step budget. With the process
+    learner, ``learn`` returns once the learner has caught up (the progress bar shows it).
+    """
+    if isinstance(total_timesteps, gym.Env):  # the earlier form: learn(env, n)
+        env, total_timesteps, callback = total_timesteps, callback, None
+    total = V.check_int(total_timesteps, "total_timesteps", minimum=1)
+    V.check_int(log_interval, "log_interval", minimum=1)
+    env = agent.get_env() if env is None else env
+    if env is None:
+        raise InputValidationError(
+            "env: none bound; build the agent with from_env(env, ...), call set_env(env), or "
+            "pass env="
+        )
+    check_env_fits(env, agent.config.state_dim, agent.config.action_dim)
+    if callback is not None and not callable(callback):
+        raise InputValidationError("callback: expected a callable or None")
+    if seed is None and not _seeded(agent, env):  # as SB3 seeds its env with the model's seed
+        seed = agent.config.seed
+    if reset_num_timesteps:
+        agent.num_timesteps = 0
+    _tensorboard_logger(agent, tb_log_name, reset_num_timesteps)
+    bar = None
+    if progress_bar:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=total, unit="step")
+    done, episode, returns = 0, 0, []
+    t_start = time.perf_counter()
+
+    def on_step(step: Step) -> None:
+        nonlocal done
+        done += 1
+        agent.num_timesteps += 1
+        if bar is not None:
+            bar.update(1)
+        if callback is not None and callback(LearnStep(done, episode, step, agent)) is False:
+            raise _Stop
+
+    try:
+        while done < total:
+            episode += 1
+            traj = rollout(
+                env,
+                agent.act,
+                learner=agent,
+                max_steps=total - done,
+                seed=seed if episode == 1 else None,
+                options=options,
+                on_step=on_step,
             )
-        if callback is not None and not callable(callback):
-            raise InputValidationError("callback: expected a callable or None")
-        bar = None
-        if progress_bar:
-            from tqdm.auto import tqdm
+            returns.append(traj.episode_return)
+            if episode % log_interval == 0:
+                _log_episodes(agent, returns, len(traj), done, t_start)
+    except _Stop:
+        pass
+    finally:
+        if bar is not None:
+            bar.close()
+    _catch_up(agent, progress_bar)
+    return agent
 
-            bar = tqdm(total=total, unit="step")
-        done, episode = 0, 0
 
-        def on_step(step: Step) -> None:
-            nonlocal done
-            done += 1
-            if bar is not None:
-                bar.update(1)
-            if callback is not None and callback(LearnStep(done, episode, step, self)) is False:
-                raise _Stop
+_SEEDED: weakref.WeakKeyDictionary[Any, weakref.WeakSet[Any]] = weakref.WeakKeyDictionary()
+"""Agent -> the envs its ``learn`` has reset (with a seed) before."""
 
-        try:
-            while done < total:
-                episode += 1
-                rollout(
-                    env,
-                    self.act,
-                    learner=self,
-                    max_steps=total - done,
-                    seed=seed if episode == 1 else None,
-                    options=options,
-                    on_step=on_step,
-                )
-        except _Stop:
-            pass
-        finally:
-            if bar is not None:
-                bar.close()
-        self.wait_learning()  # type: ignore[attr-defined]  # returns with the learner caught up
-        return self  # type: ignore[return-value]
 
-    def predict(
-        self,
-        observation: Any,
-        state: Any = None,
-        episode_start: Any = None,
-        deterministic: bool = True,
-    ) -> tuple[np.ndarray, None]:
-        """Actions for observations, vectorised: ``d -> da`` or ``n x d -> n x da``.
+def _seeded(agent: Any, env: Any) -> bool:
+    """Whether ``agent``'s ``learn`` has reset ``env`` before (its episodes then continue the
+    env's own random stream); marks it as reset."""
+    seen = _SEEDED.setdefault(agent, weakref.WeakSet())
+    try:
+        if env in seen:
+            return True
+        seen.add(env)
+    except TypeError:  # an env that cannot be weakly referenced: every learn seeds it
+        pass
+    return False
 
-        The greedy action is the argmax of ``Q(s, .)`` over the action grid for all
-        observations at once (one ``n x p`` evaluation); with ``deterministic=False`` each
-        observation's action is replaced, with probability ``epsilon``, by a uniform random one
-        from the agent's generator. ``actions.selection="gradient"`` is not applied here (use
-        :meth:`act` for refined actions).
 
-        Args:
-            observation: ``d`` or ``n x d`` states (numpy, torch or nested lists).
-            state, episode_start: ignored (SB3's recurrent-policy arguments).
-            deterministic: greedy actions (``True``) or epsilon-greedy ones.
+def _log_episodes(agent: Any, returns: list[float], length: int, done: int, t0: float) -> None:
+    lg = agent.logger
+    lg.record("rollout/ep_rew_mean", float(np.mean(returns[-100:])))
+    lg.record("rollout/ep_len", float(length))
+    lg.record("time/fps", done / max(time.perf_counter() - t0, 1e-9))
+    lg.record("time/total_timesteps", float(agent.num_timesteps))
+    lg.dump(agent.num_timesteps)
 
-        Returns:
-            ``(actions, None)``: ``da`` or ``n x da`` numpy float64 actions in the bounds.
 
-        Raises:
-            InputValidationError: naming ``observation`` (shape, non-finite values).
-        """
-        from torchgpvi.utils import wrap_periodic
+def _catch_up(agent: Any, progress_bar: bool) -> None:
+    """Return with the learner caught up; with a bar, the process learner's catch-up shown."""
+    learner = agent.learner
+    backlog = getattr(learner, "backlog", 0)
+    if progress_bar and learner.background and backlog > 0:
+        from tqdm.auto import tqdm
 
-        cfg = self.config
-        kw = {"dtype": self.dtype, "device": self.device}
-        x = V.as_tensor(observation, "observation", ndim=(1, 2), last_dim=cfg.state_dim, **kw)
-        single = x.ndim == 1
-        s = wrap_periodic(x.reshape(-1, cfg.state_dim), cfg.periodic)  # n x d
-        with numerics.validate_inputs(False), torch.no_grad():  # checked at the boundary
-            q, _ = self.q_function(s.unsqueeze(1), self.action_grid.unsqueeze(0))  # n x p
-            a = self.action_grid[q.argmax(dim=-1)]  # n x da
-            if not deterministic and cfg.epsilon > 0:
-                # drawn where the agent's generator lives (the CPU), then moved
-                gkw = {"generator": self.generator, "dtype": self.dtype}
-                gkw["device"] = self.generator.device
-                coin = torch.rand(s.shape[0], 1, **gkw).to(self.device) < cfg.epsilon
-                u = torch.rand(s.shape[0], cfg.action_dim, **gkw).to(self.device)
-                rand = self.action_low + u * (self.action_high - self.action_low)
-                a = torch.where(coin, rand, a)
-        out = a.cpu().numpy()
-        return (out[0] if single else out), None
+        with tqdm(total=backlog, unit="transition", desc="learner catching up") as bar:
+            while not learner.caught_up() and learner.alive:
+                bar.n = backlog - learner.backlog
+                bar.refresh()
+                time.sleep(0.1)
+            bar.n = backlog
+            bar.refresh()
+    agent.wait_learning()
+
+
+def predict(agent: Any, observation: Any, deterministic: bool = True) -> tuple[np.ndarray, None]:
+    """:meth:`~torchgpvi.OnlineValueIteration.predict` (see there): the argmax of
+    ``Q(s, .)`` over the action grid for all observations at once (one ``n x p``
+    evaluation); with ``deterministic=False`` each action is replaced, with probability
+    ``epsilon``, by a uniform random one from the agent's generator.
+    ``actions.selection="gradient"`` is not applied here (``act`` refines)."""
+    cfg = agent.config
+    kw = {"dtype": agent.dtype, "device": agent.device}
+    x = V.as_tensor(observation, "observation", ndim=(1, 2), last_dim=cfg.state_dim, **kw)
+    single = x.ndim == 1
+    s = wrap_periodic(x.reshape(-1, cfg.state_dim), cfg.periodic)  # n x d
+    with numerics.validate_inputs(False), torch.no_grad():  # checked at the boundary
+        q, _ = agent.q_function(s.unsqueeze(1), agent.action_grid.unsqueeze(0))  # n x p
+        a = agent.action_grid[q.argmax(dim=-1)]  # n x da
+        if not deterministic and cfg.epsilon > 0:
+            # drawn where the agent's generator lives (the CPU), then moved
+            gkw = {"generator": agent.generator, "dtype": agent.dtype}
+            gkw["device"] = agent.generator.device
+            coin = torch.rand(s.shape[0], 1, **gkw).to(agent.device) < cfg.epsilon
+            u = torch.rand(s.shape[0], cfg.action_dim, **gkw).to(agent.device)
+            rand = agent.action_low + u * (agent.action_high - agent.action_low)
+            a = torch.where(coin, rand, a)
+    out = a.cpu().numpy()
+    return (out[0] if single else out), None

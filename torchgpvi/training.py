@@ -48,6 +48,8 @@ class EpisodeRecord:
         eval_states: the evaluation trajectory (``T x d``), if any.
         realtime: the episode's :meth:`~torchgpvi.realtime.RealtimeEpisode.summary` when it
             ran on the wall clock (``hz``), else ``None``.
+        dropped: transitions the learner lost so far (only a dead process learner with more
+            than ``learner.max_backlog`` waiting loses any; ``learner_stats.dropped``).
     """
 
     episode: int
@@ -61,6 +63,7 @@ class EpisodeRecord:
     total_steps: int = 0
     eval_states: np.ndarray | None = field(default=None, repr=False)
     realtime: dict[str, float] | None = None
+    dropped: int = 0
 
     def as_dict(self) -> dict[str, float | int]:
         return {
@@ -73,6 +76,7 @@ class EpisodeRecord:
             "n_value": self.n_value,
             "mean_step_ms": self.mean_step_ms,
             "max_step_ms": self.max_step_ms,
+            "dropped": self.dropped,
             **({"realtime": self.realtime} if self.realtime is not None else {}),
         }
 
@@ -145,8 +149,7 @@ def _train(env, agent, episodes, evaluate, obs_to_state, seed, logger, on_episod
             traj, rt = res.trajectory, res.summary()
             for k, v in rt.items():
                 logger.record(f"realtime/{k}", v)
-        if hasattr(agent, "wait_learning"):
-            agent.wait_learning()
+        agent.wait_learning()
         ret, times = traj.episode_return, traj.step_ms
         total += len(traj)
         err, states = evaluate(agent) if evaluate is not None else (math.nan, None)
@@ -162,6 +165,7 @@ def _train(env, agent, episodes, evaluate, obs_to_state, seed, logger, on_episod
             max_step_ms=float(np.max(times)) if len(times) else math.nan,
             eval_states=states,
             realtime=rt,
+            dropped=agent.learner_stats.dropped,
         )
         records.append(rec)
         logger.record("charts/episode_return", ret)
@@ -170,6 +174,7 @@ def _train(env, agent, episodes, evaluate, obs_to_state, seed, logger, on_episod
         logger.record("time/mean_step_ms", rec.mean_step_ms)
         logger.record("time/max_step_ms", rec.max_step_ms)
         logger.record("charts/episode", ep)
+        logger.record("learner/dropped", rec.dropped)
         log_models(agent, logger, state_names, action_names)
         logger.dump(total)
         if on_episode is not None:

@@ -11,6 +11,7 @@ import dataclasses
 import json
 import math
 import os
+import re
 import shutil
 import sys
 import time
@@ -67,31 +68,15 @@ def check_min(value: int, flag: str, minimum: int, what: str) -> None:
 
 def check_device(spec: str) -> str:
     """The device string if torch can use it here, else :class:`CLIError` saying what to do."""
-    import torch
+    from torchgpvi._validation import check_device as check
+    from torchgpvi.errors import InputValidationError
 
     try:
-        dev = torch.device(spec)
-    except (RuntimeError, TypeError, ValueError):
-        raise CLIError(f"--device {spec}: not a torch device; use cpu, cuda or cuda:N") from None
-    if dev.type == "cpu":
-        return spec
-    if dev.type != "cuda":
-        raise CLIError(f"--device {spec}: torchgpvi runs on cpu or cuda; use --device cpu")
-    if torch.version.cuda is None and getattr(torch.version, "hip", None) is None:
-        raise CLIError(
-            f"--device {spec}: this torch build ({torch.__version__}) has no CUDA; install a "
-            "CUDA build (see the README: TORCH_SPEC) or use --device cpu"
-        )
-    if not torch.cuda.is_available():
-        raise CLIError(
-            f"--device {spec}: no CUDA device is visible (torch.cuda.is_available() is False); "
-            "check the driver and CUDA_VISIBLE_DEVICES, or use --device cpu"
-        )
-    count = torch.cuda.device_count()
-    if (dev.index or 0) >= count:
-        raise CLIError(
-            f"--device {spec}: only {count} CUDA device(s); use cuda:0..cuda:{count - 1}"
-        )
+        check(spec, "--device")
+    except InputValidationError as exc:
+        msg = str(exc).replace("--device: ", "--device ", 1)
+        msg = re.sub(r"use cpu$", "use --device cpu", msg)
+        raise CLIError(msg) from None
     return spec
 
 
@@ -267,7 +252,10 @@ def run_command(
     """Parse ``argv`` into ``args_type`` with tyro and run ``main(args)``.
 
     A :class:`CLIError` or an :class:`InputValidationError` (a bad agent setting) becomes one
-    line ``<prog>: error: <message>`` on stderr and exit status 2.
+    line ``<prog>: error: <message>`` on stderr and exit status 2. Ctrl-C becomes one line
+    ``<prog>: interrupted ...`` and exit status 130; what the command wrote so far (the results
+    and checkpoint of every finished episode, the TensorBoard events) stays, and the learner
+    process is stopped on the way out (the commands' ``finally``).
     """
     import tyro
 
@@ -283,6 +271,9 @@ def run_command(
     except (CLIError, InputValidationError) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted; the results written so far are kept", file=sys.stderr)
+        return 130
 
 
 @contextmanager

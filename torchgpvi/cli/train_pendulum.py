@@ -32,6 +32,9 @@ from torchgpvi.presets import PENDULUM
 __all__ = ["TrainPendulum", "main", "run"]
 
 ENV = "PaperPendulum-v0"
+STARVED = 0.5
+"""Learner sweeps per step below which a real-time episode's learning is reported as starved
+(the CPU is busy elsewhere: real-time learning quality depends on free CPU)."""
 WITHIN = 1.10
 """The HParams metric ``hparams/episodes_to_1.10x`` counts episodes until this x the optimum."""
 
@@ -45,7 +48,9 @@ class TrainPendulum(RunArgs):
     """learning episodes, 5 s (50 steps at 10 Hz) each (>= 1)"""
     realtime: float | None = 10.0
     """control rate in Hz on the wall clock (the paper's pendulum: 10): every tick gets an action
-    while the agent's learner process learns in the background; None steps as fast as possible"""
+    while the agent's learner process learns in the background (it skips sweeps and rounds when
+    it falls behind, never data); None steps as fast as possible, learning every transition in
+    the step (the in-process learner)"""
     deterministic: bool = False
     """the synchronous, bit-for-bit reproducible run: learning inside each step (no learner
     process, no wall clock); what CI and the tests use"""
@@ -97,6 +102,20 @@ def _realtime_text(rec) -> str:
         f"  act/observe/adopt p99 {rt['act_ms_p99']:.1f}/{rt['observe_ms_p99']:.1f}/"
         f"{rt['adopt_ms_p99']:.1f} ms  "
         f"missed {rt['missed_deadlines']}  sweeps/step {rt['sweeps_per_step']:.1f}"
+        f"  dropped {rec.dropped}"
+    )
+
+
+def starved_warning(rec) -> str | None:
+    """One line when the episode's real-time learning ran below :data:`STARVED` sweeps per
+    step, else ``None``."""
+    rt = rec.realtime
+    if rt is None or not rt["sweeps_per_step"] < STARVED:
+        return None
+    return (
+        f"warning: episode {rec.episode}: the learner ran {rt['sweeps_per_step']:.2f} sweeps "
+        f"per step (< {STARVED}): real-time learning is starved of CPU (other jobs?); results "
+        "will be worse than on a quiet machine (--deterministic does not depend on the CPU)"
     )
 
 
@@ -117,9 +136,11 @@ def run(args: TrainPendulum) -> int:
     results = args.results or folder / "results.json"
     ck = args.checkpoint or folder / "agent.pt"
     config = args.agent.replace(seed=args.seed)
+    hz = None if args.deterministic else args.realtime
     if args.deterministic:
         config = config.replace(background=False)
-    hz = None if args.deterministic else args.realtime
+    elif hz is not None:  # the wall clock's pacing: a learner process, act never waits
+        config = config.replace(background=True)
     plain = {**dataclasses.asdict(args), "agent": config.to_dict(), "run_dir": str(folder.path)}
     with folder.starting():
         logger = TensorBoardLogger(folder.path)
@@ -172,6 +193,9 @@ def run(args: TrainPendulum) -> int:
             f"({ratio:5.2f} x opt)  |D^d| {rec.n_dynamics:4d}  |D^v| {rec.n_value:4d}  "
             f"{rec.mean_step_ms:6.1f} ms/step{_realtime_text(rec)}  ETA {progress.eta()}"
         )
+        warning = starved_warning(rec)
+        if warning is not None:
+            progress.line(warning)
 
     try:
         train(

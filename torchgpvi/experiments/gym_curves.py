@@ -31,6 +31,7 @@ from torchgpvi._validation import check_int
 from torchgpvi.agent import OnlineValueIteration
 from torchgpvi.rewards import QuadraticReward, Reward
 from torchgpvi.sb3 import LearnStep
+from torchgpvi.statistics import curve_arrays
 from torchgpvi.wrappers import CosSinToAngle, ScaleObservation
 
 __all__ = ["GymTask", "MOUNTAIN_CAR", "PENDULUM_V1", "TASKS", "evaluate_greedy", "run_curve"]
@@ -162,7 +163,7 @@ def run_curve(
             returns.append(evaluate_greedy(agent, eval_env, task.eval_seeds))
 
     t0 = time.perf_counter()
-    agent.learn(env, steps, callback=on_step, seed=seed)
+    agent.learn(steps, callback=on_step, env=env, seed=seed)
     wall = time.perf_counter() - t0
     agent.close()
     env.close()
@@ -178,29 +179,6 @@ def run_curve(
 
 
 # ------------------------------------------------------------------------- the docs' table
-def curve_arrays(task_results: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, list[int]]:
-    """One task's results (``{"seeds": {seed: run_curve(...)}}``) as arrays.
-
-    Returns:
-        ``(steps E, returns S x E, seeds S)``; every seed must have the same evaluation steps.
-
-    Raises:
-        InputValidationError: naming ``task_results`` if the seeds' steps differ or none exist.
-    """
-    from torchgpvi.errors import InputValidationError
-
-    runs = task_results.get("seeds", {})
-    if not runs:
-        raise InputValidationError("task_results: no seeds")
-    seeds = sorted(int(s) for s in runs)
-    steps = runs[str(seeds[0])]["steps"]
-    for s in seeds:
-        if runs[str(s)]["steps"] != steps:
-            raise InputValidationError(f"task_results: seed {s} was evaluated at other steps")
-    returns = np.array([runs[str(s)]["returns"] for s in seeds], dtype=np.float64)
-    return np.asarray(steps), returns, seeds
-
-
 def markdown_tables(results: dict[str, Any], reference: dict[str, Any]) -> str:
     """The docs' tables: per task, the greedy return over environment steps (median and
     quartiles over seeds, each seed's value), then the published model-free figures.
