@@ -16,6 +16,8 @@ Two backends, the same results in the same order:
 from __future__ import annotations
 
 import os
+import signal
+import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any, TypeVar
@@ -140,7 +142,8 @@ def parallel_map(
                 on_result(res)
             out.append(res)
         return out
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
+    pool = ProcessPoolExecutor(max_workers=jobs, initializer=_ignore_sigint)
+    try:
         futures = [pool.submit(_worker, (fn, a, k)) for a, k in calls]
         out = []
         for fut in futures:
@@ -148,4 +151,30 @@ def parallel_map(
             if on_result is not None:
                 on_result(res)
             out.append(res)
-        return out
+    except BaseException:  # Ctrl-C or a failed job: the workers stop now, not after their jobs
+        _terminate(pool)
+        raise
+    pool.shutdown()
+    return out
+
+
+def _ignore_sigint() -> None:
+    """A worker's initializer: Ctrl-C (SIGINT to the whole process group) is the parent's to
+    handle; the parent then stops the workers (:func:`_terminate`)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _terminate(pool: ProcessPoolExecutor) -> None:
+    """Stop ``pool``'s workers at once: SIGTERM, then SIGKILL after 1 s. (``shutdown`` alone
+    waits for the running jobs; Python 3.14's ``terminate_workers`` does this.)"""
+    procs = list(getattr(pool, "_processes", {}).values())
+    for p in procs:
+        if p.is_alive():
+            p.terminate()
+    deadline = time.monotonic() + 1.0
+    for p in procs:
+        p.join(max(0.0, deadline - time.monotonic()))
+        if p.is_alive():
+            p.kill()
+            p.join(1.0)
+    pool.shutdown(wait=False, cancel_futures=True)
