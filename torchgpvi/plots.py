@@ -382,8 +382,7 @@ def gym_curves_figure(results: dict[str, Any], reference: dict[str, Any]) -> Any
         results: ``{"tasks": {name: ...}}`` of ``benchmarks/gym_curves.py``.
         reference: ``docs/data/gym_reference.json`` (cited figures).
     """
-    from torchgpvi.experiments.gym_curves import curve_arrays
-    from torchgpvi.statistics import episode_quartiles
+    from torchgpvi.statistics import curve_arrays, episode_quartiles
 
     plt = _plt()
     names = list(results["tasks"])

@@ -15,6 +15,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -22,6 +23,7 @@ from torchgpvi._validation import check_int, check_nonnegative, check_positive
 from torchgpvi.errors import InputValidationError
 
 __all__ = [
+    "curve_arrays",
     "curve_figures",
     "episode_quartiles",
     "from_episode_median",
@@ -260,3 +262,24 @@ def run_target_odds(
         "within_q95": float(q95),
         "seed_runs": int(r.shape[0]),
     }
+
+
+def curve_arrays(task_results: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    """One task's results (``{"seeds": {seed: run_curve(...)}}``) as arrays.
+
+    Returns:
+        ``(steps E, returns S x E, seeds S)``; every seed must have the same evaluation steps.
+
+    Raises:
+        InputValidationError: naming ``task_results`` if the seeds' steps differ or none exist.
+    """
+    runs = task_results.get("seeds", {})
+    if not runs:
+        raise InputValidationError("task_results: no seeds")
+    seeds = sorted(int(s) for s in runs)
+    steps = runs[str(seeds[0])]["steps"]
+    for s in seeds:
+        if runs[str(s)]["steps"] != steps:
+            raise InputValidationError(f"task_results: seed {s} was evaluated at other steps")
+    returns = np.array([runs[str(s)]["returns"] for s in seeds], dtype=np.float64)
+    return np.asarray(steps), returns, seeds
