@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 import torch
 
+from torchgpvi.agent import OnlineValueIteration
 from torchgpvi.envs import PaperPendulum
 from torchgpvi.errors import (
     InputValidationError,
@@ -257,21 +258,37 @@ def test_an_absurd_state_is_rejected_by_name_and_changes_nothing(background):
         assert agent.learner_stats.transitions == 6 and not agent.learner_errors
 
 
-def test_act_and_predict_run_at_one_thread_beside_a_learner_process(agent, monkeypatch):
-    seen = []
-    real = type(agent).greedy_action
+@pytest.mark.parametrize("threads", [1, None])
+def test_the_agent_s_calls_run_at_its_threads_and_restore_the_caller_s(monkeypatch, threads):
+    """``threads=1`` (the default): act, predict and observe's learning at one thread;
+    ``threads=None``: the caller's setting, except act / predict beside a learner process.
+    The caller's count is restored after every call."""
+    seen: list[tuple[str, int]] = []
 
-    def spy(self, *args, **kwargs):
-        seen.append(torch.get_num_threads())
-        return real(self, *args, **kwargs)
+    def spy(name):
+        real = getattr(OnlineValueIteration, name)
 
-    monkeypatch.setattr(type(agent), "greedy_action", spy)
+        def wrapped(self, *args, **kwargs):
+            seen.append((name, torch.get_num_threads()))
+            return real(self, *args, **kwargs)
+
+        monkeypatch.setattr(OnlineValueIteration, name, wrapped)
+
+    spy("greedy_action")
+    spy("learn_transition")
+    s, a = np.array([0.1, 0.0]), np.array([1.0])
     torch.set_num_threads(2)
     try:
-        agent.act(np.array([0.1, 0.0]), explore=False)
-        assert seen == [1] and torch.get_num_threads() == 2  # restored for the caller
-        with pendulum_agent(0, **SMALL) as plain:  # in-process: the caller's setting
-            plain.act(np.array([0.1, 0.0]), explore=False)
-        assert seen == [1, 2]
+        with pendulum_agent(0, background=True, threads=threads, **SMALL) as agent:
+            agent.act(s, explore=False)
+            assert torch.get_num_threads() == 2
+        assert seen == [("greedy_action", 1)]  # beside a learner process: one thread
+        seen.clear()
+        with pendulum_agent(0, threads=threads, **SMALL) as plain:  # in process
+            plain.act(s, explore=False)
+            plain.observe(s, a, s)
+            assert torch.get_num_threads() == 2
+        n = 1 if threads == 1 else 2
+        assert seen == [("greedy_action", n), ("learn_transition", n)]
     finally:
         torch.set_num_threads(1)

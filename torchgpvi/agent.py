@@ -27,6 +27,8 @@ than a zero next state for a system that moves little per step.
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import math
 import os
 import time
@@ -49,6 +51,7 @@ from torchgpvi.errors import (
 from torchgpvi.gp.online import OnlineGP
 from torchgpvi.hyperparameters import HyperparameterSchedule
 from torchgpvi.learning import InProcessLearner, Learner, LearnerStats, ProcessLearner, StepInfo
+from torchgpvi.learning.base import at_threads
 from torchgpvi.logging import Logger, NullLogger, log_models
 from torchgpvi.rewards import Reward
 from torchgpvi.utils import wrap_periodic
@@ -72,6 +75,17 @@ STATE_LIMIT_WIDTHS = 100.0
 overflow the kernels and the reward, and poison both GPs."""
 STATE_LIMIT_ABS = 1e6
 """Without a state box, the largest ``|coordinate|`` accepted."""
+
+
+def _at_compute_threads(fn: Any) -> Any:
+    """Run the method under the agent's :meth:`~OnlineValueIteration.compute_threads`."""
+
+    @functools.wraps(fn)
+    def wrapper(self: OnlineValueIteration, *args: Any, **kwargs: Any) -> Any:
+        with self.compute_threads():
+            return fn(self, *args, **kwargs)
+
+    return wrapper
 
 
 class OnlineValueIteration(nn.Module):
@@ -481,7 +495,7 @@ class OnlineValueIteration(nn.Module):
                 low, high = self._box_cpu
                 return (low + r * (high - low)).numpy()
         bonus = self.config.exploration_bonus if explore else 0.0
-        with self.learner.control_threads():
+        with self.compute_threads():
             return self.greedy_action(s, bonus).detach().cpu().numpy()
 
     # ------------------------------------------------------------ observe
@@ -503,7 +517,18 @@ class OnlineValueIteration(nn.Module):
                 ``next_state``: shape, NaN/inf, bounds, a state far outside the state box);
                 everything is checked before anything changes, so the agent is unchanged.
         """
-        return self.learner.observe(state, action, next_state, adopt)
+        with self.compute_threads():
+            return self.learner.observe(state, action, next_state, adopt)
+
+    def compute_threads(self) -> contextlib.AbstractContextManager[None]:
+        """The torch thread setting the agent's calls run under: ``config.threads`` (restored
+        after; a no-op when already set), or with ``threads=None`` the learner's
+        (:meth:`~torchgpvi.learning.Learner.control_threads`: one thread beside a learner
+        process, else the caller's)."""
+        n = self.config.threads
+        if n is None:
+            return self.learner.control_threads()
+        return at_threads(n)
 
     def check_transition(
         self, state: object, action: object, next_state: object, *, numpy: bool = False
@@ -588,6 +613,7 @@ class OnlineValueIteration(nn.Module):
         self.logger.record("value/clipped_fraction", clipped)
         return StepInfo(added_d, added_v, clipped, timings, self.num_sweeps - n0)
 
+    @_at_compute_threads
     def sweep(self, *, repeated: bool = False) -> torch.Tensor:
         """One eq. 8 backup of every GP^v target over the action grid (or, with
         ``backup="gradient"``, a coarse grid refined by gradient ascent), checked by the value
@@ -639,6 +665,7 @@ class OnlineValueIteration(nn.Module):
             self.num_sweeps += 1
         return out.clipped_fraction
 
+    @_at_compute_threads
     def converge_values(
         self,
         tolerance: float | None = None,
@@ -709,6 +736,7 @@ class OnlineValueIteration(nn.Module):
         return float(self.q_function.spectral_radius(self.action_grid))
 
     # ---------------------------------------------------- hyperparameters
+    @_at_compute_threads
     def train_hyperparameters(self) -> None:
         """One synchronous round of both GPs (failures are warned about once and recorded)."""
         self.hyper.train_round()
@@ -1010,7 +1038,7 @@ class OnlineValueIteration(nn.Module):
         Raises:
             InputValidationError: naming ``observation`` (shape, non-finite values).
         """
-        with self.learner.control_threads():
+        with self.compute_threads():
             return sb3.predict(self, observation, deterministic)
 
     def __enter__(self) -> OnlineValueIteration:

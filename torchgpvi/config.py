@@ -461,6 +461,14 @@ class AgentConfig:
             (``learn``, ``rollout``, a hand loop on a simulator).
         learner: the process learner's settings.
         guard: the value guard.
+        threads: torch intra-op threads the agent's own calls run at (``act``, ``predict``,
+            ``observe``, ``sweep``, ``learn``; the caller's setting is restored after each). The
+            models are small (a few hundred support points at most), where a second thread
+            costs more in synchronisation than it gains, and far more when the cores are busy:
+            ``learn`` on Pendulum-v1 took 4.3 x longer at torch's default of 2 threads than at
+            1 on this 2-core machine with other work running (``benchmarks/threads.py``,
+            ``docs/data/threads.json``). ``None``: the caller's setting (with a learner process
+            running, ``act`` and ``predict`` still run at one thread).
         seed: seeds the agent's generator and the preloaded states.
     """
 
@@ -482,6 +490,7 @@ class AgentConfig:
     background: bool = False
     learner: LearnerConfig = field(default_factory=LearnerConfig)
     guard: GuardConfig = field(default_factory=GuardConfig)
+    threads: int | None = 1
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -498,6 +507,8 @@ class AgentConfig:
         if len(set(periodic)) != len(periodic):
             raise InputValidationError(f"periodic: repeated index in {periodic}")
         _set(self, "periodic", periodic)
+        if self.threads is not None:
+            V.check_int(self.threads, "threads", minimum=1)
         if (self.state_low is None) != (self.state_high is None):
             raise InputValidationError("state_low/state_high: give both or neither")
         if self.state_low is not None:

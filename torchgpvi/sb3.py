@@ -309,20 +309,21 @@ def learn(
             raise _Stop
 
     try:
-        while done < total:
-            episode += 1
-            traj = rollout(
-                env,
-                agent.act,
-                learner=agent,
-                max_steps=total - done,
-                seed=seed if episode == 1 else None,
-                options=options,
-                on_step=on_step,
-            )
-            returns.append(traj.episode_return)
-            if episode % log_interval == 0:
-                _log_episodes(agent, returns, len(traj), done, t_start)
+        with agent.compute_threads():  # the whole loop at the agent's threads (one switch)
+            while done < total:
+                episode += 1
+                traj = rollout(
+                    env,
+                    agent.act,
+                    learner=agent,
+                    max_steps=total - done,
+                    seed=seed if episode == 1 else None,
+                    options=options,
+                    on_step=on_step,
+                )
+                returns.append(traj.episode_return)
+                if episode % log_interval == 0:
+                    _log_episodes(agent, returns, len(traj), done, t_start)
     except _Stop:
         pass
     finally:

@@ -22,6 +22,8 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
+import torch
+
 __all__ = ["Learner", "LearnerStats", "StepInfo"]
 
 
@@ -116,3 +118,18 @@ class Learner(Protocol):
 def unchanged_threads() -> Iterator[None]:
     """The in-process learner's :meth:`Learner.control_threads`: nothing changes."""
     yield
+
+
+@contextlib.contextmanager
+def at_threads(n: int) -> Iterator[None]:
+    """Run the block at ``n`` torch intra-op threads, then restore the caller's count (a no-op
+    when it already is ``n``)."""
+    old = torch.get_num_threads()
+    if old == n:
+        yield
+        return
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old)
