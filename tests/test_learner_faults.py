@@ -63,6 +63,18 @@ def kill(agent) -> None:
         time.sleep(0.02)
 
 
+def die_after(agent, data, n: int) -> None:
+    """Learn ``data[:n]``, kill the learner, observe the rest while it is dead (its failure
+    warned about once)."""
+    for s, a, s1 in data[:n]:
+        agent.observe(s, a, s1)
+    agent.wait_learning()
+    kill(agent)
+    with pytest.warns(TorchGPVIWarning, match="learner failed"):
+        for s, a, s1 in data[n:]:
+            agent.observe(s, a, s1)
+
+
 @pytest.fixture
 def agent():
     a = pendulum_agent(0, background=True, **SMALL)
@@ -121,13 +133,7 @@ def test_transitions_observed_while_the_learner_is_dead_are_learned_after_a_rest
     """Killed after 10 transitions; 20 more observed while it is dead; after
     restart_learning() the models hold all 30, the support set the in-process learner's."""
     data = transitions(4, 30)
-    for s, a, s1 in data[:10]:
-        agent.observe(s, a, s1)
-    agent.wait_learning()
-    kill(agent)
-    with pytest.warns(TorchGPVIWarning, match="learner failed"):
-        for s, a, s1 in data[10:]:
-            agent.observe(s, a, s1)
+    die_after(agent, data, 10)
     with pytest.raises(LearnerError, match="restart_learning"):
         agent.wait_learning()
     assert agent.learner.pending == 20 and agent.learner_stats.transitions == 10
@@ -160,13 +166,7 @@ def test_past_the_backlog_a_dead_learner_s_oldest_transitions_are_counted_and_sa
 
 def test_stop_learning_learns_what_a_dead_learner_missed_here(agent):
     data = transitions(6, 12)
-    for s, a, s1 in data[:4]:
-        agent.observe(s, a, s1)
-    agent.wait_learning()
-    kill(agent)
-    with pytest.warns(TorchGPVIWarning, match="learner failed"):
-        for s, a, s1 in data[4:]:
-            agent.observe(s, a, s1)
+    die_after(agent, data, 4)
     agent.stop_learning()
     assert not agent.learner.background
     assert agent.num_steps == agent.learner_stats.transitions == 12

@@ -14,6 +14,7 @@ inputs, one hyperparameter set each).
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -386,9 +387,6 @@ class SEKernelGP(nn.Module):
         own stopping rules end it earlier); yields the loss of every function evaluation
         afterwards (one slice: its curvature pairs live only inside the call)."""
         params = list(self.parameters())
-        flags = [p.requires_grad for p in params]
-        for p in params:
-            p.requires_grad_(True)
         opt = torch.optim.LBFGS(params, lr=lr, max_iter=steps, line_search_fn="strong_wolfe")
         losses: list[torch.Tensor] = []
 
@@ -399,27 +397,18 @@ class SEKernelGP(nn.Module):
             losses.append(loss.detach())
             return loss
 
-        try:
+        with self._fitting(params):
             if steps and (should_stop is None or not should_stop()):
                 with torch.enable_grad():
                     opt.step(closure)
             yield from losses
-        finally:
-            self.model.eval()
-            self.likelihood.eval()
-            for p, f in zip(params, flags):
-                p.requires_grad_(f)
-            self._hyperparameters_changed()
 
     def _fit_steps(
         self, steps: int, lr: float, should_stop: Callable[[], bool] | None
     ) -> Iterator[torch.Tensor]:
         params = list(self.parameters())
-        flags = [p.requires_grad for p in params]
-        for p in params:
-            p.requires_grad_(True)
         opt = torch.optim.Adam(params, lr=lr)
-        try:
+        with self._fitting(params):
             for _ in range(steps):
                 if should_stop is not None and should_stop():
                     break
@@ -430,6 +419,16 @@ class SEKernelGP(nn.Module):
                     loss.backward()
                     opt.step()
                 yield loss.detach()
+
+    @contextlib.contextmanager
+    def _fitting(self, params: list[nn.Parameter]) -> Iterator[None]:
+        """While a fit runs: every parameter trainable; after it (however it ends), the
+        flags and eval mode restored and the change announced."""
+        flags = [p.requires_grad for p in params]
+        for p in params:
+            p.requires_grad_(True)
+        try:
+            yield
         finally:
             self.model.eval()
             self.likelihood.eval()
