@@ -14,12 +14,13 @@ draws nothing from the agent's generator, so the pauses do not change what is le
 their time is left out of the learning wall time. The 10 starts run in lockstep through one
 batched ``predict`` (the same greedy action as one ``predict`` per start).
 
-Schedules: ``old`` is a round every 10 transitions (``train_schedule="every"``, ``from_env``'s
-before issue 25); ``new`` is ``from_env``'s defaults as they are (the data-growth schedule,
-``train_schedule="doubling"``: rounds at 10, 20, 40, 80, 160 transitions, then every
-``train_every_max``); ``lbfgs`` is that with ``hyper_optimizer="lbfgs"``. ``--set key=value``
-adds a flat setting to every run (a JSON value, else a string). At most ``--jobs`` runs at once (one
-process each).
+Schedules: ``old`` is ``from_env`` before issue 25: a round every 10 transitions
+(``train_schedule="every"``) and GP^v's noise floor derived with the fraction 0.12; ``new`` is
+``from_env``'s defaults as they are (the data-growth schedule, ``train_schedule="doubling"``:
+rounds at 10, 20, 40, 80, 160 transitions, then every ``train_every_max``; the fraction 0.24);
+``lbfgs`` is that with ``hyper_optimizer="lbfgs"``. ``--set key=value`` adds a flat setting to
+every run (a JSON value, else a string); ``--seeds-of old=0,1,2`` gives one schedule its own
+seeds. At most ``--jobs`` runs at once (one process each), the slowest first.
 """
 
 from __future__ import annotations
@@ -40,6 +41,9 @@ SCHEDULES: dict[str, dict[str, Any]] = {
 }
 """Schedule name -> flat settings over the ``from_env`` defaults."""
 
+OLD_NOISE_FRACTION = 0.12
+"""``from_env``'s GP^v noise fraction before issue 25 (``old`` uses it)."""
+
 STARTS = range(10)
 HORIZON = 200
 
@@ -50,6 +54,12 @@ def _env():
     from torchgpvi.wrappers import CosSinToAngle
 
     return CosSinToAngle(gym.make("Pendulum-v1"))
+
+
+def _reward():
+    from torchgpvi import QuadraticReward
+
+    return QuadraticReward([1, 0.1], periodic=[0])
 
 
 def greedy_returns(agent: Any, starts=STARTS, horizon: int = HORIZON) -> list[float]:
@@ -86,15 +96,20 @@ def run_one(schedule: str, seed: int, steps: int, checkpoints: list[int], extra:
 
     import torch
 
-    from torchgpvi import OnlineValueIteration, QuadraticReward
+    from torchgpvi import OnlineValueIteration
 
     torch.set_num_threads(1)
     warnings.simplefilter("ignore")  # counted in the results (``divergences``) instead
     settings = {**SCHEDULES[schedule], **extra}
     env = _env()
-    agent = OnlineValueIteration.from_env(
-        env, QuadraticReward([1, 0.1], periodic=[0]), seed=seed, background=False, **settings
-    )
+    if schedule == "old" and "value_noise_floor" not in settings:  # the old derivation too
+        from torchgpvi.sb3 import VALUE_NOISE_FRACTION, settings_from_spaces
+
+        derived = settings_from_spaces(env.observation_space, env.action_space, _reward())
+        settings["value_noise_floor"] = (
+            derived["value_noise_floor"] * (OLD_NOISE_FRACTION / VALUE_NOISE_FRACTION) ** 2
+        )
+    agent = OnlineValueIteration.from_env(env, _reward(), seed=seed, background=False, **settings)
     marks = sorted(c for c in set(checkpoints) if 0 < c <= steps)
     curve: dict[int, list[float]] = {}
     paused = paused_cpu = 0.0
@@ -133,39 +148,6 @@ def run_one(schedule: str, seed: int, steps: int, checkpoints: list[int], extra:
     }
 
 
-def table(runs: list[dict]) -> str:
-    """The markdown table: schedule | seed | wall s | ms/step | mean ± std at each checkpoint."""
-    pts = runs[0]["checkpoints"]
-    head = "| schedule | seed | wall s | cpu s | ms/step | rounds d/v | " + " | ".join(
-        f"return @ {c}" for c in pts
-    )
-    lines = [head + " | diverged |", "|" + "---|" * (7 + len(pts))]
-    for r in runs:
-        cells = [f"{m:.1f} ± {s:.1f}" for m, s in zip(r["mean"], r["std"])]
-        rounds = f"{r['rounds'].get('dynamics', 0)}/{r['rounds'].get('value', 0)}"
-        lines.append(
-            f"| {r['schedule']} | {r['seed']} | {r['wall_s']:.1f} | {r['cpu_s']:.1f} | "
-            f"{r['ms_per_step']:.1f} | "
-            f"{rounds} | " + " | ".join(cells) + f" | {r.get('divergences', 0)} |"
-        )
-    by: dict[str, list[dict]] = {}
-    for r in runs:
-        by.setdefault(r["schedule"], []).append(r)
-    if all(len(v) > 1 for v in by.values()):
-        for name, rs in by.items():
-            wall = np.mean([r["wall_s"] for r in rs])
-            cpu = np.mean([r["cpu_s"] for r in rs])
-            ms = np.mean([r["ms_per_step"] for r in rs])
-            means = np.mean([r["mean"] for r in rs], axis=0)
-            cells = [f"{m:.1f}" for m in means]
-            lines.append(
-                f"| **{name}** | mean of {len(rs)} | {wall:.1f} | {cpu:.1f} | {ms:.1f} | | "
-                + " | ".join(cells)
-                + " | |"
-            )
-    return "\n".join(lines)
-
-
 def _parse_set(items: list[str]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for item in items:
@@ -187,10 +169,15 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     p.add_argument("--checkpoints", type=int, nargs="+", default=[250, 500, 1000, 1500, 2000])
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--jobs", type=int, default=1, help="runs at once (one process each)")
+    p.add_argument("--seeds-of", action="append", default=[], metavar="SCHEDULE=S,S,...")
     p.add_argument("--json", default=None, help="results file")
     args = p.parse_args(argv)
     extra = _parse_set(args.set)
-    jobs = [(s, seed) for s in args.schedules for seed in args.seeds]
+    own = {
+        k: [int(x) for x in v.split(",")] for k, _, v in (i.partition("=") for i in args.seeds_of)
+    }
+    jobs = [(s, seed) for s in args.schedules for seed in own.get(s, args.seeds)]
+    jobs.sort(key=lambda j: j[0] != "old")  # the slow ones first: the pool ends sooner
     work = [(s, seed, args.steps, args.checkpoints, extra) for s, seed in jobs]
     runs = []
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
@@ -202,13 +189,15 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                 f"{[round(m, 1) for m in r['mean']]} at {r['checkpoints']}",
                 flush=True,
             )
-    print(table(runs), flush=True)
+    from torchgpvi.experiments.doc_blocks import learn_speed_table
+
+    print(learn_speed_table(runs), flush=True)
     import torch
 
     from torchgpvi._bench import machine
 
     torch.set_num_threads(1)
-    out = {"machine": machine("cpu"), "overrides": extra, "runs": runs}
+    out = {"machine": machine("cpu"), "overrides": extra, "jobs": args.jobs, "runs": runs}
     if args.json:
         os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
         with open(args.json, "w") as fh:

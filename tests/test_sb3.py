@@ -60,15 +60,16 @@ def test_settings_from_spaces_numbers():
     s = settings_from_spaces(box, act, r)
     assert s["value_points"] == 200 and s["nu_dynamics"] == pytest.approx(0.032 * 4.0)
     # the reward's range over the box is at most 9 (s0 = 3) and at least 0: spread <= 9
-    assert 0 < s["value_noise_floor"] <= (0.12 * 9.0) ** 2
-    # the pendulum preset is the calibration point: nu 0.2 and a noise floor near 30
+    assert 0 < s["value_noise_floor"] <= (0.24 * 9.0) ** 2
+    # the pendulum preset is the calibration point: nu 0.2; the noise floor is (2 x 0.12 x the
+    # reward's range)^2 where the preset's 30 is (0.12 x the range)^2
     pend = settings_from_spaces(
         gym.spaces.Box(np.array([-math.pi, -6.0]), np.array([math.pi, 6.0]), dtype=np.float64),
         gym.spaces.Box(-5.0, 5.0, (1,), dtype=np.float64),
         QuadraticReward([1.0, 1.0], periodic=[0]),
     )
     assert pend["nu_dynamics"] == pytest.approx(0.2, abs=0.005)
-    assert 20 < pend["value_noise_floor"] < 35
+    assert 4 * 20 < pend["value_noise_floor"] < 4 * 35
     unbounded = gym.spaces.Box(-np.inf, np.inf, (2,), dtype=np.float64)
     s = settings_from_spaces(unbounded, act, r)
     assert "state_low" not in s and "nu_dynamics" not in s

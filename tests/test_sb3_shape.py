@@ -149,3 +149,13 @@ def test_learn_is_reproducible_from_the_agent_s_seed_alone():
     a, b, c = run(0), run(0), run(1)
     assert_same_state(agent_state(a), agent_state(b))
     assert not np.array_equal(a.dynamics.inputs.numpy(), c.dynamics.inputs.numpy())
+
+
+def test_from_env_rounds_follow_the_data_unless_the_rounds_are_set():
+    env = pendulum()
+    sizes = {k: v for k, v in TINY.items() if k != "hyper_steps"}  # (a round setting)
+    derived = OnlineValueIteration.from_env(env, reward(), **sizes).config.training
+    assert derived.schedule == "doubling" and derived.due(160) and not derived.due(300)
+    every = OnlineValueIteration.from_env(env, reward(), train_every=50, **sizes).config.training
+    assert every.schedule == "every" and every.every == 50
+    assert not every.due(100 + 1) and every.due(150)

@@ -26,12 +26,14 @@ values ``docs/experiments.md`` measured) and overridden by any setting given:
   ``capacity_value`` when that is given;
 * ``nu`` of both support sets is ``0.032 x`` the smallest width of the state box and the action
   box (the pendulum: ``0.032 x 2 pi = 0.2``); with an unbounded box the config default stays;
-* GP^v's noise floor is ``(0.12 x (max r - min r))^2`` over the preloaded states (the
-  pendulum: 30);
+* GP^v's noise floor is ``(0.24 x (max r - min r))^2`` over the preloaded states (twice the
+  pendulum preset's standard deviation, whose floor of 30 is ``(0.12 x (max r - min r))^2``:
+  :data:`VALUE_NOISE_FRACTION`);
 * the periodic coordinates are the env's ``periodic`` attribute (set by
   :class:`~torchgpvi.wrappers.CosSinToAngle` and the package's envs), else the reward's;
 * hyperparameter rounds as the data grows (``train_schedule="doubling"``,
-  :data:`FROM_ENV_SCHEDULE`) unless a ``training`` section is given.
+  :data:`FROM_ENV_SCHEDULE`) unless any hyperparameter-round setting is given
+  (``train_every=50`` then means a round every 50 transitions, as it says).
 """
 
 from __future__ import annotations
@@ -50,7 +52,7 @@ from gymnasium import spaces
 
 from torchgpvi import _validation as V
 from torchgpvi import settings as numerics
-from torchgpvi.config import ValueConfig
+from torchgpvi.config import FLAT_KEYS, ValueConfig
 from torchgpvi.errors import InputValidationError
 from torchgpvi.logging import TensorBoardLogger
 from torchgpvi.rewards import Reward
@@ -72,8 +74,12 @@ NU_FRACTION = 0.032
 """``nu`` as a fraction of the smallest box width (the pendulum preset: 0.2 / 2 pi)."""
 VALUE_POINTS_PER_DIM = 100
 """Preloaded GP^v states per state dimension (the pendulum preset: 200 for d = 2)."""
-VALUE_NOISE_FRACTION = 0.12
-"""GP^v's noise standard deviation as a fraction of the reward's range over the state box."""
+VALUE_NOISE_FRACTION = 0.24
+"""GP^v's noise standard deviation as a fraction of the reward's range over the state box. At
+0.12 (the pendulum preset's ratio) GP^v interpolated its bootstrapped targets (noise 1e-4 of the
+signal variance), the backup was not a contraction and ``learn`` on Pendulum-v1 diverged on one
+of 3 seeds; 0.24 ended all 3 near the optimum (``benchmarks/learn_speed.py``, ``docs/data/
+learn_speed_probes.json``)."""
 FROM_ENV_SCHEDULE = "doubling"
 """``from_env``'s hyperparameter schedule (``train_schedule``): rounds at 10, 20, 40, 80, 160
 transitions, then every 200 (:class:`~torchgpvi.config.TrainingConfig`). On Pendulum-v1 it
@@ -208,8 +214,9 @@ def env_settings(
     cap = _value_budget(settings)
     if cap is not None and "value_points" in derived and "value_points" not in settings:
         derived["value_points"] = min(derived["value_points"], int(cap))  # fits the budget
-    if "training" not in settings:  # rounds as the data grows (a section given wins whole)
-        derived["train_schedule"] = FROM_ENV_SCHEDULE
+    training_keys = {k for k, (section, _) in FLAT_KEYS.items() if section == "training"}
+    if "training" not in settings and not training_keys & set(settings):
+        derived["train_schedule"] = FROM_ENV_SCHEDULE  # unless the rounds were set explicitly
     derived.update(settings)
     names = env_attr(env, "state_names")
     return derived, None if names is None else tuple(str(n) for n in names)
