@@ -49,6 +49,7 @@ nav:
       - torchgpvi.envs: reference/envs.md
       - torchgpvi.baselines: reference/baselines.md
       - torchgpvi.learning: reference/learning.md
+      - torchgpvi.change_detection: reference/change_detection.md
       - torchgpvi.checkpoint: reference/checkpoint.md
       - torchgpvi.logging: reference/logging.md
       - torchgpvi.settings: reference/settings.md

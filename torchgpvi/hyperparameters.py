@@ -53,11 +53,18 @@ class HyperparameterSchedule:
         }
         self.logger: Logger = logger if logger is not None else NullLogger()
         self.errors: list[BaseException] = []
+        self.paused_until = 0  # no round is due before this many transitions (pause_until)
+
+    def pause_until(self, num_steps: int) -> None:
+        """Skip every round due before ``num_steps`` transitions (e.g. after a detected change
+        of the dynamics, until post-change data dominate: :mod:`torchgpvi.change_detection`).
+        In-process rounds only: a learner process runs its own schedule."""
+        self.paused_until = max(self.paused_until, int(num_steps))
 
     def after_step(self, num_steps: int) -> None:
         """Called once per learned transition (``num_steps`` counts them, from 1): the round
         due there, if any (:meth:`due`)."""
-        if self.due(num_steps):
+        if self.due(num_steps) and num_steps >= self.paused_until:
             self.train_round(num_steps)
 
     def due(self, num_steps: int) -> bool:
@@ -76,6 +83,8 @@ class HyperparameterSchedule:
         (``None``: all; :meth:`~torchgpvi.config.TrainingConfig.trains`)."""
         if due_point is None:
             return self.trainers
+        if due_point < self.paused_until:
+            return {}
         return {n: tr for n, tr in self.trainers.items() if self.config.trains(n, due_point)}
 
     def train_round(self, due_point: int | None = None) -> None:
