@@ -32,8 +32,27 @@ def trained():
     return agent
 
 
-def test_backup_matches_monte_carlo(trained):
+@pytest.fixture(scope="module")
+def trained_gp():
+    agent = pendulum_agent(3, background=False, value_points=40, value_form="gp")
+    run(agent, 60, seed=3)
+    return agent
+
+
+@pytest.fixture(scope="module")
+def trained_avg():
+    agent = pendulum_agent(3, background=False, value_points=40, value_form="averager")
+    run(agent, 60, seed=3)
+    return agent
+
+
+def _samples(mu, var, n, g):
+    return mu + var.sqrt() * torch.randn(n, mu.shape[-1], generator=g, dtype=mu.dtype)
+
+
+def test_backup_matches_monte_carlo_gp_read_out(trained_gp):
     """Q(s, a) = E[r(s') + gamma V(s')] with s' ~ N(mu^d, var^d): closed form vs sampling."""
+    trained = trained_gp
     g = torch.Generator().manual_seed(0)
     S = trained.value.inputs[:3]
     A = trained.action_grid[::8]
@@ -43,10 +62,44 @@ def test_backup_matches_monte_carlo(trained):
         n = 100_000
         for i in range(S.shape[0]):
             for j in range(A.shape[0]):
-                x = mu[i, j] + var[i, j].sqrt() * torch.randn(n, 2, generator=g, dtype=mu.dtype)
+                x = _samples(mu[i, j], var[i, j], n, g)
                 vals = trained.reward(x) + trained.config.gamma * trained.value.predict(x)[0][:, 0]
                 se = vals.std() / math.sqrt(n)
                 assert abs(float(res.q[i, j] - vals.mean())) < 4 * float(se) + 1e-9
+
+
+def test_backup_matches_monte_carlo_averager(trained_avg):
+    """The averager's two kernel sums ``E[k(s', X)] y`` and ``E[k(s', X)] 1`` and ``I_R``
+    against sampling ``s'`` and evaluating the plain kernel; Q is then the read-out
+    ``I_R + gamma (N + c ybar) / (D + c)`` of those sums (to round-off)."""
+    trained = trained_avg
+    assert trained.q_function.form == "averager"
+    g = torch.Generator().manual_seed(0)
+    S = trained.value.inputs[:3]
+    A = trained.action_grid[::8]
+    fv = trained.value.gp.factor()
+    y = trained.value.targets[:, 0]
+    c = trained.config.value.prior_weight * float(fv.prior_var[0])
+    with torch.no_grad():
+        res = trained.q_function.backup(S, A)
+        mu, var = trained.next_state(S.unsqueeze(1), A.unsqueeze(0))  # 3 x 3 x 2
+        n = 40_000
+        for i in range(S.shape[0]):
+            for j in range(A.shape[0]):
+                x = _samples(mu[i, j], var[i, j], n, g)
+                k = fv.cross_kernel(x)[0]  # n x m, the kernel itself (no eq. 8)
+                num, den, ir = k @ y, k.sum(1), trained.reward(x)
+                for v in (num, den, ir):
+                    assert v.std() > 0
+                closed = res.q[i, j]
+                sampled = ir.mean() + trained.config.gamma * (num.mean() + c * y.mean()) / (
+                    den.mean() + c
+                )
+                # the error of a ratio of means, to first order
+                se_n, se_d = num.std() / math.sqrt(n), den.std() / math.sqrt(n)
+                ratio = (num.mean() + c * y.mean()) / (den.mean() + c)
+                se = ir.std() / math.sqrt(n) + (se_n + abs(ratio) * se_d) / (den.mean() + c)
+                assert abs(float(closed - sampled)) < 4 * float(se) + 1e-9, (i, j)
 
 
 def test_backup_is_batched_equal_to_per_point(trained):

@@ -58,6 +58,8 @@ def test_every_flat_key_reaches_its_field():
                 "informative": "oldest",
                 "every": "doubling",
                 "adam": "lbfgs",
+                "averager": "gp",
+                "gp": "averager",
             }[v],
             tuple: lambda v, shift=-1.0 if "low" in name else 1.0: tuple(x + shift for x in v),
             type(None): lambda v: 3,

@@ -18,7 +18,7 @@ from torchgpvi.value_guard import ValueGuard
 def _diverging_agent(**kw):
     """Unbounded values, a GP^v whose backup has spectral radius > 1 (measured: 2.1)."""
     agent, _ = scenario_agent(
-        40, 60, 11, **{"value_bounds": False, "value_noise_floor": 1e-6, **kw}
+        40, 60, 11, **{"value_bounds": False, "value_noise_floor": 1e-6, "value_form": "gp", **kw}
     )
     agent.value.gp.set_hyperparameters(lengthscale=[[2.0, 6.0]], outputscale=1e4, noise=1e-4)
     return agent

@@ -135,7 +135,7 @@ def test_grid_drops_the_rows_of_informatively_removed_value_states():
 
 
 def test_q_function_uses_the_value_gps_one_output():
-    agent = pendulum_agent(0, background=False, value_points=10, n_actions=5)
+    agent = pendulum_agent(0, background=False, value_points=10, n_actions=5, value_form="gp")
     agent.value.set_targets(torch.linspace(-1, 1, 10, dtype=torch.float64).unsqueeze(-1))
     S, A = agent.value.inputs, agent.action_grid
     with torch.no_grad():
@@ -427,7 +427,7 @@ def test_repeated_backups_keep_the_linear_map_and_equal_the_eq8_sum_while_the_mo
 def test_the_kept_map_is_dropped_when_hyperparameters_change_and_never_kept_past_its_limit():
     from torchgpvi.testing import scenario_agent
 
-    agent, _ = scenario_agent(20, 30, 7)
+    agent, _ = scenario_agent(20, 30, 7, value_form="gp")  # every GP^v parameter moves V
     qf, S, A = agent.q_function, agent.value.inputs, agent.action_grid
     with torch.no_grad():
         for _ in range(5):  # plain sweeps: no W
@@ -479,7 +479,8 @@ def test_converge_values_reaches_the_fixed_point_of_the_greedy_backup():
 
     # no clamp (a linear fixed point); gamma 0.9: a contraction with margin (at 0.995 the radius
     # is 0.998 and the greedy actions keep switching)
-    agent, _ = scenario_agent(40, 60, 11, value_bounds=False, gamma=0.9)
+    # the GP read-out: its backup need not contract, which the guard part below needs
+    agent, _ = scenario_agent(40, 60, 11, value_bounds=False, gamma=0.9, value_form="gp")
     agent.value.set_targets(torch.zeros(40, 1, dtype=torch.float64))
     n = agent.converge_values(1e-12, 5000, guard=False)
     assert 1 < n < 5000  # no guard: it stopped because a sweep changed less than 1e-12

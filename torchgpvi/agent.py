@@ -199,6 +199,8 @@ class OnlineValueIteration(nn.Module):
             cfg.gamma,
             cfg.value.truncation,
             cutoff=cfg.value.cutoff,
+            form=cfg.value.form,
+            prior_weight=cfg.value.prior_weight,
         )
         self.grid_greedy = GridGreedy(self.q_function)
         self.guard = ValueGuard(cfg.guard, self.reward.bounds, cfg.gamma)
@@ -582,8 +584,8 @@ class OnlineValueIteration(nn.Module):
         added_v = self.value.is_new(s)
         if added_v:
             with torch.no_grad():
-                v1 = self.value.predict(s1.unsqueeze(0))[0]  # 1 x 1 (0 for an empty GP^v)
-                y = self.reward(s1.unsqueeze(0)).unsqueeze(-1) + self.config.gamma * v1
+                v1 = self.q_function.value_at(s1.unsqueeze(0))  # 1: V as the backup reads it
+                y = (self.reward(s1.unsqueeze(0)) + self.config.gamma * v1).unsqueeze(-1)
         # GP^d: add or project (lines 3-8); the target is the wrapped state change
         added_d = self.dynamics.observe(torch.cat([s, a]), target_d)
         t["dynamics"] = time.perf_counter()

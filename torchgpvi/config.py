@@ -187,6 +187,19 @@ class ValueConfig(SupportSetConfig):
             factor is below ``cutoff`` (:func:`~torchgpvi.gp.moments.sum_exp_products_cutoff`;
             ``Q`` then moves by at most ``gamma x cutoff x K x sf2 x ||alpha||_1``); CPU
             sweeps only, ``0``: off.
+        form: how ``E[V(s')]`` is read from GP^v's support targets ``y``
+            (``docs/algorithm.md``, "A backup that contracts"). ``"averager"``:
+            ``(sum_j E[k(s', x_j)] y_j + c mean(y)) / (sum_j E[k(s', x_j)] + c)``, a convex
+            combination of the targets, so the backup is a ``gamma``-contraction in the sup
+            norm whatever the data, noise or lengthscales (Gordon 1995; Ormoneit & Sen 2002),
+            and far from the data ``V`` falls back to the targets' mean instead of the
+            optimistic 0; but its bandwidth is GP^v's trained lengthscales, which grew until
+            ``V`` went flat on Pendulum-v1 (``docs/data/averager_from_env_probe.json``).
+            ``"gp"`` (the default): the GP posterior mean ``E[k(s', X)] K^-1 y`` of the paper
+            (eq. 8), whose backup's spectral radius exceeded 1 on both systems.
+        prior_weight: ``c`` of the averager in units of GP^v's prior variance ``k(x, x)``: the
+            targets' mean weighs as much as ``prior_weight`` support points at the query
+            (> 0; it also bounds the averager's modulus below ``gamma`` when it is used alone).
     """
 
     budget: int | None = 250
@@ -194,9 +207,13 @@ class ValueConfig(SupportSetConfig):
     preload: int = 0
     truncation: float = 1e-10
     cutoff: float = 0.0
+    form: Literal["averager", "gp"] = "gp"
+    prior_weight: float = 0.1
 
     def __post_init__(self) -> None:
         self._check("value")
+        _choice(self.form, "value_form", ("averager", "gp"))
+        V.check_positive(self.prior_weight, "value_prior_weight")
         V.check_int(self.preload, "value_points", minimum=0)
         V.check_in_range(self.truncation, "value_truncation", 0.0, 1.0)
         V.check_in_range(self.cutoff, "value_cutoff", 0.0, 1.0)
@@ -404,6 +421,8 @@ FLAT_KEYS: dict[str, tuple[str, str]] = {
     "value_points": ("value", "preload"),
     "value_truncation": ("value", "truncation"),
     "value_cutoff": ("value", "cutoff"),
+    "value_form": ("value", "form"),
+    "value_prior_weight": ("value", "prior_weight"),
     "train_every": ("training", "every"),
     "hyper_steps": ("training", "steps"),
     "hyper_lr": ("training", "lr"),

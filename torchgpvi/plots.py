@@ -90,7 +90,7 @@ def value_and_policy_figure(
         np.stack([X.ravel(), Y.ravel()], -1), dtype=agent.dtype, device=agent.device
     )
     with torch.no_grad():
-        V = agent.value.predict(S)[0].cpu().numpy().reshape(X.shape)
+        V = agent.q_function.value_at(S).cpu().numpy().reshape(X.shape)
         q, _ = agent.q_function(S.unsqueeze(1), agent.action_grid.unsqueeze(0))
         A = agent.action_grid[q.argmax(dim=1), 0].cpu().numpy().reshape(X.shape)
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)

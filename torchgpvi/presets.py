@@ -170,6 +170,7 @@ def gpdp_agent(
         capacity_dynamics=None,  # every transition and every sampled state: no budgets
         capacity_value=None,
         background=False,  # GPDP is offline: its sweeps run in the caller
+        value_form="gp",  # GPDP's value model is the GP posterior mean (Deisenroth et al.)
     )
     if overrides:
         config = config.replace(**overrides)

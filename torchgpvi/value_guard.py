@@ -71,6 +71,7 @@ class ValueGuard:
         self.low = lo / (1.0 - self.gamma)
         self.high = hi / (1.0 - self.gamma)
         self._scale: torch.Tensor | float = 0.0  # the largest |I_R| seen in any backup
+        self._clipped: torch.Tensor | int = 0  # checked sweeps that clipped any target
         self.divergences = 0  # sweeps found diverging (reported)
         self._pending: list[GuardedValues] = []  # checked, not yet looked at by the host
 
@@ -82,6 +83,14 @@ class ValueGuard:
     @reward_scale.setter
     def reward_scale(self, value: float) -> None:
         self._scale = float(value)
+
+    @property
+    def clipped_sweeps(self) -> int:
+        """Sweeps checked so far (since construction, not checkpointed) in which the bounds
+        or the divergence bound clipped at least one target, or which were not applied (one
+        host sync). With the averaging read-out (``ValueConfig.form``) the backup stays in
+        the bounds by construction, so this stays 0."""
+        return int(self._clipped)
 
     @property
     def divergence_bound(self) -> float:
@@ -117,6 +126,7 @@ class ValueGuard:
         out = torch.where(finite, torch.minimum(values.abs(), bound) * values.sign(), previous)
         out = torch.where(over | ~finite, out, values)  # untouched where in bounds: bit-exact
         peak = torch.where(finite, values.abs().max(), torch.full_like(frac, float("inf")))
+        self._clipped = self._clipped + (frac > 0).to(torch.int64)
         return GuardedValues(out, frac, diverged, finite, peak)
 
     def report(self, guarded: GuardedValues, logger: Logger) -> None:

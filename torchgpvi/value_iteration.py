@@ -25,6 +25,7 @@ from torchgpvi import settings
 from torchgpvi.errors import InputValidationError
 from torchgpvi.gp import moments
 from torchgpvi.gp.events import Change, SupportTrail
+from torchgpvi.gp.factor import Factor
 from torchgpvi.gp.fixed_queries import FixedQueries
 from torchgpvi.gp.online import OnlineGP
 from torchgpvi.rewards import Reward
@@ -255,6 +256,18 @@ class QFunction:
         cutoff: a CPU sweep also drops each eq. 8 term whose kernel factor is below it
             (:func:`~torchgpvi.gp.moments.sum_exp_products_cutoff`: ``Q`` moves by at most
             ``gamma x cutoff x K x sf2 x ||alpha||_1``, ``K`` images per point; ``0``: off).
+        form: how ``E[V(s')]`` is read from GP^v (see **The value read-out**): ``"gp"`` (the
+            posterior mean, eq. 8) or ``"averager"``.
+        prior_weight: the averager's ``c`` in units of GP^v's prior variance.
+
+    **The value read-out** (:meth:`expected_value`). ``"gp"``: ``E[V(s')] = w(s')^T K^-1 y``
+    with ``w_j(s') = E[k(s', x_j)]`` (eq. 8). ``"averager"``: ``E[V(s')] = (w^T y + c ybar) /
+    (w^T 1 + c)`` with ``ybar`` the targets' mean and ``c = prior_weight x k(x, x)``: a convex
+    combination of the targets (``w_j >= 0``), so the backup ``y -> max_a [I_R + gamma
+    V(s'_a)]`` is a ``gamma``-contraction in the sup norm and its greedy linear part is
+    ``gamma`` times a row-stochastic matrix (spectral radius exactly ``gamma``). The ratio of
+    expectations stands in for the expectation of the ratio (both moments in closed form,
+    ``docs/algorithm.md``).
     """
 
     def __init__(
@@ -266,7 +279,17 @@ class QFunction:
         truncation: float = 0.0,
         cache_limit: int = 1 << 23,
         cutoff: float = 0.0,
+        form: str = "gp",
+        prior_weight: float = 0.1,
     ):
+        if form not in ("gp", "averager"):
+            raise InputValidationError(f"form: expected 'gp' or 'averager', got {form!r}")
+        if not prior_weight > 0.0:
+            raise InputValidationError(f"prior_weight: expected > 0, got {prior_weight!r}")
+        self.form = form
+        self.prior_weight = float(prior_weight)
+        self._weights_key: object | None = None  # the factor _weights was built for
+        self._weights: torch.Tensor | None = None  # 1 x n x 2: [y, 1]
         self.next_state = next_state
         self.value = value
         self.reward = reward
@@ -331,8 +354,82 @@ class QFunction:
         ir = self.reward.expected(mu, var)
         if len(self.value) == 0:
             return ir, ir
-        ev = self.value.expected_mean(mu, var, n_images=n_images, cutoff=cutoff)[..., 0]
+        ev = self.expected_value(mu, var, n_images=n_images, cutoff=cutoff)
         return ir + self.gamma * ev, ir
+
+    # ------------------------------------------------------- the value read-out
+    def expected_value(
+        self,
+        mu: torch.Tensor,
+        var: torch.Tensor | None,
+        *,
+        n_images: int | None = None,
+        cutoff: float = 0.0,
+    ) -> torch.Tensor:
+        """``E[V(s')]`` at ``s' ~ N(mu, diag var)`` (``... x d`` each; ``var=None``: the value
+        at ``mu``) -> ``...``, in this Q-function's read-out (see the class docs); 0 for an
+        empty GP^v. ``n_images``, ``cutoff``: as in :meth:`q_from_moments`."""
+        if len(self.value) == 0:
+            return mu.new_zeros(mu.shape[:-1])
+        if self.form == "gp":
+            if var is None:
+                return self.value.predict(mu)[0][..., 0]
+            return self.value.expected_mean(mu, var, n_images=n_images, cutoff=cutoff)[..., 0]
+        self.value.apply_offered()
+        fv = self.value.gp.factor()
+        batch = mu.shape[:-1] if var is None else torch.broadcast_shapes(mu.shape, var.shape)[:-1]
+        d = mu.shape[-1]
+        m2 = mu.expand(*batch, d).reshape(-1, d)
+        v2 = None if var is None else var.expand(*batch, d).reshape(-1, d)
+        return self.averaged(fv, m2, v2, n_images=n_images, cutoff=cutoff).reshape(batch)
+
+    def averaged(
+        self,
+        fv: Factor,
+        mu: torch.Tensor,
+        var: torch.Tensor | None,
+        *,
+        n_images: int | None = None,
+        cutoff: float = 0.0,
+        features: moments.SupportFeatures | None = None,
+    ) -> torch.Tensor:
+        """The averager's ``E[V(s')]`` on GP^v's factor ``fv``: ``q x d`` moments -> ``q``.
+
+        ``(w^T y + c ybar) / (w^T 1 + c)`` with ``w = E[k(s', X)]`` (both sums from one set of
+        kernel terms, :func:`~torchgpvi.gp.moments.expected_mean_columns`)."""
+        B = self._value_weights(fv)
+        per = fv.kernel_kwargs
+        if n_images is not None:
+            per = {**per, "n_images": n_images}
+        if features is None and moments._fast_path(mu):
+            features = fv.support_features(per["n_images"])
+        s = moments.expected_mean_columns(
+            mu,
+            var,
+            fv.X,
+            B,
+            fv.lengthscale,
+            fv.outputscale,
+            **per,
+            features=features,
+            cutoff=cutoff,
+        )[:, 0]  # q x 2
+        c = self.prior_weight * fv.prior_var[0]
+        ybar = B[0, :, 0].mean()
+        return (s[:, 0] + c * ybar) / (s[:, 1] + c)
+
+    def _value_weights(self, fv: Factor) -> torch.Tensor:
+        """``1 x n x 2``: GP^v's targets and ones, kept per factor (new targets, new factor)."""
+        if self._weights_key is not fv or self._weights is None:
+            y = self.value.targets[:, 0]
+            self._weights = torch.stack([y, torch.ones_like(y)], dim=-1).unsqueeze(0)
+            self._weights_key = fv
+        return self._weights
+
+    def value_at(self, states: torch.Tensor) -> torch.Tensor:
+        """``V`` at deterministic ``... x d`` states -> ``...`` (the read-out of
+        :meth:`expected_value` with no input variance; 0 for an empty GP^v)."""
+        return self.expected_value(states, None)
 
     def backup(
         self, states: torch.Tensor, actions: torch.Tensor, *, repeated: bool = False
@@ -398,9 +495,8 @@ class QFunction:
         m, p = states.shape[0], actions.shape[0]
         if same and self._op is not None:
             ir, W = self._op
-            alpha = self.value.gp.factor().alpha[0]  # GP^v's one output
             self.operator_hits += 1
-            return ir + self.gamma * torch.mv(W, alpha).view(m, p), ir
+            return ir + self.gamma * self._kept_values(W).view(m, p), ir
         self._op_seen = self._op_seen + 1 if same else 1  # backups on these models so far
         self._op_key, self._op = key, None
         mu, var = self.next_state.grid(states, actions, support=self.value)  # m x p x d
@@ -413,8 +509,17 @@ class QFunction:
         W = self._expected_kernel_rows(mu.reshape(m * p, -1), var.reshape(m * p, -1), n_images)
         ir = self.reward.expected(mu, var)
         self._op = (ir, W)
-        alpha = self.value.gp.factor().alpha[0]
-        return ir + self.gamma * torch.mv(W, alpha).view(m, p), ir
+        return ir + self.gamma * self._kept_values(W).view(m, p), ir
+
+    def _kept_values(self, W: torch.Tensor) -> torch.Tensor:
+        """``E[V(s')]`` from kept kernel rows ``W`` (``q x n``) -> ``q``, in the read-out."""
+        fv = self.value.gp.factor()
+        if self.form == "gp":
+            return torch.mv(W, fv.alpha[0])  # GP^v's one output
+        B = self._value_weights(fv)[0]  # n x 2
+        s = W @ B
+        c = self.prior_weight * fv.prior_var[0]
+        return (s[:, 0] + c * B[:, 0].mean()) / (s[:, 1] + c)
 
     def _expected_kernel_rows(
         self, mu: torch.Tensor, var: torch.Tensor, n_images: int | None
@@ -495,26 +600,35 @@ class QFunction:
                 f"actions: expected {m} rows (one per GP^v support state), got {actions.shape[0]}"
             )
         with torch.no_grad():
-            A, r = self._policy_backup(actions)
+            A, r = self.policy_operator(actions)
             radius = torch.linalg.eigvals(A).abs().max()
             eye = torch.eye(m, dtype=S.dtype, device=S.device)
             y = torch.linalg.solve(eye - A, r)
         return PolicyEvaluation(y, radius, radius < 1.0)
 
-    def _policy_backup(self, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def policy_operator(self, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The backup with fixed ``actions`` (``m x da``) at GP^v's ``m`` support states as
-        ``y -> R_pi + A y``: ``(A, R_pi)`` with ``A = gamma W_pi K^-1`` (``m x m``) and
-        ``R_pi[i] = I_R(s'_i)`` (``m``). No autograd."""
+        ``y -> R_pi + A y``: ``(A, R_pi)`` (``m x m``, ``m``) with ``R_pi[i] = I_R(s'_i)`` and,
+        for ``W_pi[i, j] = E[k(s'_i, x_j)]``, ``A = gamma W_pi K^-1`` (the GP read-out) or
+        ``A = gamma (W_pi + c/m 1 1^T) / (W_pi 1 + c)`` row by row (the averager:
+        non-negative rows summing to ``gamma``). No autograd."""
         S = self.value.inputs
         with torch.no_grad():
             mu, var = self.next_state(S, actions)
             gp = self.value.gp
             W = gp.expected_kernel(mu, var)[0]  # m x m
-            A = self.gamma * gp.solve(W.T.unsqueeze(0))[0].T
+            if self.form == "gp":
+                A = self.gamma * gp.solve(W.T.unsqueeze(0))[0].T
+            else:  # (W + c/m 1 1^T) / (W 1 + c): row-stochastic
+                c = self.prior_weight * gp.factor().prior_var[0]
+                m = W.shape[0]
+                A = self.gamma * (W + c / m) / (W.sum(1, keepdim=True) + c)
             return A, self.reward.expected(mu, var)
 
     def spectral_radius(self, actions: torch.Tensor) -> torch.Tensor:
-        """Spectral radius of the greedy backup's linear part ``y -> gamma W_pi K^-1 y``.
+        """Spectral radius of the greedy backup's linear part ``y -> A y``
+        (:meth:`policy_operator`: ``gamma W_pi K^-1`` for the GP read-out; exactly ``gamma``
+        for the averager, whose ``A`` is ``gamma`` times a row-stochastic matrix).
 
         ``W_pi[i, j] = E[k(s'_i, x_j)]`` over GP^v's support states ``x`` with the greedy action
         at each (from a backup over ``actions``, ``p x da``). Below 1 the backup is a
@@ -527,7 +641,7 @@ class QFunction:
         if S.shape[0] == 0:
             return S.new_zeros(())
         with torch.no_grad():
-            A, _ = self._policy_backup(self.backup(S, actions).actions)
+            A, _ = self.policy_operator(self.backup(S, actions).actions)
             return torch.linalg.eigvals(A).abs().max()
 
 
@@ -650,6 +764,9 @@ class GridGreedy:
             ir = ir + bonus * (latent / pre["prior"]).sum(0)
         if fv is None:
             return ir
+        if q.form == "averager":
+            ev = q.averaged(fv, mu, var, features=fv.support_features())
+            return ir + q.gamma * ev
         ev = moments.expected_mean(
             mu,
             var,

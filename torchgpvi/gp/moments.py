@@ -43,6 +43,7 @@ __all__ = [
     "expected_kernel",
     "periodic_kxx",
     "expected_mean",
+    "expected_mean_columns",
     "expected_moments",
     "image_bound",
     "images_needed",
@@ -246,22 +247,22 @@ def _sum_exp_products(A: torch.Tensor, Bt: torch.Tensor, w: torch.Tensor) -> tor
     """``exp(A @ Bt) @ w`` without autograd, in row blocks through one reused buffer.
 
     Args:
-        A: ``b x q x r``; Bt: ``b x r x N``; w: ``b x N x 1``.
+        A: ``b x q x r``; Bt: ``b x r x N``; w: ``b x N x c`` (``c`` weight columns).
 
     Returns:
-        ``b x q``.
+        ``b x q x c``.
     """
     b, q, _ = A.shape
     N = Bt.shape[-1]
     rows = max(16, min(q, (1 << 18) // max(1, b * N)))  # a block of about 2 MB in float64
-    out = A.new_empty(b, q)
+    out = A.new_empty(b, q, w.shape[-1])
     buf = A.new_empty(b, rows, N)
     for i in range(0, q, rows):
         j = min(q, i + rows)
         e = buf[:, : j - i]
         torch.matmul(A[:, i:j], Bt, out=e)
         e.clamp_min_(_LOG_TINY).exp_()
-        out[:, i:j] = torch.matmul(e, w).squeeze(-1)
+        out[:, i:j] = torch.matmul(e, w)
     return out
 
 
@@ -488,9 +489,53 @@ def expected_mean(
             return torch.matmul(e, bk).squeeze(-1).transpose(0, 1)
         if cutoff > 0.0 and mu.device.type == "cpu":
             return sum_exp_products_cutoff(A, Bt, bk, cutoff)[0].transpose(0, 1)
-        return _sum_exp_products(A, Bt, bk).transpose(0, 1)
+        return _sum_exp_products(A, Bt, bk)[..., 0].transpose(0, 1)
     kq = expected_kernel(mu, var, X, ell, sf2, periodic, period, n_images)  # b x q x n
     return torch.matmul(kq, beta.unsqueeze(-1)).squeeze(-1).transpose(0, 1)
+
+
+def expected_mean_columns(
+    mu: torch.Tensor,
+    var: torch.Tensor | None,
+    X: torch.Tensor,
+    beta: torch.Tensor,
+    ell: torch.Tensor,
+    sf2: torch.Tensor,
+    periodic: tuple[int, ...] = (),
+    period: float = 2 * math.pi,
+    n_images: int = 1,
+    features: SupportFeatures | None = None,
+    cutoff: float = 0.0,
+) -> torch.Tensor:
+    """:func:`expected_mean` for ``c`` weight columns at once, sharing the kernel terms:
+    ``E_{x ~ N(mu, diag var)}[sum_i beta_ic k(x, x_i)]``.
+
+    The averaging value backup (:class:`~torchgpvi.value_iteration.QFunction`) needs two:
+    the targets and ones (the expected kernel mass), for one ``exp`` per term.
+
+    Args:
+        mu: ``q x d``; var: ``q x d`` or ``None``.
+        X: ``b x n x d``; beta: ``b x n x c``; ell: ``b x d``; sf2: ``b``.
+        periodic, period, n_images, features, cutoff: see :func:`expected_mean`.
+
+    Returns:
+        ``q x b x c``.
+    """
+    b, n, c = beta.shape
+    if _fast_path(mu):
+        f = features if features is not None else support_features(X, periodic, period, n_images)
+        A = query_features(mu, var, f, ell, sf2, periodic, period)
+        Bt, K = f.Bt, f.images
+        bk = beta.unsqueeze(1).expand(b, K, n, c).reshape(b, K * n, c)  # b x K n x c
+        if torch.is_grad_enabled() and (A.requires_grad or Bt.requires_grad or bk.requires_grad):
+            e = torch.exp(torch.matmul(A, Bt).clamp_min(_LOG_TINY))  # b x q x K n
+            return torch.matmul(e, bk).transpose(0, 1)
+        if cutoff > 0.0 and mu.device.type == "cpu":
+            cols = [sum_exp_products_cutoff(A, Bt, bk[..., j : j + 1], cutoff)[0] for j in range(c)]
+            return torch.stack(cols, dim=-1).transpose(0, 1)
+        return _sum_exp_products(A, Bt, bk).transpose(0, 1)
+    kq = expected_kernel(mu, var, X, ell, sf2, periodic, period, n_images)  # b x q x n
+    return torch.matmul(kq, beta).transpose(0, 1)
 
 
 def expected_moments(
