@@ -12,10 +12,12 @@ at the default (what torch chose at start-up, the machine's cores). Per setting 
 * ``learn``: ms per environment step over ``--learn-steps`` steps (with the process learner,
   the steps plus the wait for it to catch up).
 
-Learners: ``in-process`` (the default), ``process`` (``background=True``, the library's thread
-handling: one thread while ``act`` / ``predict`` run), and ``process, unpinned``: the same with
-that handling switched off, the control path at the user's thread count beside a busy learner
-process (what issue 25 measured: 97 ms ``predict``). Needs the CPU to itself.
+Rows: the in-process learner (the default) and a learner process (``background=True``), each at
+``AgentConfig.threads=1`` (the default: every call of the agent at one thread) and at
+``threads=None`` (the caller's setting; beside a learner process ``act`` / ``predict`` still
+run at one thread), and ``process, threads=None, unpinned``: that last handling switched off too,
+the control path at the caller's thread count beside a busy learner process (what issue 25
+measured: 97 ms ``predict``). Needs the CPU to itself.
 """
 
 from __future__ import annotations
@@ -27,9 +29,16 @@ import time
 import numpy as np
 import torch
 
-from torchgpvi._bench import header, machine, table, write_json
+from torchgpvi._bench import header, machine, write_json
+from torchgpvi.experiments.doc_blocks import threads_table
 
-LEARNERS = ("in-process", "process", "process, unpinned")
+LEARNERS = {  # name -> (a learner process, AgentConfig.threads, the process's act pinned)
+    "in-process": (False, 1, True),
+    "in-process, threads=None": (False, None, True),
+    "process": (True, 1, True),
+    "process, threads=None": (True, None, True),
+    "process, threads=None, unpinned": (True, None, False),
+}
 
 
 def _env():
@@ -99,38 +108,24 @@ def main(argv: list[str] | None = None) -> dict:
     base = OnlineValueIteration.from_env(_env(), QuadraticReward([1, 0.1], periodic=[0]), seed=0)
     base.learn(a.fill)
     results: dict[str, dict] = {}
-    rows = []
-    for learner in LEARNERS:
+    for learner, (process, agent_threads, pinned) in LEARNERS.items():
         for threads in (1, default):
-            agent = base  # the in-process agent continues; the others start a process on it
-            if learner != "in-process":
+            agent = base  # one agent throughout; a learner process is started on it
+            agent.config = agent.config.replace(threads=agent_threads)
+            if process:
                 agent.start_learning()
             patch = contextlib.nullcontext()
-            if learner == "process, unpinned":
+            if not pinned:
                 patch = _unpinned(ProcessLearner, unchanged_threads)
             with patch:
                 r = measure(agent, threads, a.calls, a.learn_steps)
-            if learner != "in-process":
+            if process:
                 agent.stop_learning()
             torch.set_num_threads(1)
             key = f"{learner} @ {threads} thread{'s' if threads > 1 else ''}"
             results[key] = r
-            rows.append(
-                [
-                    learner,
-                    threads,
-                    f"{r['act']['median_ms']:.2f} / {r['act']['p99_ms']:.2f}",
-                    f"{r['predict']['median_ms']:.2f} / {r['predict']['p99_ms']:.2f}",
-                    f"{r['learn']['ms_per_step']:.1f}",
-                ]
-            )
     base.close()
-    print(
-        table(
-            ["learner", "threads", "act ms p50 / p99", "predict ms p50 / p99", "learn ms/step"],
-            rows,
-        )
-    )
+    print(threads_table(results))
     out = {"machine": info, "settings": vars(a), "results": results}
     if a.json:
         write_json(a.json, out)

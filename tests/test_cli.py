@@ -172,3 +172,14 @@ def test_a_starved_real_time_episode_gets_one_warning_line():
     assert "episode 4" in line and "0.30 sweeps per step" in line and "starved" in line
     assert starved_warning(rec(STARVED)) is None and starved_warning(rec(1.2)) is None
     assert starved_warning(rec(None)) is None  # not on the wall clock: nothing to starve
+
+
+def test_the_real_time_cli_line_counts_dropped_transitions():
+    from types import SimpleNamespace
+
+    from torchgpvi.cli.train_pendulum import _realtime_text
+
+    rt = dict.fromkeys(
+        ("act_ms_p99", "observe_ms_p99", "adopt_ms_p99", "missed_deadlines", "sweeps_per_step"), 1
+    )
+    assert "dropped 7" in _realtime_text(SimpleNamespace(realtime=rt, dropped=7))

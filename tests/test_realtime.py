@@ -266,10 +266,13 @@ def test_train_on_the_wall_clock_records_and_logs_the_realtime_figures():
     from torchgpvi.training import train
 
     log = MemoryLogger()
-    agent = pendulum_agent(0, background=False, value_points=10, n_actions=5)
-    recs = train(PaperPendulum(max_steps=5), agent, 2, hz=50.0, logger=log, seed=0)
+    with pendulum_agent(0, background=False, value_points=10, n_actions=5) as agent:
+        recs = train(PaperPendulum(max_steps=5), agent, 2, hz=50.0, logger=log, seed=0)
+        assert agent.learner.background  # the wall clock's pacing: run_realtime started it
+        assert agent.learner_stats.transitions == agent.num_steps == 10  # nothing dropped
     assert [r.steps for r in recs] == [5, 5]
     assert all(r.realtime is not None and r.realtime["steps"] == 5 for r in recs)
     assert recs[0].as_dict()["realtime"]["hz"] == 50.0
+    assert [r.as_dict()["dropped"] for r in recs] == [0, 0]
     tags = set(log.scalars)
-    assert {"realtime/act_ms_p99", "realtime/missed_deadlines"} <= tags
+    assert {"realtime/act_ms_p99", "realtime/missed_deadlines", "learner/dropped"} <= tags

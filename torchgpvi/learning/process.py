@@ -9,7 +9,7 @@ models it last published. What this side guarantees:
   from it are adopted. The process takes everything queued as one batch, so when it falls
   behind it skips sweeps and rounds, never data. If it dies, the transitions observed meanwhile
   are kept (at most ``learner.max_backlog``; beyond, the oldest are dropped, counted in
-  ``stats.dropped`` and warned about once) and :meth:`ProcessLearner.restart` sends them to
+  ``stats.dropped`` and warned about once) and the agent's ``restart_learning()`` sends them to
   the new process.
 * **Nothing hangs.** A heartbeat shared with the process tells a stopped or frozen learner
   from a busy one; :meth:`ProcessLearner.flush` raises
