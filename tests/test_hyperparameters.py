@@ -120,6 +120,15 @@ def test_the_doubling_schedule_fires_at_doubling_sizes_then_every_every_max():
         assert [n for n in range(1, 101) if same.due(n)] == list(range(10, 101, 10))
 
 
+def test_the_dense_first_schedule_fires_every_every_then_every_every_max():
+    cfg = TrainingConfig(every=10, schedule="dense_first", every_max=50)
+    fired = [n for n in range(1, 301) if cfg.due(n)]
+    assert fired == [10, 20, 30, 40, 50, 100, 150, 200, 250, 300]
+    for n in range(0, 301):
+        assert cfg.rounds_until(n) == sum(f <= n for f in fired)
+        assert cfg.due_point(n) == max((f for f in fired if f <= n), default=0)
+
+
 def test_the_every_schedule_is_the_old_one():
     cfg = TrainingConfig(every=10)
     assert cfg.schedule == "every" and cfg.optimizer == "adam"

@@ -244,6 +244,8 @@ class TrainingConfig:
             transitions. ``"doubling"``: as the data grows, at ``every``, ``2 every``,
             ``4 every``... transitions while that is below ``every_max``, then at every
             multiple of ``every_max``; each round warm-starts from the hyperparameters in use.
+            ``"dense_first"``: every ``every`` transitions below ``every_max``, then every
+            ``every_max``.
             The support sets fill their budgets in the first few hundred transitions, after
             which a round every 10 transitions refits nearly the same data: on Pendulum-v1
             (``from_env`` defaults, 2,000 steps) the rounds were 80 % of the learning time
@@ -261,7 +263,7 @@ class TrainingConfig:
     lr: float = 0.05
     min_points: int = 5
     value_until: int | None = None
-    schedule: Literal["every", "doubling"] = "every"
+    schedule: Literal["every", "doubling", "dense_first"] = "every"
     every_max: int = 200
     optimizer: Literal["adam", "lbfgs"] = "adam"
 
@@ -272,7 +274,7 @@ class TrainingConfig:
         V.check_int(self.min_points, "min_points", minimum=1)
         if self.value_until is not None:
             V.check_int(self.value_until, "value_train_until", minimum=0)
-        _choice(self.schedule, "train_schedule", ("every", "doubling"))
+        _choice(self.schedule, "train_schedule", ("every", "doubling", "dense_first"))
         V.check_int(self.every_max, "train_every_max", minimum=1)
         _choice(self.optimizer, "hyper_optimizer", ("adam", "lbfgs"))
 
@@ -281,11 +283,13 @@ class TrainingConfig:
         return max(self.every, self.every_max)
 
     def _doubling_points(self, transitions: int) -> list[int]:
-        """The doubling schedule's due points below ``every_max``, up to ``transitions``."""
+        """The due points below ``every_max`` of the growing schedules (``"doubling"``:
+        ``every, 2 every, 4 every...``; ``"dense_first"``: every multiple of ``every``), up to
+        ``transitions``."""
         out, n = [], self.every
         while n < self._gap() and n <= transitions:
             out.append(n)
-            n *= 2
+            n = 2 * n if self.schedule == "doubling" else n + self.every
         return out
 
     def due(self, transitions: int) -> bool:
