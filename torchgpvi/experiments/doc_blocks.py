@@ -884,6 +884,17 @@ def threads_table(results: dict[str, dict]) -> str:
     return table(heads, rows)
 
 
+def _learn_speed_solo(root: Path) -> str:
+    """One ``learn`` run alone on the machine (``docs/data/learn_speed_solo.json``)."""
+    data = _load(root, "docs/data/learn_speed_solo.json")
+    m = data["machine"]
+    return (
+        f"`python benchmarks/learn_speed.py --schedules new --seeds 0 --jobs 1 --json "
+        f"docs/data/learn_speed_solo.json` at commit {m.get('commit')}, {m.get('date')}, alone "
+        f"on the machine:\n\n{learn_speed_table(data['runs'])}\n"
+    )
+
+
 def _threads(root: Path) -> str:
     """:func:`threads_table` of ``docs/data/threads.json``."""
     data = _load(root, "docs/data/threads.json")
@@ -937,6 +948,7 @@ BLOCKS: dict[str, Callable[[Path], str]] = {
     "fig2-runs": _fig2_runs,
     "sweep-floor": _sweep_floor,
     "learn-speed": _learn_speed,
+    "learn-speed-solo": _learn_speed_solo,
     "threads": _threads,
     "learner-faults": _learner_faults,
     "realtime-flat-issue25": _realtime_flat,
