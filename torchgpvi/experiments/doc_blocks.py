@@ -895,14 +895,25 @@ def _learn_speed_solo(root: Path) -> str:
     )
 
 
-def _threads(root: Path) -> str:
-    """:func:`threads_table` of ``docs/data/threads.json``."""
-    data = _load(root, "docs/data/threads.json")
+def _threads_block(root: Path, rel: str) -> str:
+    data = _load(root, rel)
     m = data["machine"]
     return (
-        f"```text\ncommit {m.get('commit')}, {m.get('date')}, torch {m.get('torch')}, torch's "
-        f"default {m.get('torch_threads')} threads\n{threads_table(data['results'])}\n```\n"
+        f"```text\n{rel}: commit {m.get('commit')}, {m.get('date')}, torch {m.get('torch')}, "
+        f"torch's default {m.get('torch_threads')} threads, 1-minute load "
+        f"{m.get('load_average_1min', float('nan')):.1f}\n{threads_table(data['results'])}\n```\n"
     )
+
+
+def _threads(root: Path) -> str:
+    """:func:`threads_table` of ``docs/data/threads.json`` (alone on the machine)."""
+    return _threads_block(root, "docs/data/threads.json")
+
+
+def _threads_loaded(root: Path) -> str:
+    """:func:`threads_table` of ``docs/data/threads_loaded.json`` (a short run beside two
+    other jobs on the two cores)."""
+    return _threads_block(root, "docs/data/threads_loaded.json")
 
 
 def learner_faults_table(results: dict[str, list[dict]]) -> str:
@@ -950,6 +961,7 @@ BLOCKS: dict[str, Callable[[Path], str]] = {
     "learn-speed": _learn_speed,
     "learn-speed-solo": _learn_speed_solo,
     "threads": _threads,
+    "threads-loaded": _threads_loaded,
     "learner-faults": _learner_faults,
     "realtime-flat-issue25": _realtime_flat,
 }
