@@ -479,19 +479,10 @@ def expected_mean(
     Returns:
         ``q x b``.
     """
-    if _fast_path(mu):
-        f = features if features is not None else support_features(X, periodic, period, n_images)
-        A = query_features(mu, var, f, ell, sf2, periodic, period)
-        Bt, K = f.Bt, f.images  # b x (3d + 1) x K n
-        bk = beta.unsqueeze(1).expand(-1, K, -1).reshape(beta.shape[0], -1, 1)  # b x K n x 1
-        if torch.is_grad_enabled() and (A.requires_grad or Bt.requires_grad or bk.requires_grad):
-            e = torch.exp(torch.matmul(A, Bt).clamp_min(_LOG_TINY))  # b x q x K n
-            return torch.matmul(e, bk).squeeze(-1).transpose(0, 1)
-        if cutoff > 0.0 and mu.device.type == "cpu":
-            return sum_exp_products_cutoff(A, Bt, bk, cutoff)[0].transpose(0, 1)
-        return _sum_exp_products(A, Bt, bk)[..., 0].transpose(0, 1)
-    kq = expected_kernel(mu, var, X, ell, sf2, periodic, period, n_images)  # b x q x n
-    return torch.matmul(kq, beta.unsqueeze(-1)).squeeze(-1).transpose(0, 1)
+    cols = expected_mean_columns(
+        mu, var, X, beta.unsqueeze(-1), ell, sf2, periodic, period, n_images, features, cutoff
+    )
+    return cols[..., 0]
 
 
 def expected_mean_columns(
