@@ -43,11 +43,10 @@ from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
-import torch
 
 from torchgpvi import checkpoint
 from torchgpvi.errors import LearnerError, LearnerTimeoutError, TorchGPVIError, TorchGPVIWarning
-from torchgpvi.learning.base import LearnerStats, StepInfo
+from torchgpvi.learning.base import LearnerStats, StepInfo, at_threads
 from torchgpvi.learning.worker import Publication, adopt, learner_main, merge
 
 __all__ = ["ProcessLearner"]
@@ -443,15 +442,6 @@ class ProcessLearner:
             )
             self._pending.clear()
 
-    @contextlib.contextmanager
-    def control_threads(self) -> Iterator[None]:
+    def control_threads(self) -> contextlib.AbstractContextManager[None]:
         """One torch intra-op thread while ``act`` / ``predict`` run (restored after)."""
-        n = torch.get_num_threads()
-        if n == 1:
-            yield
-            return
-        torch.set_num_threads(1)
-        try:
-            yield
-        finally:
-            torch.set_num_threads(n)
+        return at_threads(1)
