@@ -114,6 +114,8 @@ def test_a_hung_learner_raises_a_named_error_writes_nothing_and_is_killed(agent,
         with pytest.raises(LearnerTimeoutError, match="heartbeat"):
             agent.wait_learning(timeout=60)
         assert time.monotonic() - t0 < hb + 3  # the heartbeat, not the 60 s timeout
+        with pytest.raises(LearnerTimeoutError, match="heartbeat"):
+            agent.learner.flush(timeout=60)  # the learner's own wait, the same
         path = tmp_path / "sub" / "agent.pt"
         with pytest.raises(LearnerTimeoutError):
             agent.save(path)
@@ -127,6 +129,19 @@ def test_a_hung_learner_raises_a_named_error_writes_nothing_and_is_killed(agent,
     finally:
         if not gone_within(pid, 0):
             os.kill(pid, signal.SIGKILL)
+
+
+def test_a_busy_learner_past_the_timeout_raises_a_named_timeout():
+    """A live learner (heartbeat beating) that has not caught up by ``timeout``: the wait
+    raises LearnerTimeoutError naming the timeout; a longer wait then succeeds."""
+    with pendulum_agent(0, background=True, **{**SMALL, "train_every": 1}) as agent:
+        for s, a, s1 in transitions(8, 30):
+            agent.observe(s, a, s1, adopt=False)  # 30 rounds queued behind the transitions
+        with pytest.raises(LearnerTimeoutError, match="did not catch up within 0.01 s") as info:
+            agent.wait_learning(timeout=0.01)
+        assert "heartbeat" not in str(info.value)
+        agent.wait_learning()
+        assert agent.learner_stats.transitions == 30 and not agent.learner_errors
 
 
 def test_transitions_observed_while_the_learner_is_dead_are_learned_after_a_restart(agent):
