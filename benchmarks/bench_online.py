@@ -14,9 +14,9 @@ outputs, float64, at 100, 300 and 1,000 support points, with the factor cache wa
   update written as a Python loop over columns (what the library chose not to do);
 * one background-training round, ``HyperparameterTrainer.step()`` with 50 Adam steps;
 * the control loop's throughput (``predict`` of one state x 41 actions) alone, while another
-  thread runs the trainer's work (``GaussianProcess.fit`` on a private copy), and, for
-  ``predict + observe`` steps, with and without a real ``HyperparameterTrainer`` thread (whose
-  offered hyperparameters make the next control call refactorise).
+  thread runs a training round's work (``GaussianProcess.fit`` on a private copy), and
+  ``predict + observe`` steps alone (the library trains in a learner process, not a thread:
+  ``torchgpvi.learning``).
 
 Usage::
 
@@ -387,25 +387,9 @@ def bench_gil(cfg: Config, n: int, g: torch.Generator) -> list[LoopRow]:
             rate, lat = with_background(cfg.gil_seconds, work, predict, interval)
             rows.append(loop_row(n, "predict 41 x 3", label, rate, lat, 0))
 
-        # predict + observe (Algorithm 1's per-step GP work), without and with a real trainer
+        # predict + observe (Algorithm 1's per-step GP work)
         rate, lat = control_rate(cfg.gil_seconds, predict_observe)
         rows.append(loop_row(n, "predict + observe (project)", "none", rate, lat, 0))
-        gp.gp.load_state_dict(state0)
-        trainer = HyperparameterTrainer(gp, steps=cfg.train_steps, lr=0.05)
-        # not ``with trainer:``: its stop() waits 10 s, and a round cannot be interrupted (at
-        # n = 1000 one round takes longer than that here)
-        trainer.start()
-        try:
-            time.sleep(0.2)
-            h0 = len(trainer.history)
-            rate, lat = control_rate(cfg.gil_seconds, predict_observe)
-            swaps = len(trainer.history) - h0
-        finally:
-            trainer.stop(timeout=600.0)
-        trainer.poll()
-        rows.append(
-            loop_row(n, "predict + observe (project)", "HyperparameterTrainer", rate, lat, swaps)
-        )
     return rows
 
 
@@ -450,7 +434,7 @@ def render_loops(rows: list[LoopRow]) -> str:
             f"{r.median_ms:.3f}",
             f"{r.p99_ms:.2f}",
             f"{base[(r.n, r.loop)] / r.calls_per_s:.2f}x",
-            r.swaps if r.background == "HyperparameterTrainer" else "-",
+            r.swaps if r.swaps else "-",
         ]
         for r in rows
     ]

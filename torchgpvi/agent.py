@@ -283,12 +283,6 @@ class OnlineValueIteration(nn.Module):
                 f"{self._device}; call agent.stop_learning() first (and start_learning() "
                 "after), or move a checkpoint with OnlineValueIteration.load(path, device=...)"
             )
-        if any(tr.running for tr in self.hyper.trainers.values()):
-            raise InputValidationError(
-                "agent.to(...): a hyperparameter trainer thread is running; stop it first"
-            )
-        for gp in (self.dynamics, self.value):
-            gp.apply_offered()  # offered hyperparameters land before the move
         self.guard.flush(self.logger)  # its deferred checks hold tensors on the old device
         super()._apply(fn, recurse)
         self._device, self._dtype = probe.device, probe.dtype

@@ -196,7 +196,6 @@ class NextStateModel:
         self._follow(support if tracked else None)
         self._plan_states = None if tracked else states.detach().clone()
         self._plan_actions = actions.detach().clone()
-        self.dynamics.apply_offered()
         assert plan is not None
         delta, var = plan.predict(include_noise=self.include_noise)
         d = states.shape[-1]
@@ -375,7 +374,6 @@ class QFunction:
             if var is None:
                 return self.value.predict(mu)[0][..., 0]
             return self.value.expected_mean(mu, var, n_images=n_images, cutoff=cutoff)[..., 0]
-        self.value.apply_offered()
         fv = self.value.gp.factor()
         batch = mu.shape[:-1] if var is None else torch.broadcast_shapes(mu.shape, var.shape)[:-1]
         d = mu.shape[-1]
@@ -466,8 +464,6 @@ class QFunction:
         if len(value) == 0 or not _same_tensor(states, value.inputs):
             return None
         dyn = self.next_state.dynamics
-        dyn.apply_offered()
-        value.apply_offered()
         fd, fv = dyn.gp.factor(), value.gp.factor()  # immutable: new ones on any change
         # a factor with new targets keeps L (the support features and W carry over)
         return (
@@ -734,8 +730,6 @@ class GridGreedy:
         dyn, val = q.next_state.dynamics, q.value
         if state.dtype != torch.float64 or len(dyn) == 0:
             return q(state.unsqueeze(0), actions)[0]
-        dyn.apply_offered()
-        val.apply_offered()
         fd = dyn.gp.factor()
         fv = val.gp.factor() if len(val) else None
         pre = self._prepare(fd, actions)

@@ -233,8 +233,8 @@ def test_observe_announces_appends_evictions_projections_and_new_hyperparameters
     gp.observe([0.1], 1.0)  # projected: new targets
     gp.observe([2.0], 0.0)  # full: the oldest evicted, then added
     state = {k: v.clone() for k, v in gp.gp.state_dict().items()}
-    gp.offer_hyperparameters(state)
-    assert gp.apply_offered() and not gp.apply_offered()
+    gp.use_trained(state)
+    assert gp.n_trained == 1
     assert [(c.kind, c.count) for c in seen] == [
         ("append", 1),
         ("append", 1),

@@ -1,16 +1,12 @@
-"""HyperparameterTrainer: synchronous rounds, thread stress, the one failure path, restart."""
+"""HyperparameterTrainer: synchronous and sliced rounds, the one failure path, no thread mode."""
 
 from __future__ import annotations
-
-import threading
-import time
-import warnings
 
 import pytest
 import torch
 
 from torchgpvi.errors import InputValidationError, TrainerError
-from torchgpvi.gp import GaussianProcess, HyperparameterTrainer, OnlineGP
+from torchgpvi.gp import HyperparameterTrainer, OnlineGP
 
 
 def sine_gp(gen, n=200):
@@ -43,120 +39,6 @@ def test_too_few_points_skip_the_round():
     assert HyperparameterTrainer(gp, min_points=3).step() is None
 
 
-def test_thread_stress_predictions_see_old_or_new_hyperparameters(gen):
-    gp = sine_gp(gen)
-    published: list[dict] = [{k: v.clone() for k, v in gp.gp.state_dict().items()}]
-    lock = threading.Lock()
-
-    offer = gp.offer_hyperparameters
-
-    def recording_offer(state):
-        with lock:
-            published.append({k: v.clone() for k, v in state.items()})
-        offer(state)
-
-    gp.offer_hyperparameters = recording_offer
-
-    tr = HyperparameterTrainer(gp, steps=5, lr=0.05)
-    xq = torch.tensor([[0.3]], dtype=torch.float64)
-    preds = []
-    with tr:
-        for i in range(5000):
-            m, v = gp.predict(xq)
-            preds.append((float(m[0]), float(v[0])))
-            if i % 500 == 0:
-                gp._version += 1  # make the trainer run another round
-    stop_started = time.perf_counter()
-    tr.stop()
-    assert time.perf_counter() - stop_started < 1.0
-    assert len(published) > 2, "the trainer never published"
-    # every prediction equals the prediction under one of the published hyperparameter sets
-    ref = GaussianProcess(gp.inputs, gp.targets, noise_floor=1e-6)
-    candidates = []
-    for state in published:
-        ref.load_state_dict(state)
-        with torch.no_grad():
-            m, v = ref.predict(xq)
-        candidates.append((float(m[0]), float(v[0])))
-    cand = torch.tensor(candidates)
-    p = torch.tensor(preds)
-    assert torch.isfinite(p).all()
-    dist = (p.unsqueeze(1) - cand.unsqueeze(0)).abs().amax(-1).amin(-1)
-    assert float(dist.max()) < 1e-10
-
-
-def _wait_failed(tr: HyperparameterTrainer) -> None:
-    deadline = time.time() + 10
-    while not tr.failed and time.time() < deadline:
-        time.sleep(0.01)
-    deadline = time.time() + 10
-    while tr.running and time.time() < deadline:  # the thread ends right after storing it
-        time.sleep(0.01)
-
-
-def test_injected_failure_is_raised_once_and_stays_until_restart(gen):
-    gp = sine_gp(gen, n=100)
-    good = gp.hyperparameters()
-    calls = {"n": 0}
-
-    def faulty_fit(model, steps, lr):
-        calls["n"] += 1
-        if calls["n"] == 1:
-            raise RuntimeError("injected fault")
-        return model.fit(steps=steps, lr=lr)
-
-    tr = HyperparameterTrainer(gp, steps=20, fit_fn=faulty_fit)
-    tr.start()
-    _wait_failed(tr)
-    assert tr.failed and not tr.running
-    # the owner's model keeps working with the last good hyperparameters and says nothing:
-    # reporting is the trainer's (poll), warning the trainer's owner's
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        m, _ = gp.predict(torch.zeros(1, 1, dtype=torch.float64))
-        gp.observe([0.123], 0.5)
-    assert torch.isfinite(m).all()
-    assert torch.equal(gp.hyperparameters().lengthscale, good.lengthscale)
-    with pytest.raises(TrainerError, match="injected fault") as info:
-        tr.poll()
-    assert isinstance(info.value.__cause__, RuntimeError)
-    tr.poll()  # raised once
-    assert tr.failed, "failed stays True until restart()"
-    # no silent restart: start() and step() on a failed trainer raise, and start nothing
-    with pytest.raises(TrainerError, match="restart"):
-        tr.start()
-    with pytest.raises(TrainerError, match="restart"):
-        tr.step()
-    assert tr.failed and not tr.running and calls["n"] == 1
-    tr.poll()  # still not raised again
-    tr.restart()
-    assert not tr.failed
-    deadline = time.time() + 20
-    while not tr.history and time.time() < deadline:
-        time.sleep(0.01)
-    tr.stop()
-    assert tr.history, "restarted trainer never completed a round"
-    gp.predict(torch.zeros(1, 1, dtype=torch.float64))
-    assert not torch.equal(gp.hyperparameters().lengthscale, good.lengthscale)
-    assert len(tr.errors) == 1
-
-
-def test_restart_without_background_only_clears_the_failure(gen):
-    gp = sine_gp(gen, n=40)
-
-    def boom(model, steps, lr):
-        raise ValueError("boom")
-
-    tr = HyperparameterTrainer(gp, steps=5, fit_fn=boom)
-    tr.start()
-    _wait_failed(tr)
-    assert tr.failed
-    tr.restart(background=False)
-    assert not tr.failed and not tr.running
-    tr.fit_fn = lambda model, steps, lr: model.fit(steps=steps, lr=lr)
-    assert tr.step() is not None
-
-
 def test_a_failed_synchronous_step_raises_and_leaves_the_trainer_usable(gen):
     gp = sine_gp(gen, n=40)
     calls = {"n": 0}
@@ -170,8 +52,7 @@ def test_a_failed_synchronous_step_raises_and_leaves_the_trainer_usable(gen):
     tr = HyperparameterTrainer(gp, steps=5, fit_fn=once)
     with pytest.raises(TrainerError, match="first round fails"):
         tr.step()
-    assert not tr.failed and len(tr.errors) == 1
-    tr.poll()  # a synchronous failure was raised by step(); poll has nothing to add
+    assert len(tr.errors) == 1
     assert tr.step() is not None
 
 
@@ -187,32 +68,6 @@ def test_synchronous_failure_raises_and_keeps_hyperparameters(gen):
     with pytest.raises(TrainerError, match="non-finite"):
         HyperparameterTrainer(gp, fit_fn=nan_fit).step()
     assert torch.equal(gp.hyperparameters().outputscale, good.outputscale)
-
-
-def test_context_manager_reraises_a_failure_on_exit(gen):
-    gp = sine_gp(gen, n=30)
-
-    def boom(model, steps, lr):
-        raise ValueError("boom")
-
-    with pytest.raises(TrainerError, match="boom"):
-        with HyperparameterTrainer(gp, fit_fn=boom) as tr:
-            _wait_failed(tr)
-    assert tr.failed
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")  # the model does not warn: one failure path
-        gp.predict(torch.zeros(1, 1, dtype=torch.float64))
-
-
-def test_stop_interrupts_a_long_round(gen):
-    gp = sine_gp(gen, n=100)
-    tr = HyperparameterTrainer(gp, steps=10**7)
-    tr.start()
-    time.sleep(0.3)
-    t0 = time.perf_counter()
-    tr.stop(timeout=5.0)
-    assert time.perf_counter() - t0 < 2.0 and not tr.running
-    assert not tr.history  # the interrupted round published nothing
 
 
 def test_per_output_noise_floors_survive_standardisation(gen):
@@ -270,7 +125,7 @@ def test_a_sliced_round_checks_its_slice_at_once_and_fails_like_step(gen):
     with pytest.raises(TrainerError, match="sliced fault"):
         list(tr.step_iter(2))
     assert torch.equal(gp.hyperparameters().lengthscale, good.lengthscale)
-    assert len(tr.errors) == 1 and not tr.failed
+    assert len(tr.errors) == 1
 
 
 def test_lbfgs_reaches_the_optimum_of_a_long_adam_fit():
@@ -304,3 +159,18 @@ def test_a_bad_optimizer_is_refused_by_name(gen):
         HyperparameterTrainer(gp, optimizer="sgd")
     with pytest.raises(InputValidationError, match="optimizer"):
         gp.gp.fit_iter(5, 0.1, optimizer="newton")
+
+
+def test_the_thread_mode_is_gone(gen):
+    """Background training is the learner process's (torchgpvi.learning): the trainer has no
+    thread, and an OnlineGP takes a round's result at once (no offered set waits)."""
+    tr = HyperparameterTrainer(sine_gp(gen, n=20), steps=3)
+    for name in ("start", "stop", "restart", "poll", "running", "failed", "__enter__"):
+        assert not hasattr(tr, name), name
+    with pytest.raises(TypeError, match="interval"):
+        HyperparameterTrainer(sine_gp(gen, n=5), interval=1.0)  # type: ignore[call-arg]
+    gp = tr.target
+    before = gp.hyperparameters().lengthscale.clone()
+    assert tr.step() is not None and gp.n_trained == 1
+    assert not torch.equal(gp.hyperparameters().lengthscale, before)
+    assert not hasattr(gp, "offer_hyperparameters") and not hasattr(gp, "apply_offered")

@@ -25,12 +25,9 @@ only where the data are new:
   re-solves ``alpha`` with the existing factor in ``O(n^2)``. Dropping the oldest point
   refactorises (one LAPACK call, faster in practice than a column-by-column downdate at these
   sizes: see ``benchmarks/bench_online.py``).
-* **Threads.** Hyperparameters may be trained by a
-  :class:`~torchgpvi.gp.trainer.HyperparameterTrainer` in another thread, which works on a
-  :meth:`~OnlineGP.snapshot` and *offers* new hyperparameters; they are swapped in at the start
-  of this object's next call (or by :meth:`~OnlineGP.apply_offered`), in the caller's thread, so
-  a prediction sees one set or the other, never a mix. Trainer failures are the trainer's to
-  report (:meth:`~torchgpvi.gp.trainer.HyperparameterTrainer.poll`); this object says nothing.
+* **Hyperparameters.** A :class:`~torchgpvi.gp.trainer.HyperparameterTrainer` round fits a
+  private copy made from a :meth:`~OnlineGP.snapshot` and hands the result back
+  (:meth:`~OnlineGP.use_trained`); the GP in use is never fitted in place.
 * **Change events.** Every change of the support set goes through the GP, which tells its
   listeners (:meth:`~OnlineGP.add_listener`): ``m`` points appended, the ``r`` oldest evicted,
   (or any ``r`` removed), new targets, new hyperparameters (:mod:`~torchgpvi.gp.events`).
@@ -40,7 +37,6 @@ Shapes: targets and predictions always keep the output dimension (``n x k``, ``.
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Literal
@@ -167,11 +163,8 @@ class OnlineGP(nn.Module):
         self.n_added = 0
         self.n_projected = 0
         self.n_evicted = 0
-        self.n_trained = 0  # hyperparameter sets applied from a trainer
+        self.n_trained = 0  # hyperparameter sets used from a trainer
         self._version = 0  # bumps on every change of the support data
-        self._lock = threading.Lock()  # guards the support data against snapshot readers
-        self._pending: dict[str, torch.Tensor] | None = None
-        self._pending_lock = threading.Lock()
 
     # ------------------------------------------------------------------ data
     @property
@@ -201,8 +194,7 @@ class OnlineGP(nn.Module):
         return self._version
 
     def hyperparameters(self) -> Hyperparameters:
-        """The hyperparameters in use (offered ones are applied first)."""
-        self.apply_offered()
+        """The hyperparameters in use."""
         return self.gp.hyperparameters()
 
     def add_listener(self, listener: Callable[[Change], None]) -> None:
@@ -216,42 +208,21 @@ class OnlineGP(nn.Module):
         """Stop calling ``listener``."""
         self.gp.remove_listener(listener)
 
-    # ------------------------------------------------------------ threading
+    # ------------------------------------------------------- hyperparameters
     def snapshot(self) -> Snapshot:
-        """A consistent copy of the support data and hyperparameters (safe from any thread)."""
-        with self._lock:
-            return Snapshot(
-                self.gp.inputs.clone(),
-                self.gp.targets.clone(),
-                self.gp.hyperparameters(),
-                self._version,
-                self.n_trained,
-            )
+        """A copy of the support data and hyperparameters (what a training round fits)."""
+        return Snapshot(
+            self.gp.inputs.clone(),
+            self.gp.targets.clone(),
+            self.gp.hyperparameters(),
+            self._version,
+            self.n_trained,
+        )
 
-    def offer_hyperparameters(self, state: dict[str, torch.Tensor]) -> None:
-        """Offer a GP ``state_dict`` (from any thread); it is applied at the next call."""
-        with self._pending_lock:
-            self._pending = state
-
-    def apply_offered(self) -> bool:
-        """Apply offered hyperparameters now, in the caller's thread.
-
-        Every public method calls this first; call it directly to make sure a result a trainer
-        offered just before it stopped is in use.
-
-        Returns:
-            True if a set was applied.
-        """
-        if self._pending is None:
-            return False
-        with self._pending_lock:
-            state, self._pending = self._pending, None
-        if state is None:
-            return False
-        with self._lock:
-            self.gp.load_state_dict(state)
-            self.n_trained += 1
-        return True
+    def use_trained(self, state: dict[str, torch.Tensor]) -> None:
+        """Use a trained GP ``state_dict`` (a training round's result) from now on."""
+        self.gp.load_state_dict(state)
+        self.n_trained += 1
 
     # ------------------------------------------------------------ criterion
     def _validate(self, x: object, y: object) -> tuple[torch.Tensor, torch.Tensor]:
@@ -300,7 +271,6 @@ class OnlineGP(nn.Module):
             InputValidationError: for a bad ``x`` or ``y``; nothing is changed then.
         """
         xt, yt = self._validate(x, y)
-        self.apply_offered()
         if self.periodic:
             xt = wrap_periodic(xt, self.periodic, self.gp.period)
         if self.is_new(xt):
@@ -329,7 +299,6 @@ class OnlineGP(nn.Module):
             )
         if self.capacity is not None and xt.shape[0] > self.capacity:
             raise InputValidationError(f"x: {xt.shape[0]} points exceed capacity={self.capacity}")
-        self.apply_offered()
         self._append(wrap_periodic(xt, self.periodic, self.gp.period), yt)
 
     def _add(self, xt: torch.Tensor, yt: torch.Tensor) -> None:
@@ -338,17 +307,16 @@ class OnlineGP(nn.Module):
     def _append(self, X_new: torch.Tensor, Y_new: torch.Tensor) -> None:
         """Append ``m x d`` / ``m x k`` points, removing existing ones beyond ``capacity``."""
         m = X_new.shape[0]
-        with self._lock:
-            drop = 0 if self.capacity is None else max(0, len(self) + m - self.capacity)
-            if drop and self.eviction == "oldest":
-                self.gp.drop_first(drop)
-            elif drop:
-                with torch.no_grad():
-                    self.gp.remove_data(least_informative(self.gp.factor(), drop))
-            self.n_evicted += drop
-            self.gp.append_data(X_new, Y_new)
-            self.n_added += m
-            self._version += 1
+        drop = 0 if self.capacity is None else max(0, len(self) + m - self.capacity)
+        if drop and self.eviction == "oldest":
+            self.gp.drop_first(drop)
+        elif drop:
+            with torch.no_grad():
+                self.gp.remove_data(least_informative(self.gp.factor(), drop))
+        self.n_evicted += drop
+        self.gp.append_data(X_new, Y_new)
+        self.n_added += m
+        self._version += 1
 
     def projection_gain(self, x: torch.Tensor) -> torch.Tensor:
         """The gain ``g`` of eq. 9 at input ``x`` (``d``): ``k x n``.
@@ -373,10 +341,9 @@ class OnlineGP(nn.Module):
                     f"eq. 9 projection ({self.projection!r}) diverged: targets became non-finite; "
                     "they were left unchanged (use projection='posterior')"
                 )
-        with self._lock:
-            self.gp.set_targets(Y.transpose(0, 1))
-            self.n_projected += 1
-            self._version += 1
+        self.gp.set_targets(Y.transpose(0, 1))
+        self.n_projected += 1
+        self._version += 1
 
     # ---------------------------------------------------------- predictions
     def predict(
@@ -386,7 +353,6 @@ class OnlineGP(nn.Module):
 
         See :meth:`GaussianProcess.predict`.
         """
-        self.apply_offered()
         return self.gp.predict(x, include_noise=include_noise)
 
     def expected_mean(
@@ -401,7 +367,6 @@ class OnlineGP(nn.Module):
 
         See :meth:`GaussianProcess.expected_mean` (``n_images`` and ``cutoff`` too).
         """
-        self.apply_offered()
         return self.gp.expected_mean(mu, var, n_images=n_images, cutoff=cutoff)
 
     def expected_moments(
@@ -411,16 +376,13 @@ class OnlineGP(nn.Module):
 
         See :meth:`GaussianProcess.expected_moments`.
         """
-        self.apply_offered()
         return self.gp.expected_moments(mu, var)
 
     def set_targets(self, targets: torch.Tensor) -> None:
         """Replace all support targets (``n x k``; an ``n`` vector for one output), keeping
         inputs and factors."""
-        self.apply_offered()
-        with self._lock:
-            self.gp.set_targets(targets)
-            self._version += 1
+        self.gp.set_targets(targets)
+        self._version += 1
 
     # -------------------------------------------------------- serialisation
     def get_extra_state(self) -> dict[str, object]:
@@ -441,12 +403,11 @@ class OnlineGP(nn.Module):
             raise InputValidationError("state: support inputs of the wrong shape")
         if not isinstance(Y, torch.Tensor) or Y.shape != (X.shape[0], self.num_outputs):
             raise InputValidationError("state: support targets of the wrong shape")
-        with self._lock:
-            self.gp.set_train_data(X.to(self.dtype), Y.to(self.dtype))
-            self.n_added, self.n_projected, self.n_evicted, self.n_trained = (
-                int(v) for v in state["counters"]
-            )
-            self._version += 1
+        self.gp.set_train_data(X.to(self.dtype), Y.to(self.dtype))
+        self.n_added, self.n_projected, self.n_evicted, self.n_trained = (
+            int(v) for v in state["counters"]
+        )
+        self._version += 1
 
     def extra_repr(self) -> str:
         return (

@@ -1,27 +1,24 @@
-"""Background hyperparameter training for online GPs (paper Section IV: "thread-based").
+"""Hyperparameter training rounds for online GPs (paper Section IV).
 
-The trainer never touches the model the control loop uses. Each round it takes a consistent
-snapshot of the support data and the current hyperparameters, fits a *private* GP by Adam on the
-exact marginal likelihood, and offers the result to the :class:`~torchgpvi.gp.online.OnlineGP`,
-which swaps it in at the start of its next call, in the caller's thread. The control thread
-therefore sees the old set or the new set, never a mix, and waits at most for one
-``load_state_dict`` (about 0.3 ms) plus one refactorisation at its next prediction.
+A round never fits the model in use. It takes a :meth:`~torchgpvi.gp.online.OnlineGP.snapshot`
+of the support data and the current hyperparameters, fits a *private* GP by Adam (or L-BFGS) on
+the exact marginal likelihood in standardised units, and hands the result to the
+:class:`~torchgpvi.gp.online.OnlineGP` (:meth:`~torchgpvi.gp.online.OnlineGP.use_trained`),
+which refactorises once. Rounds run in the owner's thread, whole
+(:meth:`HyperparameterTrainer.step`) or in slices between which the owner does other work
+(:meth:`HyperparameterTrainer.step_iter`: the learner process takes queued transitions in
+between). Background training is the learner
+process's business (:mod:`torchgpvi.learning`), not a thread of this class.
 
-**One failure path.** An exception in the thread ends that thread and is stored; the last good
-hyperparameters stay in use. :meth:`HyperparameterTrainer.poll` raises it once as
-:class:`~torchgpvi.errors.TrainerError` (so does leaving a ``with trainer:`` block); the trainer
-stays :attr:`~HyperparameterTrainer.failed` until :meth:`HyperparameterTrainer.restart`, and
-``start()`` or ``step()`` on a failed trainer raise :class:`~torchgpvi.errors.TrainerError`
-instead of silently starting again. Nothing else reports the failure (the owner of the trainer
-decides how to tell its user). A synchronous :meth:`~HyperparameterTrainer.step` that fails
-raises at once and leaves the trainer usable.
+**Failures.** A round that fails raises :class:`~torchgpvi.errors.TrainerError` at once; the old
+hyperparameters stay in use and the trainer stays usable. A fit that produces non-finite values
+is not used.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-import threading
 import time
 from collections.abc import Callable, Generator
 from dataclasses import dataclass
@@ -62,21 +59,17 @@ class TrainingRound:
 
 
 class HyperparameterTrainer:
-    """Trains an :class:`OnlineGP`'s hyperparameters, in a thread or synchronously.
+    """Trains an :class:`OnlineGP`'s hyperparameters in rounds, in the owner's thread.
 
     Args:
         target: the online GP to train.
         steps: Adam steps per round (L-BFGS iterations).
         lr: Adam learning rate (L-BFGS uses 1, the usual first trial step of its line search).
         min_points: rounds are skipped while the support set is smaller.
-        interval: seconds to wait between background rounds.
         fit_fn: ``fit_fn(gp, steps, lr) -> losses``; the default is ``gp.fit`` (a hook for
             custom objectives and for fault-injection tests).
         optimizer: the default fit's, ``"adam"`` or ``"lbfgs"``
             (:meth:`~torchgpvi.gp.model.SEKernelGP.fit`).
-
-    Use either ``start()``/``stop()`` (or ``with trainer:``) for background training, or call
-    :meth:`step` from the owner's thread for reproducible runs.
     """
 
     def __init__(
@@ -86,7 +79,6 @@ class HyperparameterTrainer:
         steps: int = 50,
         lr: float = 0.05,
         min_points: int = 3,
-        interval: float = 0.0,
         fit_fn: FitFn | None = None,
         optimizer: str = "adam",
     ) -> None:
@@ -96,7 +88,6 @@ class HyperparameterTrainer:
         self.steps = V.check_int(steps, "steps", minimum=1)
         self.lr = V.check_positive(lr, "lr")
         self.min_points = V.check_int(min_points, "min_points", minimum=1)
-        self.interval = V.check_nonnegative(interval, "interval")
         self.fit_fn: FitFn = fit_fn or _default_fit
         if optimizer not in ("adam", "lbfgs"):
             raise InputValidationError(
@@ -105,22 +96,12 @@ class HyperparameterTrainer:
         self.optimizer = optimizer
         self.history: list[TrainingRound] = []
         self.errors: list[BaseException] = []
-        self._error: BaseException | None = None  # a background failure, until restart()
-        self._reported = False  # whether poll() has raised it
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
         self._last_version: int | None = None
 
     # ----------------------------------------------------------------- core
-    def _round(self, interruptible: bool = False) -> TrainingRound | None:
-        """Snapshot, fit a private copy, return its state (not yet offered)."""
-        return _exhaust(self._round_iter(interruptible, None))
-
-    def _round_iter(
-        self, interruptible: bool, slice_steps: int | None
-    ) -> Generator[None, None, TrainingRound | None]:
-        """:meth:`_round` as a generator that yields after every ``slice_steps`` Adam steps
-        (``None``: never) and returns the round."""
+    def _round_iter(self, slice_steps: int | None) -> Generator[None, None, TrainingRound | None]:
+        """Snapshot, fit a private copy (its state kept, not yet used), return the round; a
+        generator that yields after every ``slice_steps`` Adam steps (``None``: never)."""
         tgt = self.target
         snap = tgt.snapshot()
         X, Y, version, start = snap.inputs, snap.targets, snap.version, snap.hyperparameters
@@ -146,13 +127,7 @@ class HyperparameterTrainer:
         lr = self.lr if self.optimizer == "adam" else 1.0
         if self.optimizer != "adam":
             slice_steps = None  # an L-BFGS fit runs whole (its losses come after it)
-        if self.fit_fn is _default_fit and interruptible:  # stop() interrupts a round
-            losses = gp.fit(
-                steps=self.steps, lr=lr, should_stop=self._stop.is_set, optimizer=self.optimizer
-            )
-            if self._stop.is_set():
-                return None
-        elif self.fit_fn is _default_fit:  # in slices (none with slice_steps=None)
+        if self.fit_fn is _default_fit:  # in slices (none with slice_steps=None)
             steps = []
             fit = gp.fit_iter(self.steps, lr, optimizer=self.optimizer)
             for i, loss in enumerate(fit):
@@ -188,8 +163,7 @@ class HyperparameterTrainer:
 
         Raises:
             TrainerError: if the round failed (the old hyperparameters stay in use; the trainer
-                stays usable), if the background thread is running, or if it failed and
-                :meth:`restart` was not called.
+                stays usable).
         """
         return _exhaust(self._step_slices(None))
 
@@ -213,103 +187,11 @@ class HyperparameterTrainer:
 
     def _step_slices(self, slice_steps: int | None) -> Generator[None, None, TrainingRound | None]:
         """:meth:`step`'s checks, round and hand-over; yields between slices (``None``: never)."""
-        if self.running:
-            raise TrainerError("step: the background thread is running; stop() it first")
-        self._refuse_if_failed("step")
         try:
-            rnd = yield from self._round_iter(False, slice_steps)
+            rnd = yield from self._round_iter(slice_steps)
         except Exception as exc:
             self.errors.append(exc)
             raise TrainerError(f"hyperparameter training failed: {exc}") from exc
         if rnd is not None:
-            self.target.offer_hyperparameters(self._pending_state)
-            self.target.apply_offered()
+            self.target.use_trained(self._pending_state)
         return rnd
-
-    # ----------------------------------------------------------- background
-    def _loop(self) -> None:
-        try:
-            while not self._stop.is_set():
-                if self.target.data_version == self._last_version:
-                    self._stop.wait(max(self.interval, 0.01))
-                    continue
-                rnd = self._round(interruptible=True)
-                if rnd is None:
-                    self._stop.wait(max(self.interval, 0.01))
-                    continue
-                self.target.offer_hyperparameters(self._pending_state)
-                if self.interval:
-                    self._stop.wait(self.interval)
-        except BaseException as exc:  # stored; poll() raises it, never swallowed
-            self.errors.append(exc)
-            self._reported = False
-            self._error = exc
-
-    @property
-    def running(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
-
-    @property
-    def failed(self) -> bool:
-        """True from a background failure until :meth:`restart` (polled or not)."""
-        return self._error is not None
-
-    def _refuse_if_failed(self, what: str) -> None:
-        if self._error is not None:
-            raise TrainerError(
-                f"{what}: the trainer failed ({type(self._error).__name__}: {self._error}); "
-                "call restart() to try again"
-            ) from self._error
-
-    def start(self) -> HyperparameterTrainer:
-        """Start the background thread (a no-op if running).
-
-        Raises:
-            TrainerError: if the trainer failed and :meth:`restart` was not called.
-        """
-        self._refuse_if_failed("start")
-        if self.running:
-            return self
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._loop, name="torchgpvi-hyper", daemon=True)
-        self._thread.start()
-        return self
-
-    def stop(self, timeout: float = 10.0) -> None:
-        """Ask the thread to stop and wait for it (it ends after its current Adam round)."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout)
-            if self._thread.is_alive():
-                raise TrainerError(f"stop: the trainer thread did not end within {timeout} s")
-            self._thread = None
-
-    def restart(self, *, background: bool = True) -> HyperparameterTrainer:
-        """Clear a failure (polled or not) and start the background thread again.
-
-        Args:
-            background: False only clears the failure (for synchronous :meth:`step` use).
-        """
-        self.stop()
-        self._error = None
-        self._reported = False
-        self._last_version = None
-        return self.start() if background else self
-
-    def poll(self) -> None:
-        """Raise :class:`TrainerError` if the background thread has failed, once per failure.
-
-        The trainer stays :attr:`failed` afterwards, until :meth:`restart`.
-        """
-        if self._error is not None and not self._reported:
-            self._reported = True
-            exc = self._error
-            raise TrainerError(f"background hyperparameter training failed: {exc}") from exc
-
-    def __enter__(self) -> HyperparameterTrainer:
-        return self.start()
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        self.stop()
-        if exc_type is None:
-            self.poll()
