@@ -99,7 +99,7 @@ def truncation_error(agent) -> tuple[int, float]:
     S, A = agent.value.inputs, agent.action_grid
     with torch.no_grad():
         cut = qf.backup(S, A).q
-        var = qf.next_state.grid(S, A, support=agent.value)[1]
+        var = qf.next_state.support_grid(agent.value, A)[1]
         images = qf.value_images(S, A, var)
         tol, qf.truncation = qf.truncation, 0.0
         full = qf.backup(S, A).q

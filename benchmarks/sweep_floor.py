@@ -37,7 +37,7 @@ def kept_terms(agent, tolerance: float, rows: int = 512) -> tuple[int, int]:
     with torch.no_grad():
         q = qf.backup(states, actions).q
         budget = tolerance * q.abs().max()
-        mu, var = qf.next_state.grid(states, actions, support=agent.value)
+        mu, var = qf.next_state.support_grid(agent.value, actions)
         d = mu.shape[-1]
         mu, var = mu.reshape(-1, d), var.reshape(-1, d)
         fv = agent.value.gp.factor()

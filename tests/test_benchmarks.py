@@ -256,9 +256,7 @@ def test_sweep_floor_counts_the_terms_a_bounded_cutoff_must_keep():
     # brute force, written out per term: Gaussian q, support point j, image m of the angle
     with torch.no_grad():
         q = agent.q_function.backup(agent.value.inputs, agent.action_grid).q
-        mu, var = agent.q_function.next_state.grid(
-            agent.value.inputs, agent.action_grid, support=agent.value
-        )
+        mu, var = agent.q_function.next_state.support_grid(agent.value, agent.action_grid)
     fv = agent.value.gp.factor()
     mu, var = mu.reshape(-1, 2).numpy(), var.reshape(-1, 2).numpy()
     X, ell2 = fv.X[0].numpy(), fv.lengthscale[0].numpy() ** 2

@@ -254,27 +254,3 @@ def test_background_observe_sends_numpy_checked_in_numpy_like_the_general_path()
     finally:
         fast.close()
         slow.close()
-
-
-def test_with_a_sweep_tolerance_the_learner_stops_sweeping_once_the_values_converged():
-    """Free time goes to sweeps only until one changes the targets by less than the tolerance
-    (gamma 0.9: a contracting backup); a new transition starts them again."""
-    agent = pendulum_agent(0, background=True, gamma=0.9, sweep_tolerance=1e-3, **SMALL)
-    try:
-        for s, a, s1 in transitions(5, 12):
-            agent.observe(s, a, s1)
-        deadline = time.monotonic() + 60
-        counts = []
-        while time.monotonic() < deadline:  # until two looks 0.3 s apart agree
-            time.sleep(0.3)
-            agent.wait_learning()
-            counts.append(agent.learner_stats.sweeps)
-            if len(counts) > 1 and counts[-1] == counts[-2]:
-                break
-        assert len(counts) > 1 and counts[-1] == counts[-2], counts
-        agent.observe(*transitions(6, 1)[0])
-        agent.wait_learning()
-        assert agent.learner_stats.sweeps > counts[-1]
-        assert torch.isfinite(agent.value.targets).all()
-    finally:
-        agent.close()

@@ -47,7 +47,7 @@ def test_cached_grid_and_backup_equal_the_uncached_computation_during_learning(c
         obs = nxt
         S, A = agent.value.inputs, agent.action_grid
         with torch.no_grad():
-            cached = qf.backup(S, A)
+            cached = qf.sweep(A)
         with torch.enable_grad():  # the uncached path (it is what gradients go through)
             plain = qf.backup(S, A)
         assert torch.allclose(cached.q, plain.q.detach(), atol=1e-8, rtol=1e-10), t
@@ -57,48 +57,37 @@ def test_cached_grid_and_backup_equal_the_uncached_computation_during_learning(c
         assert agent.value.n_evicted > 0 and agent.dynamics.n_evicted > 0
 
 
-def test_grid_rebuilds_its_cache_for_other_queries():
+def test_grid_builds_its_queries_anew_and_equals_the_plain_prediction():
     agent = pendulum_agent(0, background=False, value_points=10, n_actions=5)
     S, A = agent.value.inputs, agent.action_grid
     mu, var = agent.next_state.grid(S, A)
     mu2, var2 = agent.next_state(S.unsqueeze(1), A.unsqueeze(0))
     assert mu.shape == (10, 5, 2) and torch.allclose(mu, mu2) and torch.allclose(var, var2)
-    plan = agent.next_state._plan
-    # other actions: a new plan; other states (not a shifted, extended copy): a new plan
-    agent.next_state.grid(S, A[:3])
-    assert agent.next_state._plan is not plan
-    plan = agent.next_state._plan
-    agent.next_state.grid(S.flip(0), A[:3])
-    assert agent.next_state._plan is not plan
+    assert agent.next_state._plan is None  # nothing kept for states that are not a support
     assert np.isfinite(mu.numpy()).all()
 
 
-def test_grid_follows_the_value_gps_events_and_not_a_copy_of_its_states():
-    """Tracked (``states`` is ``value.inputs``): evictions and appends of the value support set
-    reuse the plan however many there were; a copy of the states is not tracked."""
+def test_support_grid_follows_the_value_gps_events_never_a_content_diff():
+    """The support states' plan follows GP^v's change events: evictions and appends reuse it
+    however many there were; other actions (another tensor, even if equal) or a reset (a
+    reloaded state) rebuild it."""
     agent = pendulum_agent(0, background=False, value_points=12, n_actions=5, capacity_value=14)
     ns, value, A = agent.next_state, agent.value, agent.action_grid
     with torch.no_grad():
-        ns.grid(value.inputs, A, support=value)
+        ns.support_grid(value, A)
         plan = ns._plan
         g = torch.Generator().manual_seed(0)
         for _ in range(9):  # beyond the old limit of 4 dropped states per call
             value.add(torch.rand(1, 2, generator=g, dtype=torch.float64), torch.zeros(1, 1))
-        mu, var = ns.grid(value.inputs, A, support=value)
+        mu, var = ns.support_grid(value, A)
         assert ns._plan is plan and plan.num_queries == 14 * A.shape[0]
         mu2, var2 = ns(value.inputs.unsqueeze(1), A.unsqueeze(0))
         assert torch.allclose(mu, mu2, atol=1e-10) and torch.allclose(var, var2, atol=1e-10)
-        # a copy of the support states: not followed (same states: the plan is rebuilt once)
-        ns.grid(value.inputs.clone(), A, support=value)
+        ns.support_grid(value, A.clone())  # equal actions, another tensor: identity decides
         assert ns._plan is not plan
         plan = ns._plan
-        ns.grid(value.inputs.clone(), A, support=value)
-        assert ns._plan is plan  # equal states, no support: reused
-        # replaced wholesale: rebuilt
-        ns.grid(value.inputs, A, support=value)
-        plan = ns._plan
-        value.load_state_dict(value.state_dict())
-        ns.grid(value.inputs, A, support=value)
+        value.load_state_dict(value.state_dict())  # replaced wholesale: rebuilt
+        ns.support_grid(value, A)
         assert ns._plan is not plan
 
 
@@ -118,7 +107,7 @@ def test_grid_drops_the_rows_of_informatively_removed_value_states():
     g = torch.Generator().manual_seed(0)
     value.set_targets(torch.randn(12, 1, generator=g, dtype=torch.float64))
     with torch.no_grad():
-        ns.grid(value.inputs, A, support=value)
+        ns.support_grid(value, A)
         plan = ns._plan
         seen = []
         value.add_listener(seen.append)
@@ -127,7 +116,7 @@ def test_grid_drops_the_rows_of_informatively_removed_value_states():
             x = torch.rand(m, 2, generator=g, dtype=torch.float64) * 4 - 2
             value.add(x, torch.randn(m, 1, generator=g, dtype=torch.float64))
             if step % 2:
-                mu, var = ns.grid(value.inputs, A, support=value)
+                mu, var = ns.support_grid(value, A)
                 mu2, var2 = ns(value.inputs.unsqueeze(1), A.unsqueeze(0))
                 assert torch.allclose(mu, mu2, atol=1e-10) and torch.allclose(var, var2, atol=1e-10)
         assert ns._plan is plan and plan.num_queries == 12 * A.shape[0]
@@ -149,14 +138,13 @@ def test_q_function_uses_the_value_gps_one_output():
 
 @pytest.mark.parametrize("preset", ["pendulum", "blimp"])
 def test_the_lean_act_path_equals_the_q_function_while_the_models_change(preset):
-    """GridGreedy (act's grid argmax) against QFunction on the same models: periodic and
-    plain states, an empty GP^d (fallback), new data, new hyperparameters, float32."""
+    """QFunction.at_state (act's grid argmax) against QFunction on the same models: periodic
+    and plain states, an empty GP^d (fallback), new data, new hyperparameters, float32."""
     from torchgpvi.presets import blimp_agent
-    from torchgpvi.value_iteration import GridGreedy
 
     make = pendulum_agent if preset == "pendulum" else blimp_agent
     agent = make(3, background=False, value_points=30, train_every=7, hyper_steps=5)
-    lean = GridGreedy(agent.q_function)
+    lean = agent.q_function.at_state
     rng = np.random.default_rng(3)
     low, high = np.array(agent.config.state_low), np.array(agent.config.state_high)
 
@@ -190,24 +178,23 @@ def test_the_lean_act_path_equals_the_q_function_while_the_models_change(preset)
         )
 
 
-def test_grid_greedy_prepare_computes_the_constants_before_the_call():
+def test_prepare_computes_the_action_grid_before_the_call():
     """prepare() (run in the tick's slack after an adoption) leaves nothing for the next call
-    to compute: the call reuses the same constants and gives the QFunction's values."""
-    from torchgpvi.value_iteration import GridGreedy
-
+    to compute: the call reuses GP^d's factor's ActionGrid and gives the QFunction's values."""
     agent = pendulum_agent(0, background=False, value_points=20, n_actions=7)
     rng = np.random.default_rng(0)
     for _ in range(8):
         s = rng.uniform([-3.0, -5.0], [3.0, 5.0])
         agent.observe(s, rng.uniform(-5.0, 5.0, 1), s + rng.normal(0, 0.1, 2))
-    lean, grid = GridGreedy(agent.q_function), agent.action_grid
-    lean.prepare(grid)
-    pre = lean._pre
+    qf, grid = agent.q_function, agent.action_grid
+    qf.prepare(grid)
+    pre = agent.dynamics.factor().action_grid(grid)
     s = torch.tensor([0.3, -1.0], dtype=torch.float64)
     with torch.no_grad():
-        got = lean(s, grid)
-        ref = agent.q_function(s.unsqueeze(0), grid)[0]
-    assert lean._pre is pre  # nothing rebuilt
+        got = qf.at_state(s, grid)
+        ref = qf(s.unsqueeze(0), grid)[0]
+    assert agent.dynamics.factor().action_grid(grid) is pre  # nothing rebuilt
+    assert agent.dynamics.factor().action_grid(grid.clone()) is not pre  # keyed by identity
     torch.testing.assert_close(got, ref, rtol=1e-10, atol=1e-9)
 
 
@@ -235,7 +222,7 @@ def test_truncated_sweep_is_within_its_bound_of_the_full_sum_while_the_models_ch
             S, A = value.inputs, agent.action_grid
             with torch.no_grad():
                 cut = qf.backup(S, A)
-                var = qf.next_state.grid(S, A, support=value)[1]
+                var = qf.next_state.support_grid(value, A)[1]
                 M = qf.value_images(S, A, var)
                 qf.truncation = 0.0
                 full = qf.backup(S, A)
@@ -269,7 +256,7 @@ def test_truncation_rereads_the_variance_when_the_dynamics_change():
     S, A = value.inputs, agent.action_grid
     with torch.no_grad():
         qf.backup(S, A)
-        assert qf.value_images(S, A, qf.next_state.grid(S, A, support=value)[1]) == 0
+        assert qf.value_images(S, A, qf.next_state.support_grid(value, A)[1]) == 0
         key = qf._var_key
         dyn.gp.set_targets(dyn.gp.targets * 1.01)  # a projection: same factorisation
         qf.backup(S, A)
@@ -277,48 +264,9 @@ def test_truncation_rereads_the_variance_when_the_dynamics_change():
         dyn.gp.set_hyperparameters(noise=torch.full_like(hd.noise, 4.0))  # uncertain GP^d
         qf.backup(S, A)
         assert qf._var_key is not key
-        var = qf.next_state.grid(S, A, support=value)[1]
+        var = qf.next_state.support_grid(value, A)[1]
         assert var[..., 0].max() > 4.0
         assert qf.value_images(S, A, var) == 1
-
-
-def test_gradient_backup_starts_at_the_coarse_grid_and_climbs_towards_the_optimum():
-    """``backup_gradient``: every value at least the coarse grid's, the actions in the box and
-    their Q-values what the Q-function gives there, and the shortfall below a 4001-action grid
-    (the optimum on the interval) smaller than the coarse grid's."""
-    from torchgpvi.testing import scenario_agent
-
-    agent, _ = scenario_agent(30, 40, 5)
-    qf, S = agent.q_function, agent.value.inputs
-    lo, hi = agent.action_low, agent.action_high
-    coarse = agent._make_grid(5)
-    with torch.no_grad():
-        start = qf.backup(S, coarse)
-        res = qf.backup_gradient(S, coarse, lo, hi, steps=30)
-        best = qf.backup(S, agent._make_grid(4001)).values
-        again, _ = qf(S, res.actions)
-    assert (res.values >= start.values).all()
-    assert ((res.actions >= lo) & (res.actions <= hi)).all()
-    assert torch.allclose(again, res.values, rtol=1e-9, atol=1e-9)
-    assert (best - res.values).mean() < 0.5 * (best - start.values).mean()
-    # nothing beats the optimum (the 4001-action grid's, to its spacing of 2.5e-3 N m)
-    assert (res.values <= best + 1e-5 * best.abs()).all()
-    assert res.q.shape == (30, 5) and res.expected_reward.shape == (30, 5)
-
-
-def test_agent_sweeps_with_the_gradient_backup():
-    agent = pendulum_agent(
-        0, background=False, value_points=20, backup="gradient", gradient_steps=3
-    )
-    assert agent.coarse_grid.shape == (5, 1) and agent.coarse_grid is agent.coarse_grid
-    _steps(agent, 5)
-    S = agent.value.inputs
-    with torch.no_grad():
-        expect = agent.q_function.backup_gradient(
-            S, agent.coarse_grid, agent.action_low, agent.action_high, steps=3
-        ).values
-    agent.sweep()
-    assert torch.allclose(agent.value.targets[:, 0], expect.clamp(max=0.0), rtol=1e-12)
 
 
 def test_exact_policy_evaluation_is_the_limit_of_backups_with_fixed_actions():
@@ -345,35 +293,6 @@ def test_exact_policy_evaluation_is_the_limit_of_backups_with_fixed_actions():
         assert torch.allclose(again, pe.values, rtol=1e-9, atol=1e-9)
     with pytest.raises(InputValidationError, match="actions"):
         qf.evaluate_policy(actions[:5])
-
-
-def test_exploration_bonus_is_gp_d_relative_latent_variance_and_only_when_exploring():
-    """``GridGreedy(..., bonus)`` adds ``bonus x sum_i var_i / prior_i`` (checked against
-    GP^d's own latent variance); ``act(explore=True)`` with ``epsilon=0`` takes the bonus'
-    argmax, ``act(explore=False)`` the plain greedy one."""
-    agent = pendulum_agent(
-        0, background=False, value_points=20, n_actions=11, epsilon=0.0, exploration_bonus=1e6
-    )
-    g = torch.Generator().manual_seed(3)
-    s = torch.rand(25, 2, generator=g, dtype=torch.float64) * 2 - 1
-    a = torch.full((25, 1), -5.0, dtype=torch.float64)  # GP^d has seen the lowest torque only
-    agent.dynamics.gp.set_train_data(torch.cat([s, a], -1), 0.1 * torch.randn(25, 2, generator=g))
-    ell = torch.tensor([[1.0, 1.0, 2.0]] * 2, dtype=torch.float64)
-    agent.dynamics.gp.set_hyperparameters(lengthscale=ell)
-    state = torch.tensor([0.1, -0.2], dtype=torch.float64)
-    G = agent.action_grid
-    with torch.no_grad():
-        plain = agent.grid_greedy(state, G)
-        with_bonus = agent.grid_greedy(state, G, bonus=2.5)
-        x = torch.cat([state.expand(11, 2), G], -1)
-        _, latent = agent.dynamics.gp.predict(x, include_noise=False)
-        prior = agent.dynamics.gp.factor().prior_var
-    assert torch.equal(agent.grid_greedy(state, G, bonus=0.0), plain)
-    assert torch.allclose(with_bonus - plain, 2.5 * (latent / prior).sum(-1), atol=1e-9)
-    explore = agent.act(state.numpy(), explore=True)
-    greedy = agent.act(state.numpy(), explore=False)
-    assert explore[0] == 5.0  # the torque farthest from everything GP^d has seen
-    assert np.array_equal(greedy, agent.greedy_action(state).numpy())
 
 
 def test_repeated_backups_keep_the_linear_map_and_equal_the_eq8_sum_while_the_models_change():
@@ -406,7 +325,7 @@ def test_repeated_backups_keep_the_linear_map_and_equal_the_eq8_sum_while_the_mo
             y = agent.value.targets * (1.0 + 0.1 * torch.rand(len(S), 1, generator=gen))
             agent.value.set_targets(y)  # new targets keep the factor's L: the map holds
             with torch.no_grad():
-                kept = qf.backup(S, A, repeated=True)
+                kept = qf.sweep(A, repeated=True)
             with torch.enable_grad():
                 plain = qf.backup(S, A)
             assert torch.allclose(kept.q, plain.q.detach(), atol=1e-9, rtol=1e-11), (t, k)
@@ -414,12 +333,12 @@ def test_repeated_backups_keep_the_linear_map_and_equal_the_eq8_sum_while_the_mo
         # hyperparameter round after its sweep, backup 1 saw new models, 2 built W, 3-4 used it
         assert qf.operator_hits == hits + (2 if agent.num_steps % 7 == 0 else 3), t
         with torch.no_grad():  # sweeps not marked repeated never build W
-            qf.backup(S, A)
+            qf.sweep(A)
         h = qf.operator_hits  # (that one used the W kept above)
         agent.value.set_targets(agent.value.targets)
         with torch.no_grad():
             for _ in range(3):
-                qf.backup(S, A)
+                qf.sweep(A)
         assert qf.operator_hits == h + 3  # W survives new targets
     assert agent.value.n_evicted > 0 and agent.dynamics.n_evicted > 0
 
@@ -431,17 +350,17 @@ def test_the_kept_map_is_dropped_when_hyperparameters_change_and_never_kept_past
     qf, S, A = agent.q_function, agent.value.inputs, agent.action_grid
     with torch.no_grad():
         for _ in range(5):  # plain sweeps: no W
-            qf.backup(S, A)
+            qf.sweep(A)
         assert qf.operator_hits == 0
         for _ in range(2):  # the second repeated one builds W
-            qf.backup(S, A, repeated=True)
+            qf.sweep(A, repeated=True)
         h0 = qf.operator_hits
-        before = qf.backup(S, A, repeated=True)
+        before = qf.sweep(A, repeated=True)
         assert qf.operator_hits == h0 + 1
         for gp in (agent.value.gp, agent.dynamics.gp):  # an in-place hyperparameter step
             p = next(iter(gp.parameters()))
             p.add_(0.3)
-            changed = qf.backup(S, A, repeated=True)
+            changed = qf.sweep(A, repeated=True)
             assert qf.operator_hits == h0 + 1 and not torch.allclose(changed.q, before.q)
             with torch.enable_grad():
                 plain = qf.backup(S, A)
@@ -454,11 +373,11 @@ def test_the_kept_map_is_dropped_when_hyperparameters_change_and_never_kept_past
     q2.truncation = 0.5  # keeps fewer images than the full sum wherever it can
     with torch.no_grad():
         for _ in range(3):
-            q2.backup(S2, A2, repeated=True)  # keeps W (fewer images)
+            q2.sweep(A2, repeated=True)  # keeps W (fewer images)
         h = q2.operator_hits
         assert h > 0
         q2.truncation = 0.0
-        full = q2.backup(S2, A2, repeated=True).q
+        full = q2.sweep(A2, repeated=True).q
     assert q2.operator_hits == h
     with torch.enable_grad():
         plain = q2.backup(S2, A2).q.detach()
@@ -466,109 +385,74 @@ def test_the_kept_map_is_dropped_when_hyperparameters_change_and_never_kept_past
     small = type(qf)(qf.next_state, qf.value, qf.reward, qf.gamma, cache_limit=S.shape[0])
     with torch.no_grad():
         for _ in range(4):
-            small.backup(S, A, repeated=True)
+            small.sweep(A, repeated=True)
     assert small.operator_hits == 0
 
 
-def test_converge_values_reaches_the_fixed_point_of_the_greedy_backup():
-    """On a contracting backup (the scenario's GP^v) sweeping to a tolerance ends where the
-    targets are their own greedy backup: the exact evaluation (a linear solve) of the greedy
-    policy at the end gives the same values."""
-    from torchgpvi.errors import InputValidationError
+def test_repeated_sweeps_reach_the_fixed_point_of_the_greedy_backup():
+    """On a contracting backup (the scenario's GP^v) repeated sweeps end where the targets are
+    their own greedy backup: the exact evaluation (a linear solve) of the greedy policy at the
+    end gives the same values."""
     from torchgpvi.testing import scenario_agent
 
     # no clamp (a linear fixed point); gamma 0.9: a contraction with margin (at 0.995 the radius
     # is 0.998 and the greedy actions keep switching)
-    # the GP read-out: its backup need not contract, which the guard part below needs
     agent, _ = scenario_agent(40, 60, 11, value_bounds=False, gamma=0.9, value_form="gp")
     agent.value.set_targets(torch.zeros(40, 1, dtype=torch.float64))
-    n = agent.converge_values(1e-12, 5000, guard=False)
-    assert 1 < n < 5000  # no guard: it stopped because a sweep changed less than 1e-12
-    qf, S = agent.q_function, agent.value.inputs
+    n = 0
+    while n < 5000:
+        before = agent.value.targets.clone()
+        agent.sweep(repeated=True)
+        n += 1
+        if float((agent.value.targets - before).abs().max()) <= 1e-12:
+            break
+    assert 1 < n < 5000
+    qf = agent.q_function
     with torch.no_grad():
-        greedy = qf.backup(S, agent.action_grid)
+        greedy = qf.sweep(agent.action_grid)
         pe = qf.evaluate_policy(greedy.actions)
     y = agent.value.targets[:, 0]
-    assert bool(pe.contraction)
+    assert bool(pe.contraction) and qf.operator_hits > 0
     assert torch.allclose(greedy.values, y, rtol=1e-10, atol=1e-9)
     assert torch.allclose(pe.values, y, rtol=1e-8, atol=1e-8)
-    # a limit stops it; bad arguments are named and change nothing
-    agent.value.set_targets(torch.zeros(40, 1, dtype=torch.float64))
-    assert agent.converge_values(1e-12, 3, guard=False) == 3
-    # the guard: it stops at the first sweep that changed the targets more than the one before
-    changes = []
-    agent.value.set_targets(torch.zeros(40, 1, dtype=torch.float64))
-    for _ in range(200):
-        before = agent.value.targets.clone()
-        agent.sweep()
-        changes.append(float((agent.value.targets - before).abs().max()))
-    first_rise = next(i for i in range(1, 200) if changes[i] > changes[i - 1])
-    agent.value.set_targets(torch.zeros(40, 1, dtype=torch.float64))
-    assert agent.converge_values(1e-12, 5000, guard=True) == first_rise + 1
-    y3 = agent.value.targets.clone()
-    bad = [({"tolerance": 0.0}, "tolerance"), ({"max_sweeps": -1}, "max_sweeps")]
-    for kw, name in bad + [({"guard": 1}, "guard")]:
-        with pytest.raises(InputValidationError, match=name):
-            agent.converge_values(**{"tolerance": 1e-6, **kw})
-    assert torch.equal(agent.value.targets, y3)
+
+
+@pytest.mark.parametrize(
+    "key, value",
+    [
+        ("sweep_tolerance", 1e-3),
+        ("sweep_limit", 10),
+        ("sweep_guard", False),
+        ("exploration_bonus", 1.0),
+        ("backup", "gradient"),
+        ("coarse_points", 3),
+        ("value_cutoff", 1e-10),
+    ],
+)
+def test_the_settings_that_lost_are_gone(key, value):
+    """Their own measurements showed they lose (docs/history.md): the settings were deleted,
+    and the agent's methods that served them too."""
+    from torchgpvi.errors import InputValidationError
+
+    with pytest.raises(InputValidationError, match=key):
+        pendulum_agent(0, background=False, **{key: value})
+    agent = pendulum_agent(0, background=False, value_points=5)
+    for name in ("converge_values", "sweep_to_tolerance", "coarse_grid", "grid_greedy"):
+        assert not hasattr(agent, name), name
+    assert not hasattr(agent.q_function, "backup_gradient")
+
+
+def test_a_saved_configuration_with_a_removed_setting_loads_only_at_its_old_default():
+    from torchgpvi.config import AgentConfig
+    from torchgpvi.errors import InputValidationError
+
+    cfg = pendulum_agent(0, background=False).config
+    data = cfg.to_dict()
+    old = {**data, "sweep_tolerance": 0.0, "exploration_bonus": 0.0}
+    old["actions"] = {**data["actions"], "backup": "grid", "coarse_points": 5}
+    old["value"] = {**data["value"], "cutoff": 0.0}
+    assert AgentConfig.from_dict(old) == cfg
+    with pytest.raises(InputValidationError, match="actions.backup: this setting was removed"):
+        AgentConfig.from_dict({**old, "actions": {**old["actions"], "backup": "gradient"}})
     with pytest.raises(InputValidationError, match="sweep_tolerance"):
-        pendulum_agent(0, background=False, sweep_tolerance=-1.0)
-    with pytest.raises(InputValidationError, match="sweep_limit"):
-        pendulum_agent(0, background=False, sweeps=3, sweep_limit=2)
-    with pytest.raises(InputValidationError, match="sweep_guard"):
-        pendulum_agent(0, background=False, sweep_guard="yes")
-
-
-def test_observe_sweeps_to_the_tolerance_within_the_limit_and_reproducibly():
-    def run() -> tuple[torch.Tensor, list[float]]:
-        from torchgpvi.logging import MemoryLogger
-
-        log = MemoryLogger()
-        agent = pendulum_agent(
-            0, background=False, value_points=20, sweep_tolerance=1e-4, sweep_limit=6, logger=log
-        )
-        env = PaperPendulum()
-        obs, _ = env.reset(seed=0)
-        for t in range(12):
-            a = agent.act(obs)
-            nxt, _, _, _, _ = env.step(a)
-            agent.observe(obs, a, nxt)
-            log.dump(t)
-            obs = nxt
-        return agent.value.targets.clone(), [v for _, v in log.scalars["value/converge_sweeps"]]
-
-    y1, n1 = run()
-    y2, n2 = run()
-    assert torch.equal(y1, y2) and n1 == n2
-    assert len(n1) == 12 and all(0 <= n <= 5 for n in n1) and max(n1) > 0
-
-
-def test_the_sweep_with_a_per_term_cutoff_is_within_its_bound_while_the_models_change():
-    """``value_cutoff`` on top of the default image truncation, step after step of learning:
-    the sweep's Q within ``gamma x sf2 x ||alpha||_1 x (truncation + K x cutoff)`` of the full
-    sum and 1e-6 relative, the same greedy values where the margin allows; off by default."""
-    assert pendulum_agent(0, background=False).q_function.cutoff == 0.0
-    cut = 1e-10
-    agent = pendulum_agent(
-        0, background=False, value_points=40, n_actions=7, train_every=5, value_cutoff=cut
-    )
-    qf, value = agent.q_function, agent.value
-    assert qf.cutoff == cut and agent.config.value.cutoff == cut
-    env = PaperPendulum()
-    obs, _ = env.reset(seed=1)
-    for t in range(30):
-        a = agent.act(obs)
-        nxt, _, _, _, _ = env.step(a)
-        agent.observe(obs, a, nxt)
-        obs = nxt
-        S, A = value.inputs, agent.action_grid
-        with torch.no_grad():
-            got = qf.backup(S, A)
-            qf.cutoff, qf.truncation = 0.0, 0.0
-            full = qf.backup(S, A)
-            qf.cutoff, qf.truncation = cut, agent.config.value.truncation
-        c = value.gp.factor()
-        K = 2 * c.kernel_kwargs["n_images"] + 2
-        bound = agent.config.gamma * c.outputscale * c.alpha.abs().sum() * (1e-10 + K * cut)
-        assert (got.q - full.q).abs().max() <= bound, t
-        assert ((got.q - full.q).abs() <= 1e-6 * full.q.abs()).all(), t
+        AgentConfig.from_dict({**old, "sweep_tolerance": 1e-3})

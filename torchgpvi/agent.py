@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import contextlib
 import functools
-import math
 import os
 import time
 from collections.abc import Sequence
@@ -53,16 +52,11 @@ from torchgpvi.hyperparameters import HyperparameterSchedule
 from torchgpvi.learning import InProcessLearner, Learner, LearnerStats, ProcessLearner, StepInfo
 from torchgpvi.learning.base import at_threads
 from torchgpvi.logging import Logger, NullLogger, log_models
+from torchgpvi.next_state import NextStateModel
 from torchgpvi.rewards import Reward
 from torchgpvi.utils import wrap_periodic
 from torchgpvi.value_guard import ValueGuard
-from torchgpvi.value_iteration import (
-    BackupResult,
-    GridGreedy,
-    NextStateModel,
-    QFunction,
-    refine_actions,
-)
+from torchgpvi.value_iteration import BackupResult, QFunction, refine_actions
 
 __all__ = ["OnlineValueIteration", "StepInfo"]
 
@@ -198,11 +192,9 @@ class OnlineValueIteration(nn.Module):
             self.reward,
             cfg.gamma,
             cfg.value.truncation,
-            cutoff=cfg.value.cutoff,
             form=cfg.value.form,
             prior_weight=cfg.value.prior_weight,
         )
-        self.grid_greedy = GridGreedy(self.q_function)
         self.guard = ValueGuard(cfg.guard, self.reward.bounds, cfg.gamma)
         self.hyper = HyperparameterSchedule(
             {"dynamics": self.dynamics, "value": self.value}, cfg.training
@@ -287,10 +279,7 @@ class OnlineValueIteration(nn.Module):
         super()._apply(fn, recurse)
         self._device, self._dtype = probe.device, probe.dtype
         self._box_cpu = tuple(b.to(probe.dtype) for b in self._box_cpu)
-        for gp in (self.dynamics, self.value):
-            gp.gp._data_moved()  # new factors, support features and input version
         self.q_function.forget()
-        self.grid_greedy.forget()
         return self
 
     # ------------------------------------------------------------ helpers
@@ -342,17 +331,6 @@ class OnlineValueIteration(nn.Module):
         axes = [torch.linspace(lo, hi, points, **kw) for lo, hi in zip(acts.low, acts.high)]
         mesh = torch.meshgrid(*axes, indexing="ij")
         return torch.stack([m.reshape(-1) for m in mesh], dim=-1)  # p x da
-
-    @property
-    def coarse_grid(self) -> torch.Tensor:
-        """``coarse_points^da x da``: the start grid of the ``"gradient"`` backup (made once
-        per device and dtype of :attr:`action_grid`)."""
-        grid = self.action_grid
-        cached = self.__dict__.get("_coarse")
-        if cached is None or cached[0] is not grid:
-            cached = (grid, self._make_grid(self.config.actions.coarse_points, like=grid))
-            self.__dict__["_coarse"] = cached
-        return cached[1]
 
     def _numpy_input(self, x: object, size: int) -> np.ndarray | None:
         """``x`` as a fresh array of the agent's dtype if it is the control loop's case (a
@@ -451,17 +429,15 @@ class OnlineValueIteration(nn.Module):
         return wrap_periodic(s1 - s, self.config.periodic)
 
     # ---------------------------------------------------------------- act
-    def greedy_action(self, state: torch.Tensor, bonus: float = 0.0) -> torch.Tensor:
-        """eq. 2 for one state (``d``) -> ``da`` (grid argmax, optionally refined by gradient);
-        ``bonus``: the grid argmax of ``Q + bonus x`` GP^d's relative latent variance instead
-        (see ``AgentConfig.exploration_bonus``; the refinement still climbs ``Q``).
+    def greedy_action(self, state: torch.Tensor) -> torch.Tensor:
+        """eq. 2 for one state (``d``) -> ``da`` (grid argmax, optionally refined by gradient).
 
         No host sync: the state was validated at the boundary, so the internal calls skip
         their input checks."""
         acts = self.config.actions
         with settings.validate_inputs(False):
             with torch.no_grad():
-                q = self.grid_greedy(state, self.action_grid, bonus=bonus)  # p
+                q = self.q_function.at_state(state, self.action_grid)  # p
                 a = self.action_grid[q.argmax()]
             if acts.selection == "gradient":
                 a, _ = refine_actions(
@@ -490,9 +466,8 @@ class OnlineValueIteration(nn.Module):
             if bool(u < self.config.epsilon):  # CPU tensors: no device sync
                 low, high = self._box_cpu
                 return (low + r * (high - low)).numpy()
-        bonus = self.config.exploration_bonus if explore else 0.0
         with self.compute_threads():
-            return self.greedy_action(s, bonus).detach().cpu().numpy()
+            return self.greedy_action(s).detach().cpu().numpy()
 
     # ------------------------------------------------------------ observe
     def observe(
@@ -592,8 +567,6 @@ class OnlineValueIteration(nn.Module):
         n0 = self.num_sweeps
         for _ in range(sweeps):
             clipped = float(self.sweep())
-        if sweeps and self.config.sweep_tolerance > 0:
-            self.sweep_to_tolerance(self.config.sweep_limit - sweeps)
         self.guard.flush(self.logger)
         t["sweep"] = time.perf_counter()
         self.num_steps += 1
@@ -611,8 +584,7 @@ class OnlineValueIteration(nn.Module):
 
     @_at_compute_threads
     def sweep(self, *, repeated: bool = False) -> torch.Tensor:
-        """One eq. 8 backup of every GP^v target over the action grid (or, with
-        ``backup="gradient"``, a coarse grid refined by gradient ascent), checked by the value
+        """One eq. 8 backup of every GP^v target over the action grid, checked by the value
         guard (:mod:`torchgpvi.value_guard`: bounds, divergence).
 
         No host sync in the default ``divergence="warn"`` mode: a diverging sweep is clipped on
@@ -620,9 +592,8 @@ class OnlineValueIteration(nn.Module):
         :meth:`observe`). With ``"raise"`` it is checked at once (one sync) and raises.
 
         Args:
-            repeated: more sweeps on the same models follow (:meth:`converge_values`, GPDP):
-                let the backup keep its linear map (:meth:`QFunction.backup
-                <torchgpvi.value_iteration.QFunction.backup>`).
+            repeated: more sweeps on the same models follow (GPDP): let the backup keep its
+                linear map (:meth:`QFunction.sweep <torchgpvi.value_iteration.QFunction.sweep>`).
 
         Returns:
             0-dim tensor, the fraction of targets clipped (1 if the sweep was not applied).
@@ -639,18 +610,7 @@ class OnlineValueIteration(nn.Module):
         if len(self.value) == 0:
             return torch.zeros((), dtype=self._dtype, device=self._device)
         with torch.no_grad(), settings.validate_inputs(False):  # internal tensors: no checks
-            acts = self.config.actions
-            if acts.backup == "gradient":
-                res = self.q_function.backup_gradient(
-                    self.value.inputs,
-                    self.coarse_grid,
-                    self.action_low,
-                    self.action_high,
-                    steps=acts.gradient_steps,
-                    lr=acts.gradient_lr,
-                )
-            else:
-                res = self.q_function.backup(self.value.inputs, self.action_grid, repeated=repeated)
+            res = self.q_function.sweep(self.action_grid, repeated=repeated)
             out = self.guard.check(res.values, res.expected_reward, self.value.targets[:, 0])
             if self.config.guard.divergence == "raise":
                 self.guard.report(out, self.logger)
@@ -660,71 +620,6 @@ class OnlineValueIteration(nn.Module):
             self.last_backup = res
             self.num_sweeps += 1
         return out.clipped_fraction
-
-    @_at_compute_threads
-    def converge_values(
-        self,
-        tolerance: float | None = None,
-        max_sweeps: int | None = None,
-        *,
-        guard: bool | None = None,
-    ) -> int:
-        """Sweep until the largest target change of a sweep is at most ``tolerance`` times
-        the largest ``|target|`` (warm-started from the current targets).
-
-        Repeated sweeps on unchanged models reuse the backup's linear map (see
-        :class:`~torchgpvi.value_iteration.QFunction`), so each after the second is one
-        matrix-vector product. Where the backup is not a contraction the loop ends at the
-        guard or at ``max_sweeps`` (the value guard still bounds the targets).
-
-        Args:
-            tolerance: the relative change (default ``config.sweep_tolerance``; must be > 0).
-            max_sweeps: the most sweeps (default ``config.sweep_limit``).
-            guard: also stop at the first sweep whose largest change exceeds the previous
-                sweep's (default ``config.sweep_guard``).
-
-        Returns:
-            the number of sweeps run.
-        """
-        if self.learner.background:
-            raise TorchGPVIError(
-                "converge_values: the background learner sweeps in this mode (see "
-                "wait_learning(), or stop_learning() to sweep here)"
-            )
-        tol = self.config.sweep_tolerance if tolerance is None else tolerance
-        tol = V.check_in_range(tol, "tolerance", 0.0, math.inf, low_inclusive=False)
-        limit = self.config.sweep_limit if max_sweeps is None else max_sweeps
-        limit = V.check_int(limit, "max_sweeps", minimum=0)
-        if guard is not None and not isinstance(guard, bool):
-            raise InputValidationError(f"guard: expected a bool, got {guard!r}")
-        n = self.sweep_to_tolerance(limit, tol, guard)
-        self.guard.flush(self.logger)
-        return n
-
-    def sweep_to_tolerance(
-        self, limit: int, tolerance: float | None = None, guard: bool | None = None
-    ) -> int:
-        """At most ``limit`` sweeps, stopping after the first whose largest target change is
-        within the tolerance or (``guard``) larger than the sweep before's (one host sync per
-        sweep: the stopping rule); defaults from the config. The sweep-to-tolerance rule of
-        :meth:`converge_values` and of the learners; returns the sweeps run."""
-        tol = self.config.sweep_tolerance if tolerance is None else tolerance
-        guard = self.config.sweep_guard if guard is None else guard
-        n = 0
-        last = None
-        while n < limit and len(self.value) > 0:
-            before = self.value.targets[:, 0]
-            self.sweep(repeated=True)
-            n += 1
-            after = self.value.targets[:, 0]
-            change = (after - before).abs().max()
-            if bool(change <= tol * after.abs().max().clamp_min(1e-12)):
-                break
-            if guard and last is not None and bool(change > last):
-                break  # the backup expands here: more sweeps would amplify it
-            last = change
-        self.logger.record("value/converge_sweeps", float(n))
-        return n
 
     def backup_spectral_radius(self) -> float:
         """Spectral radius of ``y -> gamma W_pi K^-1 y`` for the greedy actions (a diagnostic;
@@ -756,7 +651,7 @@ class OnlineValueIteration(nn.Module):
     def models_adopted(self) -> None:
         """Called by a learner after it put models computed elsewhere into GP^d / GP^v:
         prepares ``act``'s constants now rather than in the next ``act``."""
-        self.grid_greedy.prepare(self.action_grid)
+        self.q_function.prepare(self.action_grid)
 
     def adopt_published(self) -> bool:
         """Adopt the newest models the learner published (never blocks; ``False`` with the

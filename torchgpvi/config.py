@@ -80,13 +80,6 @@ class ActionConfig:
             by projected gradient ascent through the differentiable moments).
         gradient_steps, gradient_lr: Adam steps and step size (a fraction of ``high - low``) of
             that refinement.
-        backup: how a sweep maximises eq. 2 at every support state: ``"grid"`` (over the
-            grid) or ``"gradient"`` (over a coarse grid of ``coarse_points^da`` actions, each
-            state's argmax then refined by batched projected gradient ascent,
-            ``gradient_steps`` steps; :meth:`~torchgpvi.value_iteration.QFunction.backup_gradient`).
-            The grid is the default: on the pendulum it reaches the same Q in less time
-            (``benchmarks/gradient_backup.py``).
-        coarse_points: points per action dimension of the ``"gradient"`` backup's coarse grid.
     """
 
     low: tuple[float, ...]
@@ -95,8 +88,6 @@ class ActionConfig:
     selection: Literal["grid", "gradient"] = "grid"
     gradient_steps: int = 20
     gradient_lr: float = 0.05
-    backup: Literal["grid", "gradient"] = "grid"
-    coarse_points: int = 5
 
     def __post_init__(self) -> None:
         low, high = _floats(self.low, "action_low"), _floats(self.high, "action_high")
@@ -113,8 +104,6 @@ class ActionConfig:
         _choice(self.selection, "action_selection", ("grid", "gradient"))
         V.check_int(self.gradient_steps, "gradient_steps", minimum=1)
         V.check_positive(self.gradient_lr, "gradient_lr")
-        _choice(self.backup, "backup", ("grid", "gradient"))
-        V.check_int(self.coarse_points, "coarse_points", minimum=2)
 
     @property
     def dim(self) -> int:
@@ -183,10 +172,6 @@ class ValueConfig(SupportSetConfig):
             omission could change a support point's ``E[k]`` by more than ``truncation``
             times GP^v's signal variance (:class:`~torchgpvi.value_iteration.QFunction`;
             ``0``: every image, the full sum).
-        cutoff: a sweep also drops each eq. 8 term (support point and image) whose kernel
-            factor is below ``cutoff`` (:func:`~torchgpvi.gp.moments.sum_exp_products_cutoff`;
-            ``Q`` then moves by at most ``gamma x cutoff x K x sf2 x ||alpha||_1``); CPU
-            sweeps only, ``0``: off.
         form: how ``E[V(s')]`` is read from GP^v's support targets ``y``
             (``docs/algorithm.md``, "A backup that contracts"). ``"averager"``:
             ``(sum_j E[k(s', x_j)] y_j + c mean(y)) / (sum_j E[k(s', x_j)] + c)``, a convex
@@ -206,7 +191,6 @@ class ValueConfig(SupportSetConfig):
     eviction: Literal["oldest", "informative"] = "informative"
     preload: int = 0
     truncation: float = 1e-10
-    cutoff: float = 0.0
     form: Literal["averager", "gp"] = "gp"
     prior_weight: float = 0.1
 
@@ -216,9 +200,6 @@ class ValueConfig(SupportSetConfig):
         V.check_positive(self.prior_weight, "value_prior_weight")
         V.check_int(self.preload, "value_points", minimum=0)
         V.check_in_range(self.truncation, "value_truncation", 0.0, 1.0)
-        V.check_in_range(self.cutoff, "value_cutoff", 0.0, 1.0)
-        if self.cutoff >= 1.0:
-            raise InputValidationError(f"value_cutoff: expected a bound below 1, got {self.cutoff}")
 
 
 @dataclass(frozen=True)
@@ -411,8 +392,6 @@ FLAT_KEYS: dict[str, tuple[str, str]] = {
     "action_selection": ("actions", "selection"),
     "gradient_steps": ("actions", "gradient_steps"),
     "gradient_lr": ("actions", "gradient_lr"),
-    "backup": ("actions", "backup"),
-    "coarse_points": ("actions", "coarse_points"),
     "nu_dynamics": ("dynamics", "nu"),
     "capacity_dynamics": ("dynamics", "budget"),
     "eviction_dynamics": ("dynamics", "eviction"),
@@ -424,7 +403,6 @@ FLAT_KEYS: dict[str, tuple[str, str]] = {
     "value_noise_floor": ("value", "noise_floor"),
     "value_points": ("value", "preload"),
     "value_truncation": ("value", "truncation"),
-    "value_cutoff": ("value", "cutoff"),
     "value_form": ("value", "form"),
     "value_prior_weight": ("value", "prior_weight"),
     "train_every": ("training", "every"),
@@ -458,21 +436,7 @@ class AgentConfig:
             are drawn; required when ``value.preload > 0``).
         gamma: discount in ``[0, 1)``.
         epsilon: exploration probability (a uniform random action).
-        exploration_bonus: ``kappa >= 0``: exploring actions maximise
-            ``Q(s, a) + kappa sum_i var_i(s, a) / prior_i`` over the grid, GP^d's latent
-            variance of each state coordinate relative to its prior (in ``[0, d]``: 0 where
-            GP^d knows the transition, ``d`` where it knows nothing); ``0``: none. Greedy
-            actions (``explore=False``, the evaluation runs) never see it.
         sweeps: eq. 8 backups of all GP^v targets per observed transition.
-        sweep_tolerance: with ``> 0``, sweeping goes on after ``sweeps`` (warm-started from
-            the last targets) until the largest target change of a sweep is at most
-            ``sweep_tolerance`` times the largest ``|target|``, or ``sweep_limit`` sweeps
-            per transition were run; the background learner stops its free-time sweeps
-            there too. ``0``: exactly ``sweeps`` (and, in the learner, as many as time allows).
-        sweep_limit: the most sweeps per transition with a ``sweep_tolerance``.
-        sweep_guard: with a ``sweep_tolerance``, also stop at the first sweep whose largest
-            change exceeds the previous one's (the backup is not a contraction, and its
-            expanding part dominates from there on).
         dynamics, value: the two support sets.
         training: hyperparameter rounds.
         background: learn in a background process (the process learner,
@@ -502,11 +466,7 @@ class AgentConfig:
     state_high: tuple[float, ...] | None = None
     gamma: float = 0.99
     epsilon: float = 0.1
-    exploration_bonus: float = 0.0
     sweeps: int = 1
-    sweep_tolerance: float = 0.0
-    sweep_limit: int = 100
-    sweep_guard: bool = True
     dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
     value: ValueConfig = field(default_factory=ValueConfig)
     training: TrainingConfig = field(default_factory=TrainingConfig)
@@ -551,12 +511,7 @@ class AgentConfig:
             )
         V.check_in_range(self.gamma, "gamma", 0.0, 1.0, high_inclusive=False)
         V.check_in_range(self.epsilon, "epsilon", 0.0, 1.0)
-        V.check_in_range(self.exploration_bonus, "exploration_bonus", 0.0, math.inf)
         V.check_int(self.sweeps, "sweeps", minimum=0)
-        V.check_in_range(self.sweep_tolerance, "sweep_tolerance", 0.0, math.inf)
-        V.check_int(self.sweep_limit, "sweep_limit", minimum=max(1, self.sweeps))
-        if not isinstance(self.sweep_guard, bool):
-            raise InputValidationError(f"sweep_guard: expected a bool, got {self.sweep_guard!r}")
         if not isinstance(self.background, bool):
             raise InputValidationError(f"background: expected a bool, got {self.background!r}")
         V.check_int(self.seed, "seed", minimum=0)
@@ -664,6 +619,7 @@ class AgentConfig:
         """
         if not isinstance(data, Mapping):
             raise InputValidationError(f"data: expected a mapping, got {type(data).__name__}")
+        data = _without_removed(data)
         known = {f.name for f in dataclasses.fields(cls)}
         bad = set(data) - known
         if bad:
@@ -699,6 +655,41 @@ class AgentConfig:
             return None
         assert self.state_low is not None and self.state_high is not None
         return uniform_states(n, self.state_low, self.state_high, np.random.default_rng(self.seed))
+
+
+REMOVED_SETTINGS: dict[tuple[str | None, str], object] = {
+    ("actions", "backup"): "grid",
+    ("actions", "coarse_points"): 5,
+    ("value", "cutoff"): 0.0,
+    (None, "exploration_bonus"): 0.0,
+    (None, "sweep_tolerance"): 0.0,
+    (None, "sweep_limit"): 100,
+    (None, "sweep_guard"): True,
+}
+"""Settings deleted because their own measurements showed they lose (``docs/history.md``):
+``(section or None, field)`` -> the value every earlier default had. A saved configuration that
+holds one at that value loads without it; at any other value it is refused by name."""
+
+
+def _without_removed(data: Mapping[str, Any]) -> dict[str, Any]:
+    """``data`` (:meth:`AgentConfig.to_dict`'s form) without the :data:`REMOVED_SETTINGS` at
+    their old defaults; one at another value raises naming it."""
+    out = dict(data)
+    for (section, name), default in REMOVED_SETTINGS.items():
+        holder = out if section is None else out.get(section)
+        if not isinstance(holder, Mapping) or name not in holder:
+            continue
+        where = name if section is None else f"{section}.{name}"
+        if holder[name] != default:
+            raise InputValidationError(
+                f"{where}: this setting was removed (its measurements lost, docs/history.md); "
+                f"only its old default {default!r} loads, got {holder[name]!r}"
+            )
+        if section is None:
+            del out[name]
+        else:
+            out[section] = {k: v for k, v in holder.items() if k != name}
+    return out
 
 
 def uniform_states(

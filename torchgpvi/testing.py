@@ -183,8 +183,8 @@ def scenario_agent(
     s1 = pendulum_step(st, at, PendulumParams())
     delta = wrap_periodic(s1 - st, agent.config.periodic)  # what agent.state_change gives
     agent.dynamics.add(torch.cat([st, at.unsqueeze(-1)], dim=-1), delta)
-    agent.dynamics.gp.set_hyperparameters(**DYNAMICS_HYPER)
-    agent.value.gp.set_hyperparameters(**VALUE_HYPER)
+    agent.dynamics.set_hyperparameters(**DYNAMICS_HYPER)
+    agent.value.set_hyperparameters(**VALUE_HYPER)
     with torch.no_grad():
         v = agent.reward(agent.value.inputs) / (1 - agent.config.gamma)
     agent.value.set_targets(v.unsqueeze(-1))

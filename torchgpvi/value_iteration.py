@@ -16,24 +16,20 @@ the action (:func:`refine_actions`), projected onto the action bounds.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
 
-from torchgpvi import settings
 from torchgpvi.errors import InputValidationError
 from torchgpvi.gp import moments
-from torchgpvi.gp.events import Change, SupportTrail
 from torchgpvi.gp.factor import Factor
-from torchgpvi.gp.fixed_queries import FixedQueries
 from torchgpvi.gp.online import OnlineGP
+from torchgpvi.next_state import NextStateModel
 from torchgpvi.rewards import Reward
 from torchgpvi.utils import wrap_periodic
 
 __all__ = [
     "BackupResult",
-    "GridGreedy",
     "NextStateModel",
     "PolicyEvaluation",
     "QFunction",
@@ -75,175 +71,34 @@ class PolicyEvaluation:
     contraction: torch.Tensor
 
 
-def _pairs(states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-    """``m x d`` and ``p x da`` -> ``(m p) x (d + da)``, state-major."""
-    m, p = states.shape[0], actions.shape[0]
-    return torch.cat(
-        [
-            states.unsqueeze(1).expand(m, p, states.shape[-1]),
-            actions.unsqueeze(0).expand(m, p, actions.shape[-1]),
-        ],
-        dim=-1,
-    ).reshape(m * p, -1)
-
-
-def _same_tensor(a: torch.Tensor, b: torch.Tensor) -> bool:
-    """Whether ``a`` and ``b`` are views of the same memory with the same layout."""
-    return (
-        a.shape == b.shape
-        and a.dtype == b.dtype
-        and a.device == b.device
-        and a.stride() == b.stride()
-        and a.data_ptr() == b.data_ptr()
-    )
-
-
-class NextStateModel:
-    """Gaussian next-state predictions from a dynamics GP on inputs ``(s, a)``.
-
-    The GP predicts the state *change* ``delta = s' - s`` (angles: the wrapped change), one output
-    per state coordinate.
-
-    Args:
-        dynamics: ``OnlineGP`` with ``input_dim = d + da`` and ``num_outputs = d``.
-        periodic: angle coordinates of the state.
-        include_noise: add the learned noise variance (the next *observed* state's spread).
-    """
-
-    def __init__(self, dynamics: OnlineGP, periodic: Sequence[int], include_noise: bool = True):
-        self.dynamics = dynamics
-        self.periodic = tuple(periodic)
-        self.include_noise = include_noise
-        self._plan: FixedQueries | None = None
-        self._plan_states: torch.Tensor | None = None  # untracked plans: a copy of the states
-        self._plan_actions: torch.Tensor | None = None
-        self._support: OnlineGP | None = None  # tracked plans: whose support the states are
-        self._trail = SupportTrail(0)  # the support's changes since the last call
-
-    def _on_support_change(self, change: Change) -> None:
-        self._trail.follow(change)
-
-    def __call__(
-        self, states: torch.Tensor, actions: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """``... x d`` states and ``... x da`` actions (broadcast) -> ``(mu, var)``, ``... x d``."""
-        batch = torch.broadcast_shapes(states.shape[:-1], actions.shape[:-1])
-        s = states.expand(*batch, states.shape[-1])
-        a = actions.expand(*batch, actions.shape[-1])
-        delta, var = self.dynamics.predict(
-            torch.cat([s, a], dim=-1), include_noise=self.include_noise
-        )
-        mu = wrap_periodic(s + delta, self.periodic)
-        return mu, var
-
-    def grid(
-        self, states: torch.Tensor, actions: torch.Tensor, *, support: OnlineGP | None = None
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Next-state moments for every ``(state, action)`` pair, reusing work across calls.
-
-        Same result as ``self(states.unsqueeze(1), actions.unsqueeze(0))`` (no gradients). The
-        query-side kernel quantities are kept in a :class:`~torchgpvi.gp.FixedQueries`, which
-        follows GP^d's change events (a GP^d that only projected, eq. 9, or appended points
-        since costs one matrix product). The queries themselves are reused when the actions are
-        the same and
-
-        * ``states`` is ``support.inputs`` (the support states of a value GP, not a copy): the
-          states then follow ``support``'s change events: the pairs of its evicted or removed
-          states are dropped (each state's ``p`` rows, any positions), the new ones appended,
-          and only the new pairs are computed;
-        * or, without a ``support``, ``states`` equals the previous call's.
-
-        Anything else builds new queries.
-
-        Args:
-            states: ``m x d``; actions: ``p x da``.
-            support: the OnlineGP whose support inputs ``states`` are.
-
-        Returns:
-            ``(mu, var)``, each ``m x p x d``.
-        """
-        m, p = states.shape[0], actions.shape[0]
-        tracked = support is not None and _same_tensor(states, support.inputs)
-        plan, old_a = self._plan, self._plan_actions
-        reuse = False
-        if (
-            plan is not None
-            and plan.gp is self.dynamics.gp
-            and old_a is not None
-            and old_a.shape == actions.shape
-            and torch.equal(old_a, actions)
-        ):
-            trail = self._trail
-            if tracked and self._support is support and not trail.stale:
-                m0 = plan.num_queries // p if p else 0
-                keep = trail.size - trail.num_new
-                if trail.baseline == m0 and trail.size == m:
-                    oldest = trail.removed_oldest()
-                    if oldest is not None:
-                        plan.drop_queries(oldest * p)
-                    else:  # each removed state's p rows
-                        rows = trail.removed().unsqueeze(1) * p + torch.arange(p)
-                        plan.remove_queries(rows.reshape(-1))
-                    if m > keep:
-                        plan.append_queries(_pairs(states[keep:], actions))
-                    reuse = True
-            elif not tracked and self._support is None and self._plan_states is not None:
-                reuse = self._plan_states.shape == states.shape and torch.equal(
-                    self._plan_states, states
-                )
-        if not reuse:
-            plan = self._plan = FixedQueries(self.dynamics.gp, _pairs(states, actions))
-        self._follow(support if tracked else None)
-        self._plan_states = None if tracked else states.detach().clone()
-        self._plan_actions = actions.detach().clone()
-        assert plan is not None
-        delta, var = plan.predict(include_noise=self.include_noise)
-        d = states.shape[-1]
-        delta, var = delta.reshape(m, p, d), var.reshape(m, p, d)
-        mu = wrap_periodic(states.unsqueeze(1) + delta, self.periodic)
-        return mu, var
-
-    def forget(self) -> None:
-        """Drop the kept queries (after the models moved to another device or dtype); the
-        next :meth:`grid` builds them anew."""
-        self._plan = None
-        self._plan_states = self._plan_actions = None
-        self._follow(None)
-
-    def _follow(self, support: OnlineGP | None) -> None:
-        """Listen to ``support``'s changes from now on (``None``: to nobody)."""
-        if support is not self._support:
-            if self._support is not None:
-                self._support.remove_listener(self._on_support_change)
-            if support is not None:
-                support.add_listener(self._on_support_change)
-            self._support = support
-        self._trail = SupportTrail(0 if support is None else len(support))
-
-
 class QFunction:
     """``Q(s, a) = I_R(s') + gamma E[V(s')]`` with ``s' ~ N(mu^d, Sigma^d)`` (eq. 7).
 
-    **Truncation** (the sweep, :meth:`backup`). With angle coordinates the eq. 8 sum runs over
-    periodic images of every GP^v support point (the product form sums ``2M + 2`` per point and
-    angle). Where GP^v's angle lengthscale is short against the period, all but the nearest
-    image weigh nothing; with ``truncation > 0`` a sweep keeps the fewest images for which the
-    ones left out change each support point's ``E[k]`` by at most ``truncation x sf2`` at the
-    sweep's next-state variances (:func:`~torchgpvi.gp.moments.images_needed`).
-    ``E[V(s')]``, and so ``Q``, then moves by at most ``gamma x truncation x sf2 x ||alpha||_1``
-    from the full sum. The largest next-state variance is read to the host when GP^d's
-    factorisation or the support states change (not when GP^d only projected, eq. 9), so
-    most sweeps decide without a sync. ``act`` and gradient refinement use the full sum.
+    **One Q.** :meth:`q_from_moments` is the one formula of ``Q``: the sweep (:meth:`sweep`,
+    GPDP's loop through the agent's sweep), ``act`` and ``predict`` (:meth:`at_state`),
+    the backup of any states (:meth:`backup`) and gradient refinement (:meth:`__call__`,
+    :func:`refine_actions`) differ only in where the next-state moments come from.
 
-    **Repeated sweeps** (:meth:`backup` of GP^v's own support states). Between two changes of
-    GP^d, of GP^v's support states or of its hyperparameters, a sweep is linear in GP^v's
-    targets: ``Q = I_R + gamma W alpha`` with ``W[(i, a), j] = E[k(s'_ia, x_j)]`` (``m p x
-    m``) and ``alpha = K^-1 y``. When a backup finds the models as the previous backup left
-    them again and its caller says it is sweeping repeatedly (``backup(..., repeated=True)``:
-    sweeps to a tolerance, GPDP), it keeps ``W`` and ``I_R`` (while ``m p m <= cache_limit``
-    elements), and every further backup on those models is one matrix-vector product instead
-    of the eq. 8 sum (the same ``Q`` to round-off). Building ``W`` costs about 2.5 sweeps, so
-    the fixed few sweeps per transition of the presets never build it.
+    **Truncation** (the sweeps, :meth:`sweep` and :meth:`backup`). With angle coordinates the eq. 8
+    sum runs over periodic images of every GP^v support point (the product form sums ``2M + 2`` per
+    point and angle). Where GP^v's angle lengthscale is short against the period, all but the
+    nearest image weigh nothing; with ``truncation > 0`` a sweep keeps the fewest images for which
+    the ones left out change each support point's ``E[k]`` by at most ``truncation x sf2`` at the
+    sweep's next-state variances (:func:`~torchgpvi.gp.moments.images_needed`). ``E[V(s')]``, and so
+    ``Q``, then moves by at most ``gamma x truncation x sf2 x ||alpha||_1`` from the full sum. The
+    largest next-state variance is read to the host when GP^d's factorisation or the support states
+    change (not when GP^d only projected, eq. 9), so most sweeps decide without a sync. ``act`` and
+    gradient refinement use the full sum.
+
+    **Repeated sweeps** (:meth:`sweep`: GP^v's own support states). Between two changes of GP^d, of
+    GP^v's support states or of its hyperparameters, a sweep is linear in GP^v's targets: ``Q = I_R
+    + gamma W alpha`` with ``W[(i, a), j] = E[k(s'_ia, x_j)]`` (``m p x m``) and ``alpha = K^-1 y``.
+    When a backup finds the models as the previous backup left them again and its caller says it is
+    sweeping repeatedly (``sweep(..., repeated=True)``: GPDP, the learner process's free-time
+    sweeps), it keeps ``W`` and ``I_R`` (while ``m p m <= cache_limit`` elements), and every further
+    backup on those models is one matrix-vector product instead of the eq. 8 sum (the same ``Q`` to
+    round-off). Building ``W`` costs about 2.5 sweeps, so the fixed few sweeps per transition of the
+    presets never build it.
 
     Args:
         next_state: the dynamics model.
@@ -321,11 +176,11 @@ class QFunction:
         states, ``states`` or ``actions`` changed since the last call (see the class docs)."""
         if self.truncation <= 0.0 or len(self.value) == 0:
             return None
-        fv = self.value.gp.factor()
+        fv = self.value.factor()
         if not fv.periodic:
             return None
-        fd = self.next_state.dynamics.gp.factor()
-        key = (fd.L, states, actions, self.value.gp.input_version, var.shape)
+        fd = self.next_state.dynamics.factor()
+        key = (fd.L, states, actions, self.value.input_version, var.shape)
         old = self._var_key
         if old is None or any(a is not b for a, b in zip(old[:3], key[:3])) or old[3:] != key[3:]:
             d = var.shape[-1]
@@ -347,14 +202,55 @@ class QFunction:
         n_images: int | None = None,
         cutoff: float = 0.0,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(Q, I_R)`` for next-state moments ``mu``, ``var`` (``... x d`` each) -> ``...``;
-        ``n_images``: GP^v's periodic images per side (default all: the full sum);
-        ``cutoff``: the per-term cutoff (default none)."""
+        """``(Q, I_R)`` for next-state moments ``mu``, ``var`` (``... x d`` each) -> ``...``:
+        the one formula of ``Q`` (eq. 7) that the sweep, ``act``, ``predict`` and GPDP all use.
+
+        Args:
+            mu, var: ``... x d`` next-state moments.
+            n_images: GP^v's periodic images per side (default all: the full sum).
+            cutoff: the per-term cutoff (default none).
+        """
         ir = self.reward.expected(mu, var)
         if len(self.value) == 0:
             return ir, ir
         ev = self.expected_value(mu, var, n_images=n_images, cutoff=cutoff)
         return ir + self.gamma * ev, ir
+
+    def at_state(self, state: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """``Q(state, a)`` for one ``d`` state over the ``p x da`` action grid -> ``p`` (no
+        autograd): eq. 2's argument in ``act`` and ``predict``.
+
+        The same ``Q`` as ``self(state.unsqueeze(0), actions)[0]`` (the tests hold them to
+        round-off), with GP^d's prediction at the ``p`` pairs from its factor's
+        :class:`~torchgpvi.gp.factor.ActionGrid` (the action part of the kernel computed once
+        per model version and grid: about 60 tensor operations a call, against about 150
+        through the general layers; on a CPU that sleeps between control ticks the count is
+        what ``act``'s latency is, ``docs/performance.md``). Used in float64 with a non-empty
+        GP^d; otherwise through :meth:`__call__`.
+        """
+        dyn = self.next_state.dynamics
+        if state.dtype != torch.float64 or len(dyn) == 0:
+            return self(state.unsqueeze(0), actions)[0]
+        fd = dyn.factor()
+        per = self.next_state.periodic
+        mean, latent = fd.at_actions(state, fd.action_grid(actions), per)  # d x p each
+        var = latent + fd.noise.view(-1, 1) if self.next_state.include_noise else latent
+        mu = state.unsqueeze(0) + mean.transpose(0, 1)  # p x d
+        if per:
+            mu = wrap_periodic(mu, per, fd.period)
+        return self.q_from_moments(mu, var.transpose(0, 1))[0]
+
+    def prepare(self, actions: torch.Tensor) -> None:
+        """Compute what :meth:`at_state` keeps for the current models now (e.g. in a control
+        tick's slack, right after adopting new models) rather than in the next call;
+        ``actions``: the grid."""
+        dyn = self.next_state.dynamics
+        if len(dyn) == 0 or actions.dtype != torch.float64:
+            return
+        with torch.no_grad():
+            dyn.factor().action_grid(actions)
+            if len(self.value):
+                self.value.factor().support_features()
 
     # ------------------------------------------------------- the value read-out
     def expected_value(
@@ -370,16 +266,19 @@ class QFunction:
         empty GP^v. ``n_images``, ``cutoff``: as in :meth:`q_from_moments`."""
         if len(self.value) == 0:
             return mu.new_zeros(mu.shape[:-1])
-        if self.form == "gp":
-            if var is None:
-                return self.value.predict(mu)[0][..., 0]
-            return self.value.expected_mean(mu, var, n_images=n_images, cutoff=cutoff)[..., 0]
-        fv = self.value.gp.factor()
+        if self.form == "gp" and var is None:
+            return self.value.predict(mu)[0][..., 0]
+        fv = self.value.factor()
         batch = mu.shape[:-1] if var is None else torch.broadcast_shapes(mu.shape, var.shape)[:-1]
         d = mu.shape[-1]
         m2 = mu.expand(*batch, d).reshape(-1, d)
         v2 = None if var is None else var.expand(*batch, d).reshape(-1, d)
-        return self.averaged(fv, m2, v2, n_images=n_images, cutoff=cutoff).reshape(batch)
+        if self.form == "gp":
+            assert v2 is not None
+            out = fv.expected_mean(m2, v2, n_images=n_images, cutoff=cutoff)[:, 0]
+        else:
+            out = self.averaged(fv, m2, v2, n_images=n_images, cutoff=cutoff)
+        return out.reshape(batch)
 
     def averaged(
         self,
@@ -389,29 +288,13 @@ class QFunction:
         *,
         n_images: int | None = None,
         cutoff: float = 0.0,
-        features: moments.SupportFeatures | None = None,
     ) -> torch.Tensor:
         """The averager's ``E[V(s')]`` on GP^v's factor ``fv``: ``q x d`` moments -> ``q``.
 
         ``(w^T y + c ybar) / (w^T 1 + c)`` with ``w = E[k(s', X)]`` (both sums from one set of
-        kernel terms, :func:`~torchgpvi.gp.moments.expected_mean_columns`)."""
+        kernel terms, :meth:`~torchgpvi.gp.factor.Factor.expected_columns`)."""
         B = self._value_weights(fv)
-        per = fv.kernel_kwargs
-        if n_images is not None:
-            per = {**per, "n_images": n_images}
-        if features is None and moments._fast_path(mu):
-            features = fv.support_features(per["n_images"])
-        s = moments.expected_mean_columns(
-            mu,
-            var,
-            fv.X,
-            B,
-            fv.lengthscale,
-            fv.outputscale,
-            **per,
-            features=features,
-            cutoff=cutoff,
-        )[:, 0]  # q x 2
+        s = fv.expected_columns(mu, var, B, n_images=n_images, cutoff=cutoff)[:, 0]  # q x 2
         c = self.prior_weight * fv.prior_var[0]
         ybar = B[0, :, 0].mean()
         return (s[:, 0] + c * ybar) / (s[:, 1] + c)
@@ -429,22 +312,9 @@ class QFunction:
         :meth:`expected_value` with no input variance; 0 for an empty GP^v)."""
         return self.expected_value(states, None)
 
-    def backup(
-        self, states: torch.Tensor, actions: torch.Tensor, *, repeated: bool = False
-    ) -> BackupResult:
-        """Greedy backup of every state over a grid of actions.
-
-        Args:
-            states: ``m x d``.
-            actions: ``p x da`` candidate actions.
-            repeated: the caller is sweeping repeatedly on these models (sweeps to a
-                tolerance, GPDP): from the second such backup on unchanged models ``W`` is
-                built and kept, and the ones after it are a matrix-vector product (see the
-                class docs). A kept ``W`` is used whatever ``repeated`` says.
-
-        Without grad mode the dynamics' query side is reused across calls
-        (:meth:`NextStateModel.grid`; it follows the value GP's changes when ``states`` is
-        ``value.inputs``).
+    def backup(self, states: torch.Tensor, actions: torch.Tensor) -> BackupResult:
+        """Greedy backup of any ``m x d`` states over ``p x da`` candidate actions (eq. 2; the
+        next-state queries are built anew: for GP^v's own support use :meth:`sweep`).
 
         Returns:
             :class:`BackupResult`.
@@ -452,35 +322,32 @@ class QFunction:
         if torch.is_grad_enabled():
             q, ir = self(states.unsqueeze(1), actions.unsqueeze(0))  # m x p
         else:
-            q, ir = self._backup_q(states, actions, repeated)
+            mu, var = self.next_state.grid(states, actions)  # m x p x d
+            n_images = self.value_images(states, actions, var)
+            q, ir = self.q_from_moments(mu, var, n_images=n_images, cutoff=self.cutoff)
         values, idx = q.max(dim=1)
         return BackupResult(values, actions[idx], q, ir)
 
-    def _operator_key(self, states: torch.Tensor, actions: torch.Tensor) -> tuple | None:
-        """What a kept ``W`` depends on (``None``: not keepable: ``states`` are not GP^v's
-        support inputs). The objects themselves are held, so compared by identity they cannot
-        be confused with new ones at a reused address."""
-        value = self.value
-        if len(value) == 0 or not _same_tensor(states, value.inputs):
-            return None
-        dyn = self.next_state.dynamics
-        fd, fv = dyn.gp.factor(), value.gp.factor()  # immutable: new ones on any change
-        # a factor with new targets keeps L (the support features and W carry over)
-        return (
-            fd,
-            fv.L,
-            actions,
-            value.gp.input_version,
-            self.next_state.include_noise,
-            self.truncation,  # the images W sums
-        )
+    def sweep(self, actions: torch.Tensor, *, repeated: bool = False) -> BackupResult:
+        """Greedy backup of GP^v's own ``m`` support states over the ``p x da`` grid (eq. 2, 8),
+        reusing work across calls: the dynamics' query side follows both GPs' change events
+        (:meth:`NextStateModel.support_grid`), and repeated sweeps keep ``W`` (see the class
+        docs).
 
-    def _backup_q(
-        self, states: torch.Tensor, actions: torch.Tensor, repeated: bool
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(Q, I_R)``, ``m x p`` each, for :meth:`backup` without grad (see the class docs
-        on repeated sweeps)."""
-        key = self._operator_key(states, actions)
+        Args:
+            actions: ``p x da`` candidate actions (the agent's fixed grid; work is kept while
+                the same tensor is passed).
+            repeated: the caller is sweeping repeatedly on these models (GPDP): from the second
+                such backup on unchanged models ``W`` is built and kept, and the ones after it
+                are a matrix-vector product. A kept ``W`` is used whatever ``repeated`` says.
+
+        Returns:
+            :class:`BackupResult`.
+        """
+        states = self.value.inputs
+        if torch.is_grad_enabled():
+            return self.backup(states, actions)
+        key = self._operator_key(actions)
         old = self._op_key
         same = (
             key is not None
@@ -492,10 +359,44 @@ class QFunction:
         if same and self._op is not None:
             ir, W = self._op
             self.operator_hits += 1
-            return ir + self.gamma * self._kept_values(W).view(m, p), ir
+            q = ir + self.gamma * self._kept_values(W).view(m, p)
+        else:
+            q, ir = self._sweep_q(states, actions, key, same, repeated)
+        values, idx = q.max(dim=1)
+        return BackupResult(values, actions[idx], q, ir)
+
+    def _operator_key(self, actions: torch.Tensor) -> tuple | None:
+        """What a kept ``W`` depends on (``None``: an empty GP^v). The objects themselves are
+        held, so compared by identity they cannot be confused with new ones at a reused
+        address."""
+        value = self.value
+        if len(value) == 0:
+            return None
+        fd, fv = self.next_state.dynamics.factor(), value.factor()  # new ones on any change
+        # a factor with new targets keeps L (the support features and W carry over)
+        return (
+            fd,
+            fv.L,
+            actions,
+            value.input_version,
+            self.next_state.include_noise,
+            self.truncation,  # the images W sums
+        )
+
+    def _sweep_q(
+        self,
+        states: torch.Tensor,
+        actions: torch.Tensor,
+        key: tuple | None,
+        same: bool,
+        repeated: bool,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(Q, I_R)``, ``m x p`` each, for :meth:`sweep` without a kept ``W`` (building one
+        at the second repeated sweep on unchanged models)."""
+        m, p = states.shape[0], actions.shape[0]
         self._op_seen = self._op_seen + 1 if same else 1  # backups on these models so far
         self._op_key, self._op = key, None
-        mu, var = self.next_state.grid(states, actions, support=self.value)  # m x p x d
+        mu, var = self.next_state.support_grid(self.value, actions)  # m x p x d
         n_images = self.value_images(states, actions, var)
         if not repeated or self._op_seen < 2 or m * p * len(self.value) > self.cache_limit:
             return self.q_from_moments(mu, var, n_images=n_images, cutoff=self.cutoff)
@@ -509,7 +410,7 @@ class QFunction:
 
     def _kept_values(self, W: torch.Tensor) -> torch.Tensor:
         """``E[V(s')]`` from kept kernel rows ``W`` (``q x n``) -> ``q``, in the read-out."""
-        fv = self.value.gp.factor()
+        fv = self.value.factor()
         if self.form == "gp":
             return torch.mv(W, fv.alpha[0])  # GP^v's one output
         B = self._value_weights(fv)[0]  # n x 2
@@ -522,11 +423,11 @@ class QFunction:
     ) -> torch.Tensor:
         """``W = E[k(s', x)]`` against GP^v's support for ``q x d`` next-state moments:
         ``q x m``, built in row blocks of about 2 MiB of temporaries (images summed)."""
-        fv = self.value.gp.factor()
+        fv = self.value.factor()
         per = fv.kernel_kwargs
         if n_images is not None:
             per = {**per, "n_images": n_images}
-        f = fv.support_features(per["n_images"]) if moments._fast_path(mu) else None
+        f = fv.support_features(per["n_images"]) if moments.uses_product_form(mu) else None
         q, n = mu.shape[0], fv.num_data
         rows = max(16, (1 << 18) // max(1, (f.images if f is not None else 1) * n))
         W = mu.new_empty(q, n)
@@ -536,42 +437,6 @@ class QFunction:
                 mu[i:j], var[i:j], fv.X, fv.lengthscale, fv.outputscale, **per, features=f
             )[0]
         return W
-
-    def backup_gradient(
-        self,
-        states: torch.Tensor,
-        coarse: torch.Tensor,
-        low: torch.Tensor,
-        high: torch.Tensor,
-        *,
-        steps: int = 20,
-        lr: float = 0.05,
-    ) -> BackupResult:
-        """Greedy backup with actions from gradient ascent instead of a fine grid.
-
-        A :meth:`backup` over the ``coarse`` grid gives each state's start; all ``m`` starts
-        are then refined at once by projected Adam on ``Q(s, a)`` (:func:`refine_actions`,
-        batched over the states: one forward and one backward pass per step, whatever
-        ``da``). The best point visited is kept, so every value is at least the coarse
-        grid's.
-
-        Args:
-            states: ``m x d``.
-            coarse: ``p x da`` the coarse grid.
-            low, high: ``da`` action bounds.
-            steps, lr: see :func:`refine_actions`.
-
-        Returns:
-            :class:`BackupResult` with the refined ``values`` and ``actions``; ``q`` and
-            ``expected_reward`` are the coarse grid's (``m x p``).
-        """
-        res = self.backup(states, coarse)
-        with settings.validate_inputs(False):
-            actions, q = refine_actions(self, states, res.actions, low, high, steps=steps, lr=lr)
-        better = q > res.values
-        values = torch.where(better, q, res.values).detach()
-        actions = torch.where(better.unsqueeze(-1), actions, res.actions).detach()
-        return BackupResult(values, actions, res.q, res.expected_reward)
 
     def evaluate_policy(self, actions: torch.Tensor) -> PolicyEvaluation:
         """Exact policy evaluation on GP^v's support (Rasmussen & Kuss 2004): the targets that
@@ -611,12 +476,12 @@ class QFunction:
         S = self.value.inputs
         with torch.no_grad():
             mu, var = self.next_state(S, actions)
-            gp = self.value.gp
-            W = gp.expected_kernel(mu, var)[0]  # m x m
+            fv = self.value.factor()
+            W = fv.expected_kernel(mu, var)[0]  # m x m
             if self.form == "gp":
-                A = self.gamma * gp.solve(W.T.unsqueeze(0))[0].T
+                A = self.gamma * fv.solve(W.T.unsqueeze(0))[0].T
             else:  # (W + c/m 1 1^T) / (W 1 + c): row-stochastic
-                c = self.prior_weight * gp.factor().prior_var[0]
+                c = self.prior_weight * fv.prior_var[0]
                 m = W.shape[0]
                 A = self.gamma * (W + c / m) / (W.sum(1, keepdim=True) + c)
             return A, self.reward.expected(mu, var)
@@ -637,141 +502,8 @@ class QFunction:
         if S.shape[0] == 0:
             return S.new_zeros(())
         with torch.no_grad():
-            A, _ = self.policy_operator(self.backup(S, actions).actions)
+            A, _ = self.policy_operator(self.sweep(actions).actions)
             return torch.linalg.eigvals(A).abs().max()
-
-
-class GridGreedy:
-    """eq. 2 for one state over a fixed action grid: the lean path behind ``act``.
-
-    The same ``Q`` as ``QFunction(state, actions)`` (the tests hold them to round-off), with
-    everything that depends on the models alone computed once per model version (a pair of
-    :class:`~torchgpvi.gp.factor.Factor` objects, which are immutable): the support-side
-    features of both GPs and, in GP^d's kernel exponent, the part that depends on the action
-    only (the exponent is a sum over input coordinates, so the ``p x K n`` action part is
-    precomputed and each call adds the state's ``1 x K n`` part). A call is then about 60 tensor
-    operations with no validation, against about 150 through the general layers; on a CPU that
-    sleeps between control ticks each operation costs several times its warm cost, so the count
-    is what ``act``'s latency is (``docs/performance.md``).
-
-    Used in float64 (the product form's dtype; see :mod:`~torchgpvi.gp.moments`) with a
-    non-empty GP^d; otherwise a call falls back to the general ``QFunction``.
-
-    Args:
-        q: the agent's :class:`QFunction`.
-    """
-
-    def __init__(self, q: QFunction):
-        self.q = q
-        self._key: tuple[object, object] | None = None
-        self._pre: dict[str, torch.Tensor] = {}
-
-    def forget(self) -> None:
-        """Drop the kept constants (after the models moved); the next call rebuilds them."""
-        self._key, self._pre = None, {}
-
-    def _prepare(self, fd: object, actions: torch.Tensor) -> dict[str, torch.Tensor]:
-        """The per-model-version constants for dynamics factor ``fd`` and ``actions``."""
-        if self._key is not None and self._key[0] is fd and self._key[1] is actions:
-            return self._pre
-        F = fd.support_features()  # type: ignore[attr-defined]
-        p, da = actions.shape
-        D = F.center.shape[-1]
-        d = D - da
-        z = torch.cat([actions.new_zeros(p, d), actions], dim=-1)
-        A = moments.query_features(
-            z,
-            None,
-            F,
-            fd.lengthscale,
-            fd.outputscale,
-            fd.periodic,
-            fd.period,  # type: ignore[attr-defined]
-        )  # b x p x (3D + 1)
-        cols = [j + D * blk for blk in range(3) for j in range(d)]  # the state's columns
-        A[..., cols] = 0.0
-        b = F.center.shape[0]
-        pre = {
-            "act_exponent": torch.matmul(A, F.Bt),  # b x p x K n
-            "Bt_state": F.Bt[:, cols, :].contiguous(),  # b x 3d x K n
-            "center": F.center[:, 0, :d],  # b x d
-            "w": 1.0 / fd.lengthscale[:, :d].square(),  # type: ignore[attr-defined]  # b x d
-            "prior": fd.prior_var.view(b, 1),  # type: ignore[attr-defined]
-            "noise": (
-                fd.noise.view(b, 1)  # type: ignore[attr-defined]
-                if self.q.next_state.include_noise
-                else fd.noise.new_zeros(b, 1)  # type: ignore[attr-defined]
-            ),
-        }
-        self._key, self._pre = (fd, actions), pre
-        return pre
-
-    def prepare(self, actions: torch.Tensor) -> None:
-        """Compute the constants for the current models now (e.g. in a control tick's slack,
-        right after adopting new models) rather than in the next call; ``actions``: the grid."""
-        dyn, val = self.q.next_state.dynamics, self.q.value
-        if len(dyn) == 0 or actions.dtype != torch.float64:
-            return
-        with torch.no_grad():
-            self._prepare(dyn.gp.factor(), actions)
-            if len(val):
-                val.gp.factor().support_features()
-
-    def __call__(
-        self, state: torch.Tensor, actions: torch.Tensor, bonus: float = 0.0
-    ) -> torch.Tensor:
-        """``d`` state and the ``p x da`` action grid -> ``p`` Q-values (no autograd).
-
-        ``bonus > 0`` adds ``bonus x sum_i var_i / prior_i``, GP^d's latent variance of each
-        state coordinate at ``(state, a)`` relative to its prior (an exploration bonus; with
-        an empty GP^d or outside float64 every action's bonus is the same, so none is added).
-        """
-        q = self.q
-        dyn, val = q.next_state.dynamics, q.value
-        if state.dtype != torch.float64 or len(dyn) == 0:
-            return q(state.unsqueeze(0), actions)[0]
-        fd = dyn.gp.factor()
-        fv = val.gp.factor() if len(val) else None
-        pre = self._prepare(fd, actions)
-        per, period = q.next_state.periodic, fd.period
-        # GP^d at the p inputs (s, a): the state's exponent part plus the precomputed action part
-        s = state
-        if per:
-            s = wrap_periodic(s, per, period)
-        x = s.unsqueeze(0) - pre["center"]  # b x d
-        w = pre["w"]
-        a_s = torch.cat([-0.5 * w * x.square(), w * x, -0.5 * w], dim=-1)  # b x 3d
-        e = torch.matmul(a_s.unsqueeze(1), pre["Bt_state"])  # b x 1 x K n
-        E = (pre["act_exponent"] + e).clamp_min_(moments._LOG_TINY).exp_()  # b x p x K n
-        b, p = E.shape[0], E.shape[1]
-        ks = E.view(b, p, -1, fd.num_data).sum(2) if E.shape[-1] != fd.num_data else E
-        mean = torch.matmul(ks, fd.alpha.unsqueeze(-1)).squeeze(-1)  # b x p
-        v = torch.linalg.solve_triangular(fd.L, ks.transpose(-1, -2), upper=False)
-        latent = (pre["prior"] - v.square().sum(-2)).clamp_min(0.0)  # b x p
-        var = latent + pre["noise"]
-        mu = state.unsqueeze(0) + mean.transpose(0, 1)  # p x d
-        if per:
-            mu = wrap_periodic(mu, per, period)
-        var = var.transpose(0, 1)
-        ir = q.reward.expected(mu, var)
-        if bonus:
-            ir = ir + bonus * (latent / pre["prior"]).sum(0)
-        if fv is None:
-            return ir
-        if q.form == "averager":
-            ev = q.averaged(fv, mu, var, features=fv.support_features())
-            return ir + q.gamma * ev
-        ev = moments.expected_mean(
-            mu,
-            var,
-            fv.X,
-            fv.alpha,
-            fv.lengthscale,
-            fv.outputscale,
-            **fv.kernel_kwargs,
-            features=fv.support_features(),
-        )[:, 0]
-        return ir + q.gamma * ev
 
 
 def refine_actions(

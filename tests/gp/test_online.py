@@ -38,13 +38,10 @@ def test_distance_criterion_euclidean_and_scaled():
     assert not scaled.observe([0.4, 0.0], 0.0)
 
 
-def test_lengthscale_distance_uses_learned_lengthscales():
-    gp = OnlineGP(1, nu=0.5, distance="lengthscale")
-    gp.observe([0.0], 0.0)
-    gp.gp.set_hyperparameters(lengthscale=10.0)
-    assert not gp.observe([4.0], 0.0)  # 4 / 10 = 0.4
-    gp.gp.set_hyperparameters(lengthscale=1.0)
-    assert gp.observe([4.0], 0.0)
+def test_the_lengthscale_distance_is_gone():
+    """Measured to starve the support set (docs/history.md): the setting was deleted."""
+    with pytest.raises(TypeError, match="distance"):
+        OnlineGP(1, nu=0.5, distance="lengthscale")  # type: ignore[call-arg]
 
 
 def test_periodic_distance_wraps():

@@ -455,16 +455,7 @@ class GaussianProcess(SEKernelGP, ChangeSource):
         if not 0.0 <= cutoff < 1.0:
             raise InputValidationError(f"cutoff: expected a bound in [0, 1), got {cutoff!r}")
         m, vt, batch = self._uncertain(mu, var)
-        c = self.factor()
-        per = c.kernel_kwargs
-        if n_images is not None:
-            per = {**per, "n_images": n_images}
-        args = (c.X, c.alpha, c.lengthscale, c.outputscale)
-        if moments._fast_path(m):  # blocks its own temporaries; support side cached
-            f = c.support_features(per["n_images"])
-            out = moments.expected_mean(m, vt, *args, **per, features=f, cutoff=cutoff)
-            return self._out(out, batch)
-        (out,) = chunked(lambda ms, vs: (moments.expected_mean(ms, vs, *args, **per),), m, vt)
+        out = self.factor().expected_mean(m, vt, n_images=n_images, cutoff=cutoff)
         return self._out(out, batch)
 
     def expected_kernel(self, mu: torch.Tensor, var: torch.Tensor) -> torch.Tensor:

@@ -29,11 +29,35 @@ from dataclasses import dataclass, field, replace
 import torch
 
 from torchgpvi.gp import moments
-from torchgpvi.gp.linalg import cho_solve, cholesky_append, cholesky_with_jitter
+from torchgpvi.gp.linalg import cho_solve, cholesky_append, cholesky_with_jitter, chunked
+from torchgpvi.utils import wrap_periodic
 
-__all__ = ["Factor"]
+__all__ = ["ActionGrid", "Factor"]
 
 _GENERATION = itertools.count()
+
+
+@dataclass(frozen=True)
+class ActionGrid:
+    """What a GP on inputs ``(s, a)`` needs to predict at ``(s, a_j)`` for a fixed grid of ``p``
+    actions and any one state ``s`` (:meth:`Factor.action_grid`, :meth:`Factor.at_actions`).
+
+    The SE kernel's exponent is a sum over input coordinates, so its action part is computed
+    once per factor and grid, and each state adds its own ``1 x K n`` part.
+
+    Attributes:
+        actions: ``p x da`` the grid (held: the memo is keyed by its identity).
+        act_exponent: ``k x p x K n`` the action part of the product form's exponent.
+        Bt_state: ``k x 3d x K n`` the support features' state rows.
+        center: ``k x d`` the support features' centre (state part).
+        inv_ell2: ``k x d`` ``1 / ell^2`` of the state coordinates.
+    """
+
+    actions: torch.Tensor
+    act_exponent: torch.Tensor
+    Bt_state: torch.Tensor
+    center: torch.Tensor
+    inv_ell2: torch.Tensor
 
 
 @dataclass(frozen=True)
@@ -269,7 +293,96 @@ class Factor:
 
     def _features(self, x: torch.Tensor) -> moments.SupportFeatures | None:
         """The cached support features where the fast path will use them (float64)."""
-        return self.support_features() if moments._fast_path(x) else None
+        return self.support_features() if moments.uses_product_form(x) else None
+
+    def expected_mean(
+        self,
+        mu: torch.Tensor,
+        var: torch.Tensor,
+        *,
+        n_images: int | None = None,
+        cutoff: float = 0.0,
+    ) -> torch.Tensor:
+        """``E_{x ~ N(mu, diag var)}[m(x)]`` (eq. 8): ``q x d``, ``q x d`` -> ``q x k``; the
+        product form with the cached support features in float64, chunked otherwise.
+        ``n_images``: periodic images per side (default :attr:`n_images`); ``cutoff``: see
+        :func:`~torchgpvi.gp.moments.sum_exp_products_cutoff` (``0``: every term)."""
+        per = self.kernel_kwargs
+        if n_images is not None:
+            per = {**per, "n_images": n_images}
+        args = (self.X, self.alpha, self.lengthscale, self.outputscale)
+        if moments.uses_product_form(mu):  # blocks its own temporaries
+            f = self.support_features(per["n_images"])  # type: ignore[arg-type]
+            return moments.expected_mean(mu, var, *args, **per, features=f, cutoff=cutoff)
+        (out,) = chunked(lambda ms, vs: (moments.expected_mean(ms, vs, *args, **per),), mu, var)
+        return out
+
+    def expected_columns(
+        self,
+        mu: torch.Tensor,
+        var: torch.Tensor | None,
+        B: torch.Tensor,
+        *,
+        n_images: int | None = None,
+        cutoff: float = 0.0,
+    ) -> torch.Tensor:
+        """``E[k(x, X)] B`` for ``x ~ N(mu, diag var)``: ``q x d`` moments and ``k x n x c``
+        columns -> ``q x k x c`` (:func:`~torchgpvi.gp.moments.expected_mean_columns`: several
+        weightings of one set of kernel terms; ``var=None``: at ``mu``)."""
+        per = self.kernel_kwargs
+        if n_images is not None:
+            per = {**per, "n_images": n_images}
+        f = self.support_features(per["n_images"]) if moments.uses_product_form(mu) else None  # type: ignore[arg-type]
+        return moments.expected_mean_columns(
+            mu, var, self.X, B, self.lengthscale, self.outputscale, **per, features=f, cutoff=cutoff
+        )
+
+    def action_grid(self, actions: torch.Tensor) -> ActionGrid:
+        """The :class:`ActionGrid` of ``p x da`` ``actions`` for this factor of a GP on
+        ``(s, a)`` inputs (the last ``da`` coordinates), computed on first use and kept while
+        the same ``actions`` tensor is passed (float64, the product form)."""
+        grid = self._memo.get("action_grid")
+        if grid is not None and grid.actions is actions:
+            return grid
+        with torch.no_grad():
+            F = self.support_features()
+            p, da = actions.shape
+            D = F.center.shape[-1]
+            d = D - da
+            z = torch.cat([actions.new_zeros(p, d), actions], dim=-1)
+            A = moments.query_features(
+                z, None, F, self.lengthscale, self.outputscale, self.periodic, self.period
+            )  # k x p x (3D + 1)
+            cols = [j + D * blk for blk in range(3) for j in range(d)]  # the state's columns
+            A[..., cols] = 0.0
+            grid = ActionGrid(
+                actions=actions,
+                act_exponent=torch.matmul(A, F.Bt),
+                Bt_state=F.Bt[:, cols, :].contiguous(),
+                center=F.center[:, 0, :d],
+                inv_ell2=1.0 / self.lengthscale[:, :d].square(),
+            )
+        self._memo["action_grid"] = grid
+        return grid
+
+    def at_actions(
+        self, state: torch.Tensor, grid: ActionGrid, periodic: tuple[int, ...]
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Posterior mean and latent variance at the ``p`` inputs ``(state, a_j)`` of ``grid``
+        (``state``: ``d``; ``periodic``: its angle coordinates) -> ``k x p`` each; the same
+        numbers as :meth:`posterior` to round-off, in about 20 tensor operations."""
+        s = wrap_periodic(state, periodic, self.period) if periodic else state
+        x = s.unsqueeze(0) - grid.center  # k x d
+        w = grid.inv_ell2
+        a_s = torch.cat([-0.5 * w * x.square(), w * x, -0.5 * w], dim=-1)  # k x 3d
+        e = torch.matmul(a_s.unsqueeze(1), grid.Bt_state)  # k x 1 x K n
+        E = (grid.act_exponent + e).clamp_min_(moments.LOG_TINY).exp_()  # k x p x K n
+        k, p = E.shape[0], E.shape[1]
+        ks = E.view(k, p, -1, self.num_data).sum(2) if E.shape[-1] != self.num_data else E
+        mean = torch.matmul(ks, self.alpha.unsqueeze(-1)).squeeze(-1)  # k x p
+        v = torch.linalg.solve_triangular(self.L, ks.transpose(-1, -2), upper=False)
+        latent = (self.prior_var.view(k, 1) - v.square().sum(-2)).clamp_min(0.0)  # k x p
+        return mean, latent
 
     def expected_kernel(self, mu: torch.Tensor, var: torch.Tensor) -> torch.Tensor:
         """``E_{x ~ N(mu, diag var)}[k(x, X)]`` (eq. 8): ``q x d``, ``q x d`` -> ``k x q x n``."""

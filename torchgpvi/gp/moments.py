@@ -52,6 +52,8 @@ __all__ = [
     "sum_exp_products_cutoff",
     "query_features",
     "support_features",
+    "uses_product_form",
+    "LOG_TINY",
 ]
 
 
@@ -240,7 +242,7 @@ def images_needed(
 
 # Exponents below this are clamped: exp() of them would be a subnormal number or underflow,
 # both of which take a slow path (measured 20-50x slower on this CPU); exp(-700) = 1e-304.
-_LOG_TINY = -700.0
+LOG_TINY = -700.0
 
 
 def _sum_exp_products(A: torch.Tensor, Bt: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
@@ -261,7 +263,7 @@ def _sum_exp_products(A: torch.Tensor, Bt: torch.Tensor, w: torch.Tensor) -> tor
         j = min(q, i + rows)
         e = buf[:, : j - i]
         torch.matmul(A[:, i:j], Bt, out=e)
-        e.clamp_min_(_LOG_TINY).exp_()
+        e.clamp_min_(LOG_TINY).exp_()
         out[:, i:j] = torch.matmul(e, w)
     return out
 
@@ -327,14 +329,14 @@ def sum_exp_products_cutoff(
             if j1 <= j0:
                 continue
             e = torch.matmul(a_s[i0:i1], bt_s[:, j0:j1])
-            e.clamp_min_(_LOG_TINY).exp_()
+            e.clamp_min_(LOG_TINY).exp_()
             res[i0:i1] = torch.mv(e, w_s[j0:j1])
             computed += (i1 - i0) * (j1 - j0)
         out[o, oq] = res
     return out, computed
 
 
-def _fast_path(mu: torch.Tensor) -> bool:
+def uses_product_form(mu: torch.Tensor) -> bool:
     """The product form is used in float64 (in float32 its cancellation costs ~1e-3)."""
     return mu.dtype == torch.float64
 
@@ -370,10 +372,10 @@ def expected_kernel(
     """
     b, n, d = X.shape
     q = mu.shape[0]
-    if _fast_path(mu):
+    if uses_product_form(mu):
         f = features if features is not None else support_features(X, periodic, period, n_images)
         A = query_features(mu, var, f, ell, sf2, periodic, period)
-        out = torch.exp(torch.matmul(A, f.Bt).clamp_min(_LOG_TINY))  # b x q x Kn
+        out = torch.exp(torch.matmul(A, f.Bt).clamp_min(LOG_TINY))  # b x q x Kn
         return out.view(b, q, f.images, n).sum(2) if f.images > 1 else out
     ell2 = ell.square().unsqueeze(1)  # b x 1 x d
     if var is None:
@@ -513,13 +515,13 @@ def expected_mean_columns(
         ``q x b x c``.
     """
     b, n, c = beta.shape
-    if _fast_path(mu):
+    if uses_product_form(mu):
         f = features if features is not None else support_features(X, periodic, period, n_images)
         A = query_features(mu, var, f, ell, sf2, periodic, period)
         Bt, K = f.Bt, f.images
         bk = beta.unsqueeze(1).expand(b, K, n, c).reshape(b, K * n, c)  # b x K n x c
         if torch.is_grad_enabled() and (A.requires_grad or Bt.requires_grad or bk.requires_grad):
-            e = torch.exp(torch.matmul(A, Bt).clamp_min(_LOG_TINY))  # b x q x K n
+            e = torch.exp(torch.matmul(A, Bt).clamp_min(LOG_TINY))  # b x q x K n
             return torch.matmul(e, bk).transpose(0, 1)
         if cutoff > 0.0 and mu.device.type == "cpu":
             cols = [sum_exp_products_cutoff(A, Bt, bk[..., j : j + 1], cutoff)[0] for j in range(c)]

@@ -6,10 +6,9 @@ only where the data are new:
 * **Distance criterion.** A new input ``x'`` is added when its distance to every support point
   exceeds ``nu`` (the paper's ``min_i x_i^T x'`` is a typo for a distance). The default metric is
   the plain Euclidean distance in input space, optionally with fixed per-dimension ``scales``
-  (``||(x' - x_i) / scales||``); ``distance="lengthscale"`` scales by the *learned* lengthscales
-  as the paper suggests (smallest over the outputs). The latter is kept for comparison only: on
-  scarce data the marginal likelihood stretches lengthscales until no point looks new, and the
-  support set starves. Periodic coordinates use the wrapped difference.
+  (``||(x' - x_i) / scales||``). Periodic coordinates use the wrapped difference. (Scaling by the
+  *learned* lengthscales, as the paper suggests, starved the support set on scarce data, where
+  the marginal likelihood stretches lengthscales until no point looks new: ``docs/history.md``.)
 * **Capacity.** With ``capacity`` set, adding to a full set first removes existing support
   points (never the new ones): ``eviction="oldest"`` the oldest (recent data matter more for
   control when dynamics change, Section VI); ``"informative"`` those whose removal changes the
@@ -49,11 +48,12 @@ from torchgpvi.errors import InputValidationError, NumericalError
 from torchgpvi.gp.events import Change
 from torchgpvi.gp.eviction import EVICTIONS, Eviction, least_informative
 from torchgpvi.gp.exact import GaussianProcess, Hyperparameters
+from torchgpvi.gp.factor import Factor
+from torchgpvi.gp.fixed_queries import FixedQueries
 from torchgpvi.utils import wrap_periodic
 
 __all__ = ["OnlineGP", "Snapshot"]
 
-Distance = Literal["euclidean", "lengthscale"]
 Projection = Literal["posterior", "literal", "none"]
 
 
@@ -91,7 +91,6 @@ class OnlineGP(nn.Module):
             ``r > 1`` at once (:meth:`add`): the ``r`` smallest scores of the set before
             removal. Costs a triangular inverse, ``O(k n^3 / 3)``, and one host
             synchronisation per eviction.
-        distance: ``"euclidean"`` (default) or ``"lengthscale"`` (see the module docs).
         scales: fixed per-dimension scales ``d`` for the Euclidean distance (default ones).
         projection: ``"posterior"`` (stable, default), ``"literal"`` (eq. 9 as printed) or
             ``"none"`` (non-added observations are dropped).
@@ -111,7 +110,6 @@ class OnlineGP(nn.Module):
         nu: float = 0.5,
         capacity: int | None = None,
         eviction: Eviction = "oldest",
-        distance: Distance = "euclidean",
         scales: Sequence[float] | torch.Tensor | None = None,
         projection: Projection = "posterior",
         periodic: Sequence[int] = (),
@@ -125,10 +123,6 @@ class OnlineGP(nn.Module):
         self.num_outputs = V.check_int(num_outputs, "num_outputs", minimum=1)
         self.nu = V.check_nonnegative(nu, "nu")
         self.capacity = None if capacity is None else V.check_int(capacity, "capacity", minimum=1)
-        if distance not in ("euclidean", "lengthscale"):
-            raise InputValidationError(
-                f"distance: expected 'euclidean' or 'lengthscale', got {distance!r}"
-            )
         if eviction not in EVICTIONS:
             raise InputValidationError(
                 f"eviction: expected 'oldest' or 'informative', got {eviction!r}"
@@ -137,7 +131,6 @@ class OnlineGP(nn.Module):
             raise InputValidationError(
                 f"projection: expected 'posterior', 'literal' or 'none', got {projection!r}"
             )
-        self.distance: Distance = distance
         self.eviction: Eviction = eviction
         self.projection: Projection = projection
         self.periodic = tuple(int(p) for p in periodic)
@@ -224,6 +217,54 @@ class OnlineGP(nn.Module):
         self.gp.load_state_dict(state)
         self.n_trained += 1
 
+    def hyperparameter_state(self) -> dict[str, torch.Tensor]:
+        """The GP's ``state_dict`` (its hyperparameters, as :meth:`use_trained` takes them)."""
+        return self.gp.state_dict()
+
+    def set_hyperparameters(self, **values: object) -> None:
+        """Set hyperparameters by name (:meth:`~torchgpvi.gp.model.SEKernelGP.set_hyperparameters`:
+        ``lengthscale``, ``outputscale``, ``noise``)."""
+        self.gp.set_hyperparameters(**values)  # type: ignore[arg-type]
+
+    def mll(self) -> torch.Tensor:
+        """The exact log marginal likelihood of the support data (0-dim)."""
+        return self.gp.mll()
+
+    # ------------------------------------------------------- what others read
+    def factor(self) -> Factor:
+        """The current :class:`~torchgpvi.gp.factor.Factor` (immutable; a new one on any change)."""
+        return self.gp.factor()
+
+    @property
+    def input_version(self) -> int:
+        """Changes whenever the support *inputs* change (not on new targets)."""
+        return self.gp.input_version
+
+    def fixed_queries(self, x: torch.Tensor) -> FixedQueries:
+        """A :class:`~torchgpvi.gp.FixedQueries` of ``q x d`` inputs ``x`` on this GP: their
+        query-side kernel quantities kept, following this GP's change events."""
+        return FixedQueries(self.gp, x)
+
+    def adopt(
+        self,
+        inputs: torch.Tensor,
+        targets: torch.Tensor,
+        factor: Factor,
+        *,
+        hyperparameters: dict[str, torch.Tensor] | None = None,
+        counters: tuple[int, int, int, int] | None = None,
+    ) -> None:
+        """Hold a support set and its factorisation computed elsewhere (a learner process's
+        publication): ``inputs`` ``n x d``, ``targets`` ``n x k``, their ``factor``; with
+        ``hyperparameters`` (a ``state_dict``) loaded first, and ``counters``
+        ``(n_added, n_projected, n_evicted, n_trained)`` taken over."""
+        if hyperparameters is not None:
+            self.gp.load_state_dict(hyperparameters)
+        self.gp.adopt(inputs, targets, factor)
+        if counters is not None:
+            self.n_added, self.n_projected, self.n_evicted, self.n_trained = counters
+        self._version += 1
+
     # ------------------------------------------------------------ criterion
     def _validate(self, x: object, y: object) -> tuple[torch.Tensor, torch.Tensor]:
         xt = V.as_tensor(x, "x", dtype=self.dtype, device=self.device)
@@ -244,11 +285,7 @@ class OnlineGP(nn.Module):
         """Distances of ``x`` (``... x d``) to every support point: ``... x n``."""
         diff = x.unsqueeze(-2) - self.gp.inputs  # ... x n x d
         diff = wrap_periodic(diff, self.periodic, self.gp.period)
-        if self.distance == "lengthscale":
-            scale = self.gp.hyperparameters().lengthscale.min(dim=0).values
-        else:
-            scale = self.scales
-        return (diff / scale).norm(dim=-1)
+        return (diff / self.scales).norm(dim=-1)
 
     def is_new(self, x: torch.Tensor) -> bool:
         """Whether the criterion would add ``x`` (``d``): no support point within ``nu``."""
@@ -412,7 +449,7 @@ class OnlineGP(nn.Module):
     def extra_repr(self) -> str:
         return (
             f"input_dim={self.input_dim}, num_outputs={self.num_outputs}, nu={self.nu}, "
-            f"capacity={self.capacity}, eviction={self.eviction!r}, distance={self.distance!r}, "
+            f"capacity={self.capacity}, eviction={self.eviction!r}, "
             f"projection={self.projection!r}, "
             f"n={len(self)}"
         )

@@ -93,15 +93,14 @@ _FACTOR_PLAIN = ("jitter", "generation", "periodic", "period", "n_images")
 
 
 def _gp_state(ogp: Any) -> GPState:
-    gp = ogp.gp
     with torch.no_grad():
-        f = gp.factor()
+        f = ogp.factor()
     factor = {name: _np(getattr(f, name)) for name in _FACTOR_TENSORS}
     factor.update({name: getattr(f, name) for name in _FACTOR_PLAIN})
     return GPState(
-        inputs=_np(gp.inputs),
-        targets=_np(gp.targets),
-        hyperparameters={k: _np(v) for k, v in gp.state_dict().items()},
+        inputs=_np(ogp.inputs),
+        targets=_np(ogp.targets),
+        hyperparameters={k: _np(v) for k, v in ogp.hyperparameter_state().items()},
         factor=factor,
         counters=(ogp.n_added, ogp.n_projected, ogp.n_evicted, ogp.n_trained),
         version=_version(ogp),
@@ -115,20 +114,19 @@ def _version(ogp: Any) -> tuple[int, int]:
 def adopt(ogp: Any, state: GPState) -> None:
     """Make the control process's copy ``ogp`` (an ``OnlineGP``) hold a published GP (its
     hyperparameters are loaded only when they changed)."""
-    gp = ogp.gp
-    kw = {"dtype": gp.dtype, "device": gp.device}
+    kw = {"dtype": ogp.dtype, "device": ogp.device}
+    hyper = None
     if state.counters[3] != ogp.n_trained:
         hyper = {
-            k: torch.from_numpy(v).to(device=gp.device) for k, v in state.hyperparameters.items()
+            k: torch.from_numpy(v).to(device=ogp.device) for k, v in state.hyperparameters.items()
         }
-        gp.load_state_dict(hyper)
     inputs = torch.from_numpy(state.inputs).to(**kw)
     fields = {name: torch.from_numpy(state.factor[name]).to(**kw) for name in _FACTOR_TENSORS}
     fields.update({name: state.factor[name] for name in _FACTOR_PLAIN})
     k = fields["L"].shape[0]
     factor = Factor(X=inputs.unsqueeze(0).expand(k, *inputs.shape), **fields)
-    gp.adopt(inputs, torch.from_numpy(state.targets).to(**kw), factor)
-    ogp.n_added, ogp.n_projected, ogp.n_evicted, ogp.n_trained = state.counters
+    targets = torch.from_numpy(state.targets).to(**kw)
+    ogp.adopt(inputs, targets, factor, hyperparameters=hyper, counters=state.counters)
 
 
 def publication(
@@ -267,18 +265,14 @@ def learner_main(payload: dict[str, Any], inbox: Any, outbox: Any, beat: Any, ow
 def _serve(agent: Any, inbox: Any, outbox: Any) -> None:
     lc = agent.config.learner
     max_sweeps = lc.max_sweeps
-    tol = agent.config.sweep_tolerance
     sweeps0 = agent.num_sweeps
     extra = reported = 0
-    converged = False  # (with a tolerance) swept to it since the models last changed
     rounds = _Rounds(agent)
     sweep_ms, last_pub = float("nan"), 0.0
     published: dict[str, tuple[int, int]] = {}
     outbox.put(("ready", None, None))
     while True:
-        sweepable = (
-            len(agent.value) > 0 and (max_sweeps is None or extra < max_sweeps) and not converged
-        )
+        sweepable = len(agent.value) > 0 and (max_sweeps is None or extra < max_sweeps)
         idle = rounds.gen is None and not rounds.due and not sweepable
         items = _drain(inbox, block=idle)
         if any(item[0] == "stop" for item in items):
@@ -295,7 +289,6 @@ def _serve(agent: Any, inbox: Any, outbox: Any) -> None:
                     train=False,
                 )
             extra = 0
-            converged = tol > 0  # with a tolerance learn_transition swept to it
         elif rounds.gen is not None:  # (2) a slice of the round in progress
             ended = rounds.advance(to_end=False)
         elif rounds.due:
@@ -303,18 +296,11 @@ def _serve(agent: Any, inbox: Any, outbox: Any) -> None:
             ended = rounds.advance(to_end=False)
         elif sweepable:  # (3) free time: one more sweep towards the current values
             t0 = time.perf_counter()
-            if tol > 0:  # new models (a round ended): sweep to the tolerance, then rest
-                done = agent.sweep_to_tolerance(agent.config.sweep_limit)
-                converged = True
-            else:
-                agent.sweep(repeated=max_sweeps is None or max_sweeps > 1)
-                done = 1
-            sweep_ms = 1e3 * (time.perf_counter() - t0) / max(done, 1)
+            agent.sweep(repeated=max_sweeps is None or max_sweeps > 1)
+            sweep_ms = 1e3 * (time.perf_counter() - t0)
             extra += 1
         if flushes:
             ended = rounds.finish_due() or ended
-        if ended:
-            converged = False  # new hyperparameters: new values to converge to
         errs = [str(e) for e in agent.trainer_errors[reported:]]
         reported = len(agent.trainer_errors)
         now = time.monotonic()

@@ -122,4 +122,4 @@ def log_models(
             logger.record(out_tags[-1], h.noise[i])
         if len(gp) >= 2:
             with torch.no_grad():
-                logger.record(f"hyper/{name}/mll", gp.gp.mll())
+                logger.record(f"hyper/{name}/mll", gp.mll())
