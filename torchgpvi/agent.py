@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import contextlib
 import functools
-import os
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -39,36 +38,28 @@ import torch
 from torch import nn
 
 from torchgpvi import _validation as V
-from torchgpvi import checkpoint, sb3, settings
+from torchgpvi import settings
+from torchgpvi.agent_inputs import InputChecks
+from torchgpvi.checkpoint import Checkpointing
 from torchgpvi.config import AgentConfig
 from torchgpvi.errors import (
-    CheckpointError,
     InputValidationError,
-    LearnerError,
     TorchGPVIError,
 )
 from torchgpvi.gp.online import OnlineGP
 from torchgpvi.hyperparameters import HyperparameterSchedule
-from torchgpvi.learning import InProcessLearner, Learner, LearnerStats, ProcessLearner, StepInfo
+from torchgpvi.learning import InProcessLearner, Learner, StepInfo
 from torchgpvi.learning.base import at_threads
+from torchgpvi.learning.owner import LearnerOwner
 from torchgpvi.logging import Logger, NullLogger, log_models
 from torchgpvi.next_state import NextStateModel
 from torchgpvi.rewards import Reward
+from torchgpvi.sb3_shape import SB3Shape
 from torchgpvi.utils import wrap_periodic
 from torchgpvi.value_guard import ValueGuard
 from torchgpvi.value_iteration import BackupResult, QFunction, refine_actions
 
 __all__ = ["OnlineValueIteration", "StepInfo"]
-
-
-_NUMPY_DTYPES = {torch.float64: np.float64, torch.float32: np.float32}
-
-STATE_LIMIT_WIDTHS = 100.0
-"""A state coordinate more than this many widths of the state box outside the box is rejected
-(``state`` / ``next_state`` by name): finite but absurd (a sensor glitch, ``1e200``), it would
-overflow the kernels and the reward, and poison both GPs."""
-STATE_LIMIT_ABS = 1e6
-"""Without a state box, the largest ``|coordinate|`` accepted."""
 
 
 def _at_compute_threads(fn: Any) -> Any:
@@ -82,7 +73,7 @@ def _at_compute_threads(fn: Any) -> Any:
     return wrapper
 
 
-class OnlineValueIteration(nn.Module):
+class OnlineValueIteration(LearnerOwner, SB3Shape, Checkpointing, nn.Module):
     """The paper's agent (Algorithm 1) with epsilon-greedy exploration.
 
     Two equivalent forms::
@@ -138,7 +129,7 @@ class OnlineValueIteration(nn.Module):
         **settings: Any,
     ) -> None:
         super().__init__()
-        cfg = self._build_config(
+        cfg = AgentConfig.from_arguments(
             config, state_dim, action_low, action_high, periodic, seed, settings
         )
         if not isinstance(reward, Reward):
@@ -207,7 +198,6 @@ class OnlineValueIteration(nn.Module):
             torch.tensor(cfg.actions.low, dtype=dtype),
             torch.tensor(cfg.actions.high, dtype=dtype),
         )
-        self._box_np = (np.asarray(cfg.actions.low), np.asarray(cfg.actions.high))
         self.logger = logger if logger is not None else NullLogger()
         self.num_steps = 0
         self.num_timesteps = 0  # environment steps of learn() (SB3's counter)
@@ -215,39 +205,12 @@ class OnlineValueIteration(nn.Module):
         self.state_names: tuple[str, ...] | None = None
         self.last_backup: BackupResult | None = None
         self.num_sweeps = 0  # sweeps this object ran (a diagnostic; not checkpointed)
-        self._limits = self._state_limits(cfg)
+        self.inputs = InputChecks(cfg)
         if value_states is not None:
             self.value.add(value_states, torch.zeros(value_states.shape[0], 1, **kw))
         self.learner: Learner = InProcessLearner(self)
         if cfg.background:
             self.start_learning()
-
-    @staticmethod
-    def _build_config(config, state_dim, action_low, action_high, periodic, seed, settings):
-        top = {"periodic": periodic, "seed": seed}
-        extra = {k: v for k, v in top.items() if v is not None}
-        if config is None:
-            if state_dim is None or action_low is None or action_high is None:
-                raise InputValidationError(
-                    "config: give an AgentConfig, or state_dim, action_low and action_high"
-                )
-            return AgentConfig.create(
-                state_dim=state_dim,
-                action_low=action_low,
-                action_high=action_high,
-                **extra,
-                **settings,
-            )
-        if not isinstance(config, AgentConfig):
-            raise InputValidationError(
-                f"config: expected an AgentConfig, got {type(config).__name__}"
-            )
-        if state_dim is not None or action_low is not None or action_high is not None:
-            raise InputValidationError(
-                "state_dim/action_low/action_high: already in config; change them with "
-                "config.replace(...)"
-            )
-        return config.replace(**extra, **settings) if extra or settings else config
 
     # ------------------------------------------------------------ moving
     def _apply(self, fn: Any, recurse: bool = True) -> OnlineValueIteration:
@@ -332,96 +295,11 @@ class OnlineValueIteration(nn.Module):
         mesh = torch.meshgrid(*axes, indexing="ij")
         return torch.stack([m.reshape(-1) for m in mesh], dim=-1)  # p x da
 
-    def _numpy_input(self, x: object, size: int) -> np.ndarray | None:
-        """``x`` as a fresh array of the agent's dtype if it is the control loop's case (a
-        floating numpy vector of ``size``), checked in numpy (no tensor op, no host sync);
-        ``None`` for anything else (the general path validates it)."""
-        np_dtype = _NUMPY_DTYPES.get(self._dtype)
-        if np_dtype is None or not isinstance(x, np.ndarray) or x.shape != (size,):
-            return None
-        if x.dtype.kind != "f":
-            return None
-        return x.astype(np_dtype, copy=True)
-
-    @staticmethod
-    def _state_limits(cfg: AgentConfig) -> tuple[np.ndarray, np.ndarray]:
-        """The ``d`` bounds beyond which a state is absurd (:data:`STATE_LIMIT_WIDTHS`)."""
-        if cfg.state_low is None:
-            lim = np.full(cfg.state_dim, STATE_LIMIT_ABS)
-            return -lim, lim
-        low, high = np.asarray(cfg.state_low), np.asarray(cfg.state_high)
-        width = STATE_LIMIT_WIDTHS * (high - low)
-        return low - width, high + width
-
-    def _check_magnitude(self, arr: np.ndarray, name: str) -> None:
-        low, high = self._limits
-        bad = (arr < low) | (arr > high)
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            raise InputValidationError(
-                f"{name}: coordinate {i} = {arr[i]:.6g} is outside [{low[i]:.6g}, "
-                f"{high[i]:.6g}] ({STATE_LIMIT_WIDTHS:g} widths of the state box around it, or "
-                f"|x| <= {STATE_LIMIT_ABS:g} without one): not a state of this system"
-            )
-
-    def _state_np(self, s: object, name: str) -> np.ndarray | None:
-        """The numpy case of :meth:`_state` checked in numpy (not wrapped); ``None``: not it."""
-        arr = self._numpy_input(s, self.config.state_dim)
-        if arr is not None:
-            if not np.isfinite(arr).all():
-                raise InputValidationError(f"{name}: contains NaN or inf")
-            self._check_magnitude(arr, name)
-        return arr
-
-    def _action_np(self, a: object, name: str = "action") -> np.ndarray | None:
-        """The numpy case of :meth:`_action` checked and clipped in numpy; ``None``: not it."""
-        arr = self._numpy_input(a, self.config.action_dim)
-        if arr is None:
-            return None
-        low, high = self._box_np
-        tol = 1e-9 * (high - low)
-        if not np.isfinite(arr).all():
-            raise InputValidationError(f"{name}: contains NaN or inf")
-        if ((arr < low - tol) | (arr > high + tol)).any():
-            raise InputValidationError(
-                f"{name}: {arr.tolist()} outside the bounds "
-                f"[{self.config.actions.low}, {self.config.actions.high}]"
-            )
-        return np.clip(arr, low, high).astype(arr.dtype)
-
     def _state(self, s: object, name: str) -> torch.Tensor:
-        arr = self._state_np(s, name)
-        if arr is not None:
-            t = torch.from_numpy(arr).to(self._device)
-        else:
-            t = V.as_tensor(s, name, dtype=self._dtype, device=self._device)
-            if t.shape != (self.config.state_dim,):
-                raise InputValidationError(
-                    f"{name}: expected shape ({self.config.state_dim},), got {tuple(t.shape)}"
-                )
-            low, high = (torch.as_tensor(b, dtype=t.dtype, device=t.device) for b in self._limits)
-            if bool(((t < low) | (t > high)).any()):  # the general path: one sync
-                self._check_magnitude(t.detach().cpu().double().numpy(), name)
-        return wrap_periodic(t, self.config.periodic)
+        return self.inputs.state(s, name, self._dtype, self._device)
 
     def _action(self, a: object, name: str = "action") -> torch.Tensor:
-        arr = self._action_np(a, name)
-        if arr is not None:
-            return torch.from_numpy(arr).to(self._device)
-        t = V.as_tensor(a, name, dtype=self._dtype, device=self._device)
-        if t.ndim == 0 and self.config.action_dim == 1:
-            t = t.reshape(1)
-        if t.shape != (self.config.action_dim,):
-            raise InputValidationError(
-                f"{name}: expected shape ({self.config.action_dim},), got {tuple(t.shape)}"
-            )
-        tol = 1e-9 * (self.action_high - self.action_low)
-        if bool(((t < self.action_low - tol) | (t > self.action_high + tol)).any()):
-            raise InputValidationError(
-                f"{name}: {t.tolist()} outside the bounds "
-                f"[{self.config.actions.low}, {self.config.actions.high}]"
-            )
-        return t.clamp(self.action_low, self.action_high)
+        return self.inputs.action(a, name, self.action_low, self.action_high)
 
     def state_change(self, state: object, next_state: object) -> torch.Tensor:
         """The GP^d target for a transition: ``s' - s`` with angle coordinates wrapped (``d``)."""
@@ -507,8 +385,9 @@ class OnlineValueIteration(nn.Module):
         """One transition validated at the boundary, as a learner takes it.
 
         Args:
-            state, next_state: ``d`` states (finite, within :data:`STATE_LIMIT_WIDTHS` box
-                widths of the state box); action: ``da`` (within the bounds, clipped onto them).
+            state, next_state: ``d`` states (finite, within
+                :data:`~torchgpvi.agent_inputs.STATE_LIMIT_WIDTHS` box widths of the state box);
+                action: ``da`` (within the bounds, clipped onto them).
             numpy: return numpy arrays (to send to a process; not wrapped), else tensors on the
                 agent's device with the angles wrapped.
 
@@ -519,12 +398,8 @@ class OnlineValueIteration(nn.Module):
             InputValidationError: naming the bad argument.
         """
         if numpy:
-            fast = (
-                self._state_np(state, "state"),
-                self._action_np(action),
-                self._state_np(next_state, "next_state"),
-            )
-            if all(x is not None for x in fast):  # checked in numpy: no tensor, no host sync
+            fast = self.inputs.transition_np(state, action, next_state, self._dtype)
+            if fast is not None:  # checked in numpy: no tensor, no host sync
                 return fast
         s = self._state(state, "state")
         a = self._action(action)
@@ -637,300 +512,11 @@ class OnlineValueIteration(nn.Module):
         after the coordinates: :func:`torchgpvi.logging.log_models`)."""
         log_models(self, self.logger)
 
-    # ------------------------------------------------------------ learning
-    @property
-    def learner_stats(self) -> LearnerStats:
-        """Where the :attr:`learner` stands (:class:`~torchgpvi.learning.LearnerStats`)."""
-        return self.learner.stats
-
-    @property
-    def learner_errors(self) -> list[str]:
-        """Every learner failure so far (each was warned about once)."""
-        return self.learner.errors
-
-    def models_adopted(self) -> None:
-        """Called by a learner after it put models computed elsewhere into GP^d / GP^v:
-        prepares ``act``'s constants now rather than in the next ``act``."""
-        self.q_function.prepare(self.action_grid)
-
-    def adopt_published(self) -> bool:
-        """Adopt the newest models the learner published (never blocks; ``False`` with the
-        in-process learner, whose models are always current).
-        :func:`~torchgpvi.realtime.run_realtime` calls it in each tick's slack, just before
-        the next tick (after polling :meth:`learner_caught_up`)."""
-        return self.learner.adopt()
-
-    def learner_caught_up(self) -> bool:
-        """Whether published models include every observed transition (always with the
-        in-process learner); never blocks."""
-        return self.learner.caught_up()
-
-    def start_learning(self) -> None:
-        """Learn in a background process from now on (the real-time pacing; a no-op if one
-        runs): ``observe`` only sends, ``act`` answers from published models. After a
-        failure it starts a new process, which first learns every transition the old one
-        missed.
-
-        Raises:
-            LearnerError: if the process does not start (the learner in use stays).
-        """
-        old = self.learner
-        if old.background and old.alive:
-            return
-        pending = old.detach() if old.background else None
-        learned = pending[0][0] if pending else self.learner_stats.transitions
-        dropped = self.learner_stats.dropped
-        if not old.background:
-            learned = self.num_steps
-        try:
-            self.learner = ProcessLearner(self, pending, learned=learned, dropped=dropped)
-        except LearnerError:
-            if pending:  # nothing is lost: learn them here
-                self._learn_here(pending)
-            raise
-
-    def restart_learning(self) -> None:
-        """Start a new learner process after a failure, from the models in use; it learns the
-        transitions observed since those models were published first."""
-        self.start_learning()
-
-    def stop_learning(self, timeout: float | None = None) -> None:
-        """Learn in ``observe`` again (the in-process learner; idempotent). A running learner
-        process is waited for (``timeout``); whatever it did not learn (it had failed, hung or
-        timed out) is learned here, so no transition is lost."""
-        old = self.learner
-        if not old.background:
-            return
-        if old.alive:
-            try:
-                old.flush(timeout)
-            except LearnerError:
-                pass  # hung or failed: its transitions are learned below
-        pending = old.detach()
-        self.learner = InProcessLearner(self)
-        self.learner.stats.dropped = old.stats.dropped
-        self._learn_here(pending)
-
-    def _learn_here(self, pending: Any) -> None:
-        """Learn handed-over transitions in this process (nothing observed is lost)."""
-        if not pending:
-            return
-        self.num_steps = pending[0][0]
-        for _, s, a, s1 in pending:
-            self.learner.observe(s, a, s1)
-
-    def wait_learning(self, timeout: float | None = None) -> None:
-        """Block until the models in use include every observed transition (for evaluations
-        between episodes, checkpoints, tests; never in a control loop). A no-op with the
-        in-process learner.
-
-        Args:
-            timeout: seconds (default ``config.learner.flush_timeout``).
-
-        Raises:
-            LearnerError: if the learner process has failed (its models miss transitions:
-                :meth:`restart_learning`).
-            LearnerTimeoutError: past ``timeout``, or as soon as its heartbeat stops.
-        """
-        self.learner.flush(timeout)
-
-    # -------------------------------------------------------- checkpoints
-    def save(self, path: str | os.PathLike[str]) -> None:
-        """Write a checkpoint atomically (:mod:`torchgpvi.checkpoint`), creating missing
-        folders; with the process learner, after waiting for it (:meth:`wait_learning`), so
-        that the checkpoint's models and step count match.
-
-        It holds the configuration as plain data, the support sets, the hyperparameters, the
-        generator's state, the step counter, the value guard's counters and a checksum; it
-        loads with ``torch.load(..., weights_only=True)``.
-
-        Raises:
-            LearnerError, LearnerTimeoutError: the learner could not be waited for; nothing is
-                written.
-        """
-        self.wait_learning()
-        checkpoint.write(checkpoint.payload(self), path)
-
-    @classmethod
-    def load(
-        cls,
-        path: str | os.PathLike[str],
-        *,
-        reward: Reward | None = None,
-        device: torch.device | str = "cpu",
-        logger: Logger | None = None,
-        **overrides: Any,
-    ) -> OnlineValueIteration:
-        """Load a checkpoint written by :meth:`save` (``weights_only=True``: never runs code).
-
-        Args:
-            path: the file.
-            reward: required if the agent was saved with a custom reward class.
-            device: where to put the models (checked first: a device this machine lacks is an
-                error naming ``device``, not the file).
-            logger: logger of the loaded agent.
-            **overrides: settings to change on the loaded agent (e.g. ``projection="none"``;
-                see :meth:`~torchgpvi.config.AgentConfig.replace`). The support sets and
-                hyperparameters are loaded as saved.
-
-        Raises:
-            InputValidationError: naming ``device`` if it does not exist here.
-            CheckpointError: if the file is corrupt (its checksum), foreign or of another
-                version.
-        """
-        device = V.check_device(device)
-        ck = checkpoint.read(path)
-        try:
-            agent = checkpoint.restore(cls, ck, reward, device, logger, **overrides)
-        except (CheckpointError, InputValidationError, TorchGPVIError):
-            raise
-        except Exception as exc:
-            raise CheckpointError(f"path: {path} holds an inconsistent checkpoint ({exc})") from exc
-        return agent
-
-    @classmethod
-    def from_payload(cls, payload: dict[str, Any]) -> OnlineValueIteration:
-        """The agent a learner process rebuilds from :func:`~torchgpvi.checkpoint.payload`
-        data (in-process learning)."""
-        return checkpoint.restore(cls, payload)
-
     def close(self) -> None:
         """Stop a learner process and close the logger (idempotent; returns within about a
         second)."""
         self.learner.close()
         self.logger.close()
-
-    # ------------------------------------------- Stable-Baselines3's shape
-    @classmethod
-    def from_env(
-        cls,
-        env: Any,
-        reward: Reward,
-        *,
-        seed: int = 0,
-        device: torch.device | str = "cpu",
-        dtype: torch.dtype = torch.float64,
-        logger: Logger | None = None,
-        tensorboard_log: str | os.PathLike[str] | None = None,
-        **settings: Any,
-    ) -> OnlineValueIteration:
-        """An agent for ``env``, bound to it (``agent.env``): sizes, bounds and defaults from
-        its ``Box`` spaces (:func:`torchgpvi.sb3.settings_from_spaces`).
-
-        Args:
-            env: a Gymnasium env with flat ``Box`` spaces; its observation is the state (``d``).
-            reward: the reward of the state (``d``), e.g. a
-                :class:`~torchgpvi.rewards.QuadraticReward` towards the goal.
-            seed: seeds the agent's generator and the preloaded value states.
-            device, dtype, logger: see :class:`OnlineValueIteration`.
-            tensorboard_log: a folder: each :meth:`learn` logs to a new TensorBoard run in it
-                (``<tb_log_name>_<n>``), as in Stable-Baselines3.
-            **settings: any agent setting (flat, e.g. ``nu_dynamics=0.1``; or sections); each
-                overrides the derived one.
-
-        Raises:
-            InputValidationError: naming the space, reward or setting that does not fit.
-        """
-        derived, names = sb3.env_settings(env, reward, settings)
-        agent = cls(reward, seed=seed, device=device, dtype=dtype, logger=logger, **derived)
-        if names is not None and len(names) == agent.config.state_dim:
-            agent.state_names = names
-        agent.tensorboard_log = tensorboard_log
-        agent.set_env(env)
-        return agent
-
-    def get_env(self) -> Any:
-        """The env :meth:`from_env` or :meth:`set_env` bound (``None``: none)."""
-        return self.env
-
-    def set_env(self, env: Any) -> None:
-        """Bind ``env`` (its observation must be the agent's state): :meth:`learn`'s default.
-
-        Raises:
-            InputValidationError: naming ``env`` if its spaces do not fit the agent.
-        """
-        sb3.check_env_fits(env, self.config.state_dim, self.config.action_dim)
-        self.env = env
-
-    def learn(
-        self,
-        total_timesteps: int | Any,
-        callback: sb3.Callback | None = None,
-        log_interval: int = 1,
-        tb_log_name: str = "OnlineValueIteration",
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-        *,
-        env: Any = None,
-        seed: int | None = None,
-        options: Any = None,
-        **legacy: Any,
-    ) -> OnlineValueIteration:
-        """Algorithm 1 online for ``total_timesteps`` environment steps of the bound env
-        (:func:`torchgpvi.sb3.learn`; Stable-Baselines3's signature; ``learn(env, n)``, the
-        earlier form, still works).
-
-        Args:
-            total_timesteps: environment steps (>= 1).
-            callback: called after every step with a :class:`~torchgpvi.sb3.LearnStep`;
-                returning ``False`` stops learning at once.
-            log_interval: episodes between logger dumps of ``rollout/ep_rew_mean``,
-                ``time/fps`` and ``time/total_timesteps``.
-            tb_log_name: the TensorBoard run's name in ``tensorboard_log`` (if set).
-            reset_num_timesteps: start :attr:`num_timesteps` from 0 (else continue it).
-            progress_bar: a tqdm bar over the steps, and over the learner's catch-up after
-                them with the process learner.
-            env: the env (default: the bound one, :meth:`get_env`).
-            seed: seeds the env's first reset (default: the agent's ``seed`` the first time
-                this agent learns on this env, as SB3 seeds its env with the model's seed;
-                later calls continue the env's random stream); options: passed to every
-                ``env.reset``.
-
-        Returns:
-            the agent itself (``agent.learn(...).save(...)`` chains, as in SB3).
-
-        Raises:
-            InputValidationError: naming ``total_timesteps``, ``env`` or ``callback`` before
-                any step.
-        """
-        return sb3.learn(
-            self,
-            total_timesteps,
-            callback=callback,
-            log_interval=log_interval,
-            tb_log_name=tb_log_name,
-            reset_num_timesteps=reset_num_timesteps,
-            progress_bar=progress_bar,
-            env=env,
-            seed=seed,
-            options=options,
-            **legacy,
-        )
-
-    def predict(
-        self,
-        observation: Any,
-        state: Any = None,
-        episode_start: Any = None,
-        deterministic: bool = True,
-    ) -> tuple[np.ndarray, None]:
-        """Actions for observations, vectorised: ``d -> da`` or ``n x d -> n x da``
-        (:func:`torchgpvi.sb3.predict`). Greedy by default: unlike SB3's stochastic policies,
-        the agent's only randomness is exploration, which an evaluation should not see.
-
-        Args:
-            observation: ``d`` or ``n x d`` states (numpy, torch or nested lists).
-            state, episode_start: ignored (SB3's recurrent-policy arguments).
-            deterministic: greedy actions (``True``) or epsilon-greedy ones.
-
-        Returns:
-            ``(actions, None)``: ``da`` or ``n x da`` numpy actions in the bounds.
-
-        Raises:
-            InputValidationError: naming ``observation`` (shape, non-finite values).
-        """
-        with self.compute_threads():
-            return sb3.predict(self, observation, deterministic)
 
     def __enter__(self) -> OnlineValueIteration:
         return self

@@ -24,10 +24,13 @@ from typing import Any
 
 import torch
 
-from torchgpvi.errors import CheckpointError
+from torchgpvi import _validation as V
+from torchgpvi.errors import CheckpointError, InputValidationError, TorchGPVIError
+from torchgpvi.logging import Logger
 from torchgpvi.rewards import QuadraticReward, Reward, SaturatingReward
 
 __all__ = [
+    "Checkpointing",
     "FORMAT",
     "VERSION",
     "checksum",
@@ -216,3 +219,69 @@ def restore(
     if config.background:
         agent.start_learning()
     return agent
+
+
+class Checkpointing:
+    """``save``, ``load`` and ``from_payload`` for an agent (a base of
+    :class:`~torchgpvi.OnlineValueIteration`; the file format is this module's)."""
+
+    wait_learning: Any
+
+    def save(self, path: str | os.PathLike[str]) -> None:
+        """Write a checkpoint atomically (:mod:`torchgpvi.checkpoint`), creating missing
+        folders; with the process learner, after waiting for it (:meth:`wait_learning`), so
+        that the checkpoint's models and step count match.
+
+        It holds the configuration as plain data, the support sets, the hyperparameters, the
+        generator's state, the step counter, the value guard's counters and a checksum; it
+        loads with ``torch.load(..., weights_only=True)``.
+
+        Raises:
+            LearnerError, LearnerTimeoutError: the learner could not be waited for; nothing is
+                written.
+        """
+        self.wait_learning()
+        write(payload(self), path)
+
+    @classmethod
+    def load(
+        cls,
+        path: str | os.PathLike[str],
+        *,
+        reward: Reward | None = None,
+        device: torch.device | str = "cpu",
+        logger: Logger | None = None,
+        **overrides: Any,
+    ) -> Any:
+        """Load a checkpoint written by :meth:`save` (``weights_only=True``: never runs code).
+
+        Args:
+            path: the file.
+            reward: required if the agent was saved with a custom reward class.
+            device: where to put the models (checked first: a device this machine lacks is an
+                error naming ``device``, not the file).
+            logger: logger of the loaded agent.
+            **overrides: settings to change on the loaded agent (e.g. ``projection="none"``;
+                see :meth:`~torchgpvi.config.AgentConfig.replace`). The support sets and
+                hyperparameters are loaded as saved.
+
+        Raises:
+            InputValidationError: naming ``device`` if it does not exist here.
+            CheckpointError: if the file is corrupt (its checksum), foreign or of another
+                version.
+        """
+        device = V.check_device(device)
+        ck = read(path)
+        try:
+            agent = restore(cls, ck, reward, device, logger, **overrides)
+        except (CheckpointError, InputValidationError, TorchGPVIError):
+            raise
+        except Exception as exc:
+            raise CheckpointError(f"path: {path} holds an inconsistent checkpoint ({exc})") from exc
+        return agent
+
+    @classmethod
+    def from_payload(cls, payload: dict[str, Any]) -> Any:
+        """The agent a learner process rebuilds from :func:`~torchgpvi.checkpoint.payload`
+        data (in-process learning)."""
+        return restore(cls, payload)

@@ -243,7 +243,7 @@ def _tensorboard_logger(agent: Any, tb_log_name: str, reset: bool) -> None:
     """A new TensorBoard run ``<tensorboard_log>/<tb_log_name>_<n>`` for this ``learn``, as
     SB3 does (``n``: one past the highest there; the same run continues when not ``reset``)."""
     root = getattr(agent, "tensorboard_log", None)
-    if root is None or (not reset and getattr(agent, "_tb_run", None) is not None):
+    if root is None or (not reset and getattr(agent, "tensorboard_run", None) is not None):
         return
     import os
 
@@ -254,10 +254,10 @@ def _tensorboard_logger(agent: Any, tb_log_name: str, reset: bool) -> None:
         if d.startswith(tb_log_name + "_") and d.rsplit("_", 1)[1].isdigit()
     ]
     path = os.path.join(root, f"{tb_log_name}_{max(taken, default=0) + 1}")
-    if getattr(agent, "_tb_run", None) is not None:
+    if getattr(agent, "tensorboard_run", None) is not None:
         agent.logger.close()
     agent.logger = TensorBoardLogger(path)
-    agent._tb_run = path
+    agent.tensorboard_run = path  # the run this learn logs to (public, as SB3 users read it)
 
 
 def learn(

@@ -205,3 +205,36 @@ def test_fixed_queries_follow_removals_interleaved_with_appends(gen, dtype, devi
         ogp.add(rand(m), torch.randn(m, 2, generator=gen, dtype=dtype).to(device))
         _check(fq, xq)
     assert fq.recomputed == 1 and fq.removed + fq.evicted == 6 and ogp.n_evicted == 9
+
+
+def test_a_new_eviction_rule_is_one_class_registered_by_name():
+    """The registry: a rule registered once is taken by OnlineGP and by the agent's
+    configuration by its name; duplicates and nameless rules are refused."""
+    from torchgpvi.config import AgentConfig
+    from torchgpvi.gp.eviction import EVICTIONS, register_eviction
+
+    class LargestTarget:
+        name = "largest_target"
+
+        def evict(self, gp, r):
+            order = torch.argsort(gp.targets.abs().sum(-1), descending=True, stable=True)
+            gp.remove_data(torch.sort(order[:r]).values)
+
+    register_eviction(LargestTarget())
+    try:
+        gp = OnlineGP(1, nu=0.0, capacity=3, eviction="largest_target")
+        for x, y in [(0.0, 1.0), (1.0, 5.0), (2.0, 2.0), (3.0, 0.5)]:
+            gp.observe([x], y)
+        assert gp.inputs[:, 0].tolist() == [0.0, 2.0, 3.0] and gp.n_evicted == 1
+        cfg = AgentConfig.create(
+            state_dim=1, action_low=-1.0, action_high=1.0, eviction_value="largest_target"
+        )
+        assert cfg.value.eviction == "largest_target"
+        with pytest.raises(InputValidationError, match="already registered"):
+            register_eviction(LargestTarget())
+        with pytest.raises(InputValidationError, match="name"):
+            register_eviction(object())  # type: ignore[arg-type]
+    finally:
+        EVICTIONS.pop("largest_target", None)
+    with pytest.raises(InputValidationError, match="eviction"):
+        OnlineGP(1, capacity=3, eviction="largest_target")

@@ -30,22 +30,91 @@ is close to the prior mean (0) also scores low.
 ``P_ii`` comes from the Cholesky factor, ``P_ii = sum_j (L^-1)_ji^2`` (one batched triangular
 inverse, ``O(k n^3 / 3)``), for all outputs and points at once.
 
+**The registry.** Each rule is one class with a ``name`` and ``evict(gp, r)``, registered in
+:data:`EVICTIONS` (:func:`register_eviction`); :class:`~torchgpvi.gp.OnlineGP` and the agent's
+configuration take any registered name. A new rule is one class and one call.
+
 Shapes: ``k`` outputs, ``n`` support points.
 """
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import TYPE_CHECKING, Protocol
 
 import torch
 
+from torchgpvi.errors import InputValidationError
 from torchgpvi.gp.factor import Factor
 
-__all__ = ["Eviction", "EVICTIONS", "removal_scores", "least_informative"]
+if TYPE_CHECKING:
+    from torchgpvi.gp.exact import GaussianProcess
 
-Eviction = Literal["oldest", "informative"]
-EVICTIONS: tuple[str, ...] = ("oldest", "informative")
-"""The eviction rules of :class:`~torchgpvi.gp.OnlineGP`."""
+__all__ = [
+    "EVICTIONS",
+    "Eviction",
+    "EvictionRule",
+    "LeastInformative",
+    "Oldest",
+    "least_informative",
+    "register_eviction",
+    "removal_scores",
+]
+
+Eviction = str
+"""The name of a registered eviction rule (:data:`EVICTIONS`)."""
+
+
+class EvictionRule(Protocol):
+    """Which ``r`` existing points a full support set gives up, and their removal."""
+
+    name: str
+
+    def evict(self, gp: GaussianProcess, r: int) -> None:
+        """Remove ``r >= 1`` existing points of ``gp`` (through its change events)."""
+        ...
+
+
+class Oldest:
+    """First in, first out: the ``r`` oldest points (recent data matter more for control when
+    the dynamics change, Section VI)."""
+
+    name = "oldest"
+
+    def evict(self, gp: GaussianProcess, r: int) -> None:
+        gp.drop_first(r)
+
+
+class LeastInformative:
+    """The ``r`` points of smallest leave-one-out score (the module docs), ties towards the
+    oldest; one host synchronisation per eviction."""
+
+    name = "informative"
+
+    def evict(self, gp: GaussianProcess, r: int) -> None:
+        with torch.no_grad():
+            gp.remove_data(least_informative(gp.factor(), r))
+
+
+EVICTIONS: dict[str, EvictionRule] = {}
+"""The eviction rules by name (:func:`register_eviction`)."""
+
+
+def register_eviction(rule: EvictionRule) -> EvictionRule:
+    """Make ``rule`` available by its ``name`` (returned, so it can decorate an instance's
+    construction); a name already taken is refused."""
+    name = getattr(rule, "name", None)
+    if not isinstance(name, str) or not name:
+        raise InputValidationError(f"rule: expected a non-empty str name, got {name!r}")
+    if name in EVICTIONS:
+        raise InputValidationError(f"rule: the eviction {name!r} is already registered")
+    if not callable(getattr(rule, "evict", None)):
+        raise InputValidationError(f"rule: {name!r} has no evict(gp, r)")
+    EVICTIONS[name] = rule
+    return rule
+
+
+register_eviction(Oldest())
+register_eviction(LeastInformative())
 
 
 def removal_scores(factor: Factor) -> torch.Tensor:

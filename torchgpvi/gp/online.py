@@ -46,7 +46,7 @@ from torch import nn
 from torchgpvi import _validation as V
 from torchgpvi.errors import InputValidationError, NumericalError
 from torchgpvi.gp.events import Change
-from torchgpvi.gp.eviction import EVICTIONS, Eviction, least_informative
+from torchgpvi.gp.eviction import EVICTIONS, Eviction
 from torchgpvi.gp.exact import GaussianProcess, Hyperparameters
 from torchgpvi.gp.factor import Factor
 from torchgpvi.gp.fixed_queries import FixedQueries
@@ -125,7 +125,7 @@ class OnlineGP(nn.Module):
         self.capacity = None if capacity is None else V.check_int(capacity, "capacity", minimum=1)
         if eviction not in EVICTIONS:
             raise InputValidationError(
-                f"eviction: expected 'oldest' or 'informative', got {eviction!r}"
+                f"eviction: expected one of {', '.join(map(repr, EVICTIONS))}, got {eviction!r}"
             )
         if projection not in ("posterior", "literal", "none"):
             raise InputValidationError(
@@ -345,11 +345,8 @@ class OnlineGP(nn.Module):
         """Append ``m x d`` / ``m x k`` points, removing existing ones beyond ``capacity``."""
         m = X_new.shape[0]
         drop = 0 if self.capacity is None else max(0, len(self) + m - self.capacity)
-        if drop and self.eviction == "oldest":
-            self.gp.drop_first(drop)
-        elif drop:
-            with torch.no_grad():
-                self.gp.remove_data(least_informative(self.gp.factor(), drop))
+        if drop:
+            EVICTIONS[self.eviction].evict(self.gp, drop)
         self.n_evicted += drop
         self.gp.append_data(X_new, Y_new)
         self.n_added += m

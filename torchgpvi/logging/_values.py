@@ -14,13 +14,13 @@ from torchgpvi.errors import InputValidationError
 from torchgpvi.logging.base import HParamValue, ScalarValue
 
 
-def _check_key(key: object, name: str = "key") -> str:
+def check_key(key: object, name: str = "key") -> str:
     if not isinstance(key, str) or not key:
         raise InputValidationError(f"{name}: expected a non-empty string, got {key!r}")
     return key
 
 
-def _check_scalar(value: object, key: str) -> ScalarValue:
+def check_scalar(value: object, key: str) -> ScalarValue:
     """Validate a scalar without a host sync; tensors are detached and cloned."""
     if isinstance(value, torch.Tensor):
         if value.numel() != 1 or value.dtype == torch.bool or value.is_complex():
@@ -38,7 +38,7 @@ def _check_scalar(value: object, key: str) -> ScalarValue:
     return value
 
 
-def _means(pending: Mapping[str, list[ScalarValue]]) -> dict[str, float]:
+def means(pending: Mapping[str, list[ScalarValue]]) -> dict[str, float]:
     """Average each key's values; tensors are moved to the host in one batch per device/dtype."""
     groups: dict[tuple[torch.device, torch.dtype], list[tuple[str, torch.Tensor]]] = {}
     sums: dict[str, float] = {}
@@ -56,7 +56,7 @@ def _means(pending: Mapping[str, list[ScalarValue]]) -> dict[str, float]:
     return {key: sums[key] / len(values) for key, values in pending.items()}
 
 
-def _to_image(image: Any) -> np.ndarray:
+def to_image(image: Any) -> np.ndarray:
     """An ``H x W x 3`` ``uint8`` copy of an array or a rendered matplotlib figure."""
     if isinstance(image, torch.Tensor):
         image = image.detach().cpu().numpy()
@@ -100,7 +100,7 @@ def _hparam_value(value: Any) -> HParamValue:
     return str(value)
 
 
-def _flatten_hparams(hparams: Any) -> dict[str, HParamValue]:
+def flatten_hparams(hparams: Any) -> dict[str, HParamValue]:
     if dataclasses.is_dataclass(hparams) and not isinstance(hparams, type):
         hparams = dataclasses.asdict(hparams)
     if not isinstance(hparams, Mapping):
@@ -123,16 +123,16 @@ def _flatten_hparams(hparams: Any) -> dict[str, HParamValue]:
     return out
 
 
-def _check_metrics(metrics: Mapping[str, ScalarValue] | None) -> dict[str, ScalarValue]:
+def check_metrics(metrics: Mapping[str, ScalarValue] | None) -> dict[str, ScalarValue]:
     if metrics is None:
         return {}
     if not isinstance(metrics, Mapping):
         raise InputValidationError(f"metrics: expected a mapping, got {type(metrics).__name__}")
     out = {}
     for k, v in metrics.items():
-        _check_key(k, "metrics")
+        check_key(k, "metrics")
         try:
-            out[k] = _check_scalar(v, k)
+            out[k] = check_scalar(v, k)
         except InputValidationError as exc:
             raise InputValidationError(f"metrics: {exc}") from exc
     return out

@@ -13,12 +13,12 @@ import numpy as np
 from torchgpvi._validation import check_int
 from torchgpvi.errors import InputValidationError
 from torchgpvi.logging._values import (
-    _check_key,
-    _check_metrics,
-    _check_scalar,
-    _flatten_hparams,
-    _means,
-    _to_image,
+    check_key,
+    check_metrics,
+    check_scalar,
+    flatten_hparams,
+    means,
+    to_image,
 )
 from torchgpvi.logging.base import HParamValue, Logger, ScalarValue
 
@@ -40,24 +40,24 @@ class _BufferedLogger(Logger):
 
     def record(self, key: str, value: ScalarValue) -> None:
         self._check_open()
-        self._scalars.setdefault(_check_key(key), []).append(_check_scalar(value, key))
+        self._scalars.setdefault(check_key(key), []).append(check_scalar(value, key))
 
     def record_image(self, key: str, image: Any) -> None:
         self._check_open()
-        self._images[_check_key(key)] = _to_image(image)
+        self._images[check_key(key)] = to_image(image)
 
     def record_text(self, key: str, text: str) -> None:
         self._check_open()
         if not isinstance(text, str):
             raise InputValidationError(f"text: expected a string, got {type(text).__name__}")
-        self._texts[_check_key(key)] = text
+        self._texts[check_key(key)] = text
 
     def record_hparams(
         self, hparams: Mapping[str, Any] | Any, metrics: Mapping[str, ScalarValue] | None = None
     ) -> None:
         self._check_open()
-        flat = _flatten_hparams(hparams)
-        checked = _check_metrics(metrics)
+        flat = flatten_hparams(hparams)
+        checked = check_metrics(metrics)
         self._write_hparams(flat, checked)
         for k, v in checked.items():
             self._scalars.setdefault(k, []).append(v)
@@ -65,7 +65,7 @@ class _BufferedLogger(Logger):
     def dump(self, step: int) -> None:
         self._check_open()
         step = check_int(step, "step", minimum=0)
-        scalars = _means(self._scalars)
+        scalars = means(self._scalars)
         images, texts = self._images, self._texts
         self._scalars, self._images, self._texts = {}, {}, {}
         self._write(step, scalars, images, texts)
@@ -136,7 +136,7 @@ class MemoryLogger(_BufferedLogger):
     def _write_hparams(
         self, hparams: dict[str, HParamValue], metrics: dict[str, ScalarValue]
     ) -> None:
-        self.hparams.append((dict(hparams), _means({k: [v] for k, v in metrics.items()})))
+        self.hparams.append((dict(hparams), means({k: [v] for k, v in metrics.items()})))
 
 
 class TensorBoardLogger(_BufferedLogger):
@@ -230,7 +230,7 @@ class MultiLogger(Logger):
 
     def record_image(self, key: str, image: Any) -> None:
         if self.loggers and not isinstance(image, np.ndarray):
-            image = _to_image(image)  # render a figure once
+            image = to_image(image)  # render a figure once
         for lg in self.loggers:
             lg.record_image(key, image)
 
