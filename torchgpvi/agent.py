@@ -57,7 +57,7 @@ from torchgpvi.rewards import Reward
 from torchgpvi.sb3_shape import SB3Shape
 from torchgpvi.utils import wrap_periodic
 from torchgpvi.value_guard import ValueGuard
-from torchgpvi.value_iteration import BackupResult, QFunction, refine_actions
+from torchgpvi.value_iteration import BackupResult, QFunction, grid_vertex, refine_actions
 
 __all__ = ["OnlineValueIteration", "StepInfo"]
 
@@ -308,7 +308,10 @@ class OnlineValueIteration(LearnerOwner, SB3Shape, Checkpointing, nn.Module):
 
     # ---------------------------------------------------------------- act
     def greedy_action(self, state: torch.Tensor) -> torch.Tensor:
-        """eq. 2 for one state (``d``) -> ``da`` (grid argmax, optionally refined by gradient).
+        """eq. 2 for one state (``d``) -> ``da``: the grid argmax, or (``selection="gradient"``)
+        the argmax moved to its parabola's vertex
+        (:func:`~torchgpvi.value_iteration.grid_vertex`) and refined from there by projected
+        gradient ascent on ``Q`` (never worse than the grid argmax).
 
         No host sync: the state was validated at the boundary, so the internal calls skip
         their input checks."""
@@ -318,16 +321,20 @@ class OnlineValueIteration(LearnerOwner, SB3Shape, Checkpointing, nn.Module):
                 q = self.q_function.at_state(state, self.action_grid)  # p
                 a = self.action_grid[q.argmax()]
             if acts.selection == "gradient":
-                a, _ = refine_actions(
+                with torch.no_grad():
+                    start = grid_vertex(
+                        q, self.action_grid, acts.grid_points, self.action_low, self.action_high
+                    )
+                refined, q_ref = refine_actions(
                     self.q_function,
                     state.unsqueeze(0),
-                    a.unsqueeze(0),
+                    start.unsqueeze(0),
                     self.action_low,
                     self.action_high,
                     steps=acts.gradient_steps,
                     lr=acts.gradient_lr,
                 )
-                a = a[0]
+                a = torch.where(q_ref[0] > q.max(), refined[0], a)
         return a
 
     def act(self, state: object, explore: bool = True) -> np.ndarray:

@@ -64,17 +64,23 @@ class ActionConfig:
     Attributes:
         low, high: ``da`` bounds of the action (``high > low`` per dimension).
         grid_points: points per action dimension of the grid (``grid_points^da`` actions).
-        selection: ``"grid"`` (the grid argmax) or ``"gradient"`` (the argmax refined in ``act``
-            by projected gradient ascent through the differentiable moments).
+        selection: ``"grid"`` (the grid argmax) or ``"gradient"`` (in ``act``, the argmax moved
+            to the vertex of its parabola along each action axis, then refined by projected
+            gradient ascent through the differentiable moments; never worse than the grid).
+            It pays where the grid is coarse against ``Q``'s curvature (few points per action
+            dimension, several action dimensions): on the pendulum with 5 grid points it
+            closes most of the gap to a 2,001-point grid, with 41 points there is nothing left
+            to gain (``benchmarks/gradient_act.py``, ``docs/data/gradient_act.json``).
         gradient_steps, gradient_lr: Adam steps and step size (a fraction of ``high - low``) of
-            that refinement.
+            that refinement. 3 steps from the vertex fit a 10 Hz tick; each step is a forward
+            and a backward pass through the general layers (a few ms).
     """
 
     low: tuple[float, ...]
     high: tuple[float, ...]
     grid_points: int = 21
     selection: Literal["grid", "gradient"] = "grid"
-    gradient_steps: int = 20
+    gradient_steps: int = 3
     gradient_lr: float = 0.05
 
     def __post_init__(self) -> None:

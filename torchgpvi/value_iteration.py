@@ -33,6 +33,7 @@ __all__ = [
     "NextStateModel",
     "PolicyEvaluation",
     "QFunction",
+    "grid_vertex",
     "refine_actions",
 ]
 
@@ -504,6 +505,43 @@ class QFunction:
         with torch.no_grad():
             A, _ = self.policy_operator(self.sweep(actions).actions)
             return torch.linalg.eigvals(A).abs().max()
+
+
+def grid_vertex(
+    q: torch.Tensor, grid: torch.Tensor, points: int, low: torch.Tensor, high: torch.Tensor
+) -> torch.Tensor:
+    """The grid argmax of ``q`` moved to the vertex of the parabola through it and its two
+    neighbours along each action axis: a free warm start for :func:`refine_actions`.
+
+    Along axis ``k`` with ``q_-``, ``q_0``, ``q_+`` at the argmax and its neighbours, the
+    vertex lies ``(q_- - q_+) / (2 (q_- - 2 q_0 + q_+))`` grid steps from the argmax (within
+    half a step, since ``q_0`` is the largest); at the box's edge, or where the three are not
+    concave, it stays. Tensor operations only: no host sync.
+
+    Args:
+        q: ``p`` Q-values on ``grid``, ``p = points^da`` in the agent's ``meshgrid(ij)`` order.
+        grid: ``p x da`` the action grid.
+        points: points per action dimension.
+        low, high: ``da`` bounds.
+
+    Returns:
+        ``da``: the warm-start action.
+    """
+    da = grid.shape[-1]
+    idx = q.argmax()
+    a = grid[idx].clone()
+    step = (high - low) / (points - 1)
+    for k in range(da):  # da is small (one or two action dimensions)
+        stride = points ** (da - 1 - k)
+        i_k = (idx // stride) % points
+        lo_i = idx - stride * (i_k > 0).to(idx.dtype)
+        hi_i = idx + stride * (i_k < points - 1).to(idx.dtype)
+        qm, q0, qp = q[lo_i], q[idx], q[hi_i]
+        curv = qm - 2.0 * q0 + qp
+        inside = (i_k > 0) & (i_k < points - 1) & (curv < 0)
+        off = torch.where(inside, 0.5 * (qm - qp) / torch.where(inside, curv, -1.0), 0.0)
+        a[k] = a[k] + off.clamp(-0.5, 0.5) * step[k]
+    return torch.minimum(torch.maximum(a, low), high)
 
 
 def refine_actions(
