@@ -27,6 +27,7 @@ busy-waits the last ``spin`` seconds; ``warmup=None, spin=0`` sleeps plainly.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from collections.abc import Callable, Mapping
@@ -35,9 +36,9 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import torch
 
 from torchgpvi._validation import check_int, check_nonnegative, check_positive
+from torchgpvi.learning.base import at_threads
 from torchgpvi.rollout import ObsToState, Step, Trajectory, rollout
 
 __all__ = ["RealtimeEpisode", "run_realtime"]
@@ -180,6 +181,40 @@ def run_realtime(
         InputValidationError: naming ``hz``, ``threads``, ``warmup`` or ``spin``.
     """
     period = 1.0 / check_positive(hz, "hz")
+    _check_timing(threads, warmup, spin, adopt_lead)
+    background = _learner_for(agent, learn, start_learner)
+    loop = _TickLoop(
+        agent,
+        period,
+        background=background,
+        lead=adopt_lead if background else None,
+        explore=explore,
+        learn=learn,
+        clock=clock,
+        sleep=sleep,
+        warmup=warmup,
+        spin=spin,
+        keep_warm=keep_warm,
+    )
+    with at_threads(threads) if threads is not None else contextlib.nullcontext():
+        traj = rollout(
+            env,
+            loop.act,
+            learner=loop,
+            max_steps=max_steps,
+            seed=seed,
+            options=options,
+            obs_to_state=obs_to_state,
+            on_step=on_step,
+        )
+    sweeps = loop.finish()
+    return loop.episode(traj, float(hz), sweeps)
+
+
+def _check_timing(
+    threads: int | None, warmup: float | None, spin: float, adopt_lead: float | None
+) -> None:
+    """Validate :func:`run_realtime`'s timing options (``InputValidationError`` naming one)."""
     if threads is not None:
         check_int(threads, "threads", minimum=1)
     if warmup is not None:
@@ -187,133 +222,166 @@ def run_realtime(
     check_nonnegative(spin, "spin")
     if adopt_lead is not None:
         check_nonnegative(adopt_lead, "adopt_lead")
-    act_ms: list[float] = []
-    observe_ms: list[float] = []
-    adopt_ms: list[float] = []
-    late_ms: list[float] = []
-    ages: list[float] = []
-    behind: list[int] = []
+
+
+def _learner_for(agent: Any, learn: bool, start_learner: bool) -> bool:
+    """Whether ``agent`` learns in the background during the episode; an in-process learner
+    is switched to the process learner first when ``learn and start_learner``."""
     background = bool(getattr(getattr(agent, "learner", None), "background", False))
     if learn and start_learner and not background and hasattr(agent, "start_learning"):
         agent.start_learning()
         background = True
-    stats = getattr(agent, "learner_stats", None)
-    sweeps0 = stats.sweeps if background and stats is not None else 0
-    state: dict[str, Any] = {"tick": None, "last": None}
+    return background
 
-    def wait_until(t: float) -> None:
+
+class _TickLoop:
+    """One episode's ticks: the policy (:meth:`act`) and the learner (:meth:`observe`) that
+    :func:`~torchgpvi.rollout.rollout` calls, and the per-tick figures they record.
+
+    ``tick`` is the wall time of the current tick (``None`` before the first); each list gets
+    one entry per tick. Nothing is allocated per tick beyond those entries.
+    """
+
+    def __init__(
+        self,
+        agent: Any,
+        period: float,
+        *,
+        background: bool,
+        lead: float | None,
+        explore: bool,
+        learn: bool,
+        clock: Callable[[], float],
+        sleep: Callable[[float], None],
+        warmup: float | None,
+        spin: float,
+        keep_warm: bool,
+    ) -> None:
+        self.agent, self.period, self.background, self.lead = agent, period, background, lead
+        self.explore, self.learn, self.clock, self.sleep = explore, learn, clock, sleep
+        self.warmup, self.spin, self.keep_warm = warmup, spin, keep_warm
+        self.stats = getattr(agent, "learner_stats", None)
+        self.sweeps0 = self.stats.sweeps if background and self.stats is not None else 0
+        self.caught_up = getattr(agent, "learner_caught_up", None)
+        self.tick: float | None = None
+        self.last: np.ndarray | None = None  # the previous tick's state (the warm-up's)
+        self.act_ms: list[float] = []
+        self.observe_ms: list[float] = []
+        self.adopt_ms: list[float] = []
+        self.late_ms: list[float] = []
+        self.ages: list[float] = []
+        self.behind: list[int] = []
+
+    def wait_until(self, t: float) -> None:
         """Sleep until ``spin`` before ``t``, then busy-wait."""
+        clock, spin = self.clock, self.spin
         rest = t - clock()
         if rest <= 0:
             return
         if rest > spin:
-            sleep(rest - spin)
+            self.sleep(rest - spin)
         if spin > 0:
             while clock() < t:
                 pass
 
-    caught_up = getattr(agent, "learner_caught_up", None)
-    lead = adopt_lead if background else None
-
-    def adopt_before(tick: float) -> float:
+    def adopt_before(self, tick: float, lead: float) -> float:
         """Adopt the newest models by ``tick - lead`` (waiting for the latest transition's
         until then); the tick, moved to now if the adoption ran past it."""
-        deadline = tick - lead  # type: ignore[operator]
-        if caught_up is not None:
-            while clock() < deadline and not caught_up():
-                sleep(min(_POLL_S, max(deadline - clock(), 0.0)))
+        clock, deadline = self.clock, tick - lead
+        if self.caught_up is not None:
+            while clock() < deadline and not self.caught_up():
+                self.sleep(min(_POLL_S, max(deadline - clock(), 0.0)))
         t0 = clock()
-        agent.adopt_published()
+        self.agent.adopt_published()
         now = clock()
-        adopt_ms[-1] += 1e3 * (now - t0)
+        self.adopt_ms[-1] += 1e3 * (now - t0)
         if now > tick:  # the adoption ran past this tick: the previous tick's work was late
-            late_ms[-1] = max(late_ms[-1], 1e3 * (now - tick))
+            self.late_ms[-1] = max(self.late_ms[-1], 1e3 * (now - tick))
             tick = now
         return tick
 
-    def policy(s: np.ndarray) -> np.ndarray:
-        tick = state["tick"]
-        if tick is not None and lead is not None:
-            tick = adopt_before(tick)
+    def warm_up(self, tick: float, warmup: float) -> None:
+        """At ``warmup`` before ``tick``, one discarded greedy ``act`` on the previous state
+        (with ``keep_warm``, more while the next still ends 20 % before the tick)."""
+        clock, act, start = self.clock, self.agent.act, tick - warmup
+        self.wait_until(start)
+        act(self.last, explore=False)  # warms the caches; discarded
+        if self.keep_warm:
+            t0 = clock()
+            took = t0 - start  # the first warm-up's duration, about
+            while tick - t0 > 1.2 * took:
+                act(self.last, explore=False)
+                t1 = clock()
+                t0, took = t1, t1 - t0
+
+    def act(self, s: np.ndarray) -> np.ndarray:
+        """The policy: adopt, warm up and wait for this tick's time, then ``agent.act``."""
+        tick, clock = self.tick, self.clock
+        if tick is not None and self.lead is not None:
+            tick = self.adopt_before(tick, self.lead)
         if tick is not None:  # wait for this tick's time (the first tick starts now)
-            if warmup is not None and state["last"] is not None and tick - clock() > warmup:
-                wait_until(tick - warmup)
-                agent.act(state["last"], explore=False)  # warms the caches; discarded
-                if keep_warm:
-                    t0 = clock()
-                    last = t0 - (tick - warmup)  # the first warm-up's duration, about
-                    while tick - t0 > 1.2 * last:
-                        agent.act(state["last"], explore=False)
-                        t1 = clock()
-                        t0, last = t1, t1 - t0
-            wait_until(tick)
+            warmup = self.warmup
+            if warmup is not None and self.last is not None and tick - clock() > warmup:
+                self.warm_up(tick, warmup)
+            self.wait_until(tick)
         else:
             tick = clock()
-        state["tick"] = tick
+        self.tick = tick
         t0 = clock()
-        a = agent.act(s, explore=explore)
-        act_ms.append(1e3 * (clock() - t0))
-        state["last"] = s
-        if background:
-            ages.append(1e3 * stats.age_s())
-            behind.append(agent.num_steps - stats.transitions)
+        a = self.agent.act(s, explore=self.explore)
+        self.act_ms.append(1e3 * (clock() - t0))
+        self.last = s
+        if self.background:
+            self.ages.append(1e3 * self.stats.age_s())
+            self.behind.append(self.agent.num_steps - self.stats.transitions)
         else:
-            ages.append(math.nan)
-            behind.append(0)
+            self.ages.append(math.nan)
+            self.behind.append(0)
         return a
 
-    class _Recorder:
-        def observe(self, s: np.ndarray, a: np.ndarray, s1: np.ndarray) -> Any:
-            t0 = clock()
-            if not learn:
-                out = None
-            elif background:
-                out = agent.observe(s, a, s1, adopt=False)
-            else:
-                out = agent.observe(s, a, s1)
-            t1 = clock()
-            if background and lead is None:  # the slack: adopt the newest models now
-                agent.adopt_published()
-            now = clock()
-            observe_ms.append(1e3 * (t1 - t0))
-            adopt_ms.append(1e3 * (now - t1))
-            nxt = state["tick"] + period
-            late_ms.append(max(0.0, 1e3 * (now - nxt)))
-            state["tick"] = max(nxt, now) if now > nxt else nxt
-            return out
-
-    saved_threads = torch.get_num_threads()
-    if threads is not None:
-        torch.set_num_threads(threads)
-    try:
-        traj = rollout(
-            env,
-            policy,
-            learner=_Recorder(),
-            max_steps=max_steps,
-            seed=seed,
-            options=options,
-            obs_to_state=obs_to_state,
-            on_step=on_step,
-        )
-    finally:
-        torch.set_num_threads(saved_threads)
-    if background:
+    def observe(self, s: np.ndarray, a: np.ndarray, s1: np.ndarray) -> Any:
+        """The learner: ``agent.observe`` (just sending it, in the background), the adoption
+        without a lead, and the tick's lateness; moves ``tick`` to the next one."""
+        agent, clock = self.agent, self.clock
         t0 = clock()
-        agent.adopt_published()
-        if lead is not None and adopt_ms:  # the last tick's adoption (no tick follows)
-            adopt_ms[-1] += 1e3 * (clock() - t0)
-        sweeps = float(agent.learner_stats.sweeps - sweeps0)
-    else:
-        sweeps = math.nan
-    return RealtimeEpisode(
-        trajectory=traj,
-        hz=float(hz),
-        act_ms=np.asarray(act_ms),
-        observe_ms=np.asarray(observe_ms),
-        adopt_ms=np.asarray(adopt_ms),
-        late_ms=np.asarray(late_ms),
-        value_age_ms=np.asarray(ages),
-        steps_behind=np.asarray(behind),
-        sweeps=sweeps,
-    )
+        if not self.learn:
+            out = None
+        elif self.background:
+            out = agent.observe(s, a, s1, adopt=False)
+        else:
+            out = agent.observe(s, a, s1)
+        t1 = clock()
+        if self.background and self.lead is None:  # the slack: adopt the newest models now
+            agent.adopt_published()
+        now = clock()
+        self.observe_ms.append(1e3 * (t1 - t0))
+        self.adopt_ms.append(1e3 * (now - t1))
+        nxt = self.tick + self.period  # type: ignore[operator]
+        self.late_ms.append(max(0.0, 1e3 * (now - nxt)))
+        self.tick = max(nxt, now) if now > nxt else nxt
+        return out
+
+    def finish(self) -> float:
+        """After the last tick: adopt what was published; the learner's sweeps of the episode
+        (``nan`` without a background learner)."""
+        if not self.background:
+            return math.nan
+        t0 = self.clock()
+        self.agent.adopt_published()
+        if self.lead is not None and self.adopt_ms:  # the last tick's adoption (no tick follows)
+            self.adopt_ms[-1] += 1e3 * (self.clock() - t0)
+        return float(self.agent.learner_stats.sweeps - self.sweeps0)
+
+    def episode(self, traj: Trajectory, hz: float, sweeps: float) -> RealtimeEpisode:
+        """The :class:`RealtimeEpisode` of ``traj`` with what the ticks recorded."""
+        return RealtimeEpisode(
+            trajectory=traj,
+            hz=hz,
+            act_ms=np.asarray(self.act_ms),
+            observe_ms=np.asarray(self.observe_ms),
+            adopt_ms=np.asarray(self.adopt_ms),
+            late_ms=np.asarray(self.late_ms),
+            value_age_ms=np.asarray(self.ages),
+            steps_behind=np.asarray(self.behind),
+            sweeps=sweeps,
+        )
