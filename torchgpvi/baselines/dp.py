@@ -413,9 +413,22 @@ def solve_dp(
         raise InputValidationError(
             f"env: expected PaperPendulum or Blimp (possibly wrapped), got {type(base).__name__}"
         )
+    horizon, g, objective = _problem_kind(base.max_steps, horizon, gamma, objective)
+    check_positive(tol, "tol")
+    max_iter = check_int(max_iter, "max_iter", minimum=1)
+    problem = _problem_of(base, horizon, grid_shape, n_actions, max_velocity, extra_mass)
+    return _solve(
+        problem, horizon=horizon, gamma=g, objective=objective, tol=tol, max_iter=max_iter
+    )
+
+
+def _problem_kind(
+    max_steps: int, horizon: int | None, gamma: float | None, objective: Objective | None
+) -> tuple[int | None, float, Objective]:
+    """:func:`solve_dp`'s horizon, discount and objective, checked and defaulted."""
     if gamma is None:
         if horizon is None:
-            horizon = base.max_steps
+            horizon = max_steps
         g = 1.0
     else:
         g = check_in_range(gamma, "gamma", 0.0, 1.0, low_inclusive=False)
@@ -429,32 +442,37 @@ def solve_dp(
         raise InputValidationError(
             f"objective: expected 'criterion' or 'reward', got {objective!r}"
         )
-    check_positive(tol, "tol")
-    max_iter = check_int(max_iter, "max_iter", minimum=1)
+    return horizon, g, objective
 
+
+def _problem_of(
+    base: PaperPendulum | Blimp,
+    horizon: int | None,
+    grid_shape: tuple[int, int] | None,
+    n_actions: int | None,
+    max_velocity: float | None,
+    extra_mass: float,
+) -> DPProblem:
+    """The :class:`DPProblem` of ``base`` with :func:`solve_dp`'s grid defaults."""
     if isinstance(base, PaperPendulum):
         if extra_mass:
             raise InputValidationError("extra_mass: only meaningful for the blimp")
         default = PENDULUM_FINITE_GRID if horizon is not None else PENDULUM_DISCOUNTED_GRID
-        problem = pendulum_problem(
+        return pendulum_problem(
             base.params,
             grid_shape=tuple(grid_shape) if grid_shape is not None else default[:2],
             n_actions=n_actions if n_actions is not None else default[2],
             max_velocity=max_velocity if max_velocity is not None else 8.0,
         )
-    else:
-        actions = (
-            None
-            if n_actions is None
-            else np.linspace(-1.0, 1.0, check_int(n_actions, "n_actions", minimum=2))
-        )
-        problem = blimp_problem(
-            base.params,
-            grid_shape=tuple(grid_shape) if grid_shape is not None else BLIMP_GRID[:2],
-            actions=actions,
-            max_velocity=max_velocity if max_velocity is not None else 1.0,
-            extra_mass=extra_mass,
-        )
-    return _solve(
-        problem, horizon=horizon, gamma=g, objective=objective, tol=tol, max_iter=max_iter
+    actions = (
+        None
+        if n_actions is None
+        else np.linspace(-1.0, 1.0, check_int(n_actions, "n_actions", minimum=2))
+    )
+    return blimp_problem(
+        base.params,
+        grid_shape=tuple(grid_shape) if grid_shape is not None else BLIMP_GRID[:2],
+        actions=actions,
+        max_velocity=max_velocity if max_velocity is not None else 1.0,
+        extra_mass=extra_mass,
     )
