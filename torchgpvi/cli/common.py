@@ -29,12 +29,18 @@ __all__ = [
     "Progress",
     "RunArgs",
     "RunFolder",
+    "agent_overrides",
+    "check_cpu_only",
     "check_device",
     "check_min",
     "check_writable_dir",
     "check_writable_file",
     "config_overrides",
+    "hparams",
+    "output_folder",
+    "plain_args",
     "run_command",
+    "save_figures",
     "write_json",
 ]
 
@@ -78,6 +84,12 @@ def check_device(spec: str) -> str:
         msg = re.sub(r"use cpu$", "use --device cpu", msg)
         raise CLIError(msg) from None
     return spec
+
+
+def check_cpu_only(device: str, why: str) -> None:
+    """Raise :class:`CLIError` unless ``device`` is ``cpu``; ``why`` says what runs on it."""
+    if device != "cpu":
+        raise CLIError(f"--device {device}: {why}; use --device cpu")
 
 
 def _writable_ancestor(path: Path, flag: str, shown: str) -> None:
@@ -153,6 +165,25 @@ def write_json(path: str | os.PathLike[str], data: Any) -> None:
     os.replace(tmp, p)
 
 
+def output_folder(folder: RunFolder, out: str | os.PathLike[str] | None) -> Path:
+    """``--out`` (``None``: the run folder), created."""
+    path = folder.path if out is None else Path(out)
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def save_figures(out: Path, figures: Mapping[str, Callable[[], Any]]) -> list[str]:
+    """Draw each figure (name -> a function returning a matplotlib figure), save it as
+    ``out/<name>`` at 120 dpi and close it; the names written."""
+    import matplotlib.pyplot as plt
+
+    for name, draw in figures.items():
+        fig = draw()
+        fig.savefig(out / name, dpi=120)
+        plt.close(fig)
+    return list(figures)
+
+
 def _clean(obj: Any) -> Any:
     if isinstance(obj, Mapping):
         return {k: _clean(v) for k, v in obj.items()}
@@ -180,6 +211,24 @@ def config_overrides(config: AgentConfig, base: AgentConfig) -> dict[str, Any]:
         elif new != old:
             out[f.name] = new
     return out
+
+
+def agent_overrides(config: AgentConfig, base: AgentConfig) -> dict[str, Any]:
+    """:func:`config_overrides` without ``seed`` (the commands take ``--seed`` instead)."""
+    out = config_overrides(config, base)
+    out.pop("seed", None)
+    return out
+
+
+def plain_args(args: Any, agent: AgentConfig, folder: RunFolder) -> dict[str, Any]:
+    """The command's arguments as plain data (``config.json``, the results files): every
+    option, the agent's configuration ``agent`` and the run folder."""
+    return {**dataclasses.asdict(args), "agent": agent.to_dict(), "run_dir": str(folder.path)}
+
+
+def hparams(plain: Mapping[str, Any]) -> dict[str, Any]:
+    """The arguments TensorBoard's HParams get: :func:`plain_args` without the unset ones."""
+    return {k: v for k, v in plain.items() if v is not None}
 
 
 # ------------------------------------------------------------------------------ progress

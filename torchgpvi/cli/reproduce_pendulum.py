@@ -25,11 +25,15 @@ from torchgpvi.cli.common import (
     Progress,
     RunArgs,
     RunFolder,
+    agent_overrides,
+    check_cpu_only,
     check_device,
     check_min,
     check_writable_dir,
-    config_overrides,
+    output_folder,
+    plain_args,
     run_command,
+    save_figures,
     write_json,
 )
 from torchgpvi.config import AgentConfig
@@ -100,10 +104,7 @@ def check(args: ReproducePendulum) -> None:
             f"{seeds.start}..{seeds.stop - 1}"
         )
     check_device(args.device)
-    if args.device != "cpu":
-        raise CLIError(
-            f"--device {args.device}: the figures run in cpu worker processes; use --device cpu"
-        )
+    check_cpu_only(args.device, "the figures run in cpu worker processes")
     check_writable_dir(args.logdir, "--logdir")
     if args.out is not None:
         check_writable_dir(args.out, "--out")
@@ -118,8 +119,7 @@ def check(args: ReproducePendulum) -> None:
 
 def _overrides(args: ReproducePendulum) -> tuple[dict[str, Any], str]:
     """The agent's changes from the preset as settings, and the action selection."""
-    ov = config_overrides(args.agent, PENDULUM)
-    ov.pop("seed", None)
+    ov = agent_overrides(args.agent, PENDULUM)
     actions = dict(ov.pop("actions", {}))
     selection = actions.pop("selection", PENDULUM.actions.selection)
     if actions:
@@ -132,10 +132,8 @@ def run(args: ReproducePendulum) -> int:
     check(args)
     import torch
 
-    from torchgpvi import _parallel, plots
-    from torchgpvi.baselines.gpdp import run_gpdp_seeds
+    from torchgpvi import _parallel
     from torchgpvi.experiments import pendulum as ex
-    from torchgpvi.statistics import from_episode_median
 
     torch.set_num_threads(1)
     _parallel.use_backend(args.backend, args.ray_address)
@@ -143,21 +141,50 @@ def run(args: ReproducePendulum) -> int:
     folder = RunFolder(args.logdir, args.name or "reproduce", ENV, args.seed)
     seeds = list(range(args.seed, args.seed + args.repeats))
     agent_settings, selection = _overrides(args)
-    plain = {**dataclasses.asdict(args), "agent": args.agent.to_dict(), "run_dir": str(folder.path)}
+    plain = plain_args(args, args.agent, folder)
     with folder.starting():
         settings = ex.nu_settings(args.nu, action_selection=selection, **agent_settings)
-        out = folder.path if args.out is None else Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
+        out = output_folder(folder, args.out)
         write_json(folder / "config.json", plain)
-    gpdp_settings = {k: v for k, v in agent_settings.items() if k not in ("dynamics", "value")}
-    for sec in ("dynamics", "value"):
-        rest = {k: v for k, v in agent_settings.get(sec, {}).items() if k not in ("nu", "preload")}
-        if rest:
-            gpdp_settings[sec] = rest
-
     optimal = ex.optimal_run()
     optimum = optimal.error
     print(f"DP optimum: {optimum:.3f}", flush=True)
+    t0 = time.perf_counter()
+    curves = _learning_curves(args, settings, seeds, folder)
+    seconds = {"learning_curves": time.perf_counter() - t0}
+    summaries = [ex.summarize(c, optimum) for c in curves]
+    t0 = time.perf_counter()
+    gpdp = _gpdp(args, _gpdp_settings(agent_settings))
+    seconds["gpdp"] = time.perf_counter() - t0 if gpdp is not None else 0.0
+    traces = ex.angle_traces(_fig2_curve(args, curves), _fig2_seed(args), optimal)
+    _print_tables(args, summaries, curves, gpdp, optimum)
+    written = _write_figures(out, summaries, traces, gpdp, optimum)
+    seconds["total"] = time.perf_counter() - t_start
+    summary = _summary(plain, optimum, summaries, curves, gpdp, traces, seconds, written)
+    write_json(os.path.join(out, "summary.json"), summary)
+    print(
+        f"\nwrote {', '.join(written)}, summary.json to {out} "
+        f"({summary['seconds']['total']:.0f} s); TensorBoard runs in {folder.path}"
+    )
+    return 0
+
+
+def _gpdp_settings(agent_settings: dict[str, Any]) -> dict[str, Any]:
+    """GPDP's agent changes: the agent's, except the nu thresholds and ``value.preload``."""
+    gpdp = {k: v for k, v in agent_settings.items() if k not in ("dynamics", "value")}
+    for sec in ("dynamics", "value"):
+        rest = {k: v for k, v in agent_settings.get(sec, {}).items() if k not in ("nu", "preload")}
+        if rest:
+            gpdp[sec] = rest
+    return gpdp
+
+
+def _learning_curves(
+    args: ReproducePendulum, settings: Any, seeds: list[int], folder: RunFolder
+) -> list[Any]:
+    """Fig. 1's learning curves, one line of progress per setting x seed."""
+    from torchgpvi.experiments import pendulum as ex
+
     progress = Progress(len(settings) * len(seeds), "run", args.progress)
 
     def on_run(r: ex.SeedRun) -> None:
@@ -169,39 +196,54 @@ def run(args: ReproducePendulum) -> int:
             f"ETA {progress.eta()}"
         )
 
-    t0 = time.perf_counter()
     try:
-        curves = ex.run_learning_curves(
+        return ex.run_learning_curves(
             settings, seeds, args.episodes, jobs=args.jobs, logdir=folder.path, on_run=on_run
         )
     finally:
         progress.close()
-    curve_seconds = time.perf_counter() - t0
-    summaries = [ex.summarize(c, optimum) for c in curves]
 
-    gpdp, gpdp_seconds = None, 0.0
-    if args.gpdp_seeds:
-        t0 = time.perf_counter()
-        gpdp = run_gpdp_seeds(
-            list(range(args.gpdp_seeds)),
-            jobs=args.jobs,
-            n_states=args.gpdp_states,
-            max_sweeps=args.gpdp_sweeps,
-            **gpdp_settings,
-            on_run=lambda r: print(
-                f"  GPDP seed {r.seed}: error {r.eval_error:.1f}, {r.sweeps} sweeps "
-                f"({'converged' if r.converged else 'not converged'}), {r.seconds:.0f} s",
-                flush=True,
-            ),
-        )
-        gpdp_seconds = time.perf_counter() - t0
 
+def _gpdp(args: ReproducePendulum, gpdp_settings: dict[str, Any]) -> Any:
+    """GPDP over ``--gpdp-seeds`` seeds, one line per seed (``None``: no GPDP seeds)."""
+    if not args.gpdp_seeds:
+        return None
+    from torchgpvi.baselines.gpdp import run_gpdp_seeds
+
+    return run_gpdp_seeds(
+        list(range(args.gpdp_seeds)),
+        jobs=args.jobs,
+        n_states=args.gpdp_states,
+        max_sweeps=args.gpdp_sweeps,
+        **gpdp_settings,
+        on_run=lambda r: print(
+            f"  GPDP seed {r.seed}: error {r.eval_error:.1f}, {r.sweeps} sweeps "
+            f"({'converged' if r.converged else 'not converged'}), {r.seconds:.0f} s",
+            flush=True,
+        ),
+    )
+
+
+def _fig2_curve(args: ReproducePendulum, curves: list[Any]) -> Any:
+    """The learning curve of Fig. 2's setting (``--fig2-setting``; default 0.2 if in ``--nu``,
+    else the first)."""
     fig2_nu = args.fig2_setting
     if fig2_nu is None:
         fig2_nu = 0.2 if 0.2 in args.nu else args.nu[0]
-    fig2_seed = args.seed if args.fig2_seed is None else args.fig2_seed
-    fig2_curve = curves[list(args.nu).index(fig2_nu)]
-    traces = ex.angle_traces(fig2_curve, fig2_seed, optimal)
+    return curves[list(args.nu).index(fig2_nu)]
+
+
+def _fig2_seed(args: ReproducePendulum) -> int:
+    """The seed of Fig. 2's run (``--fig2-seed``; default ``--seed``)."""
+    return args.seed if args.fig2_seed is None else args.fig2_seed
+
+
+def _print_tables(
+    args: ReproducePendulum, summaries: list[Any], curves: list[Any], gpdp: Any, optimum: float
+) -> None:
+    """One learning-curve table per setting, and GPDP's."""
+    from torchgpvi.experiments import pendulum as ex
+    from torchgpvi.statistics import from_episode_median
 
     preload = args.agent.value.preload
     for s, c in zip(summaries, curves):
@@ -215,23 +257,47 @@ def run(args: ReproducePendulum) -> int:
         print(f"\nGPDP over {len(gpdp.runs)} seeds ({args.gpdp_states} states):")
         print(ex.format_gpdp_table(gpdp, optimum))
 
+
+def _write_figures(
+    out: Path, summaries: list[Any], traces: Any, gpdp: Any, optimum: float
+) -> list[str]:
+    """Fig. 1 and Fig. 2 as CSV and, with matplotlib, PNG; the names written."""
+    from torchgpvi import plots
+    from torchgpvi.experiments import pendulum as ex
+
     ex.write_curve_csv(os.path.join(out, "fig1_learning_curve.csv"), summaries)
     ex.write_angle_csv(os.path.join(out, "fig2_angle.csv"), traces)
     written = ["fig1_learning_curve.csv", "fig2_angle.csv"]
-    if plots.available():
-        import matplotlib.pyplot as plt
-
-        fig = plots.learning_curve_figure(summaries, optimum=optimum, gpdp=gpdp)
-        fig.savefig(os.path.join(out, "fig1_learning_curve.png"), dpi=120)
-        plt.close(fig)
-        fig = plots.angle_figure(traces)
-        fig.savefig(os.path.join(out, "fig2_angle.png"), dpi=120)
-        plt.close(fig)
-        written += ["fig1_learning_curve.png", "fig2_angle.png"]
-    else:
+    if not plots.available():
         print("matplotlib not installed: CSV files only (pip install torchgpvi[plot])")
+        return written
+    return written + save_figures(
+        out,
+        {
+            "fig1_learning_curve.png": lambda: plots.learning_curve_figure(
+                summaries, optimum=optimum, gpdp=gpdp
+            ),
+            "fig2_angle.png": lambda: plots.angle_figure(traces),
+        },
+    )
 
-    summary = {
+
+def _summary(
+    plain: dict[str, Any],
+    optimum: float,
+    summaries: list[Any],
+    curves: list[Any],
+    gpdp: Any,
+    traces: Any,
+    seconds: dict[str, float],
+    written: list[str],
+) -> dict[str, Any]:
+    """``summary.json``: the arguments, every curve and GPDP run, Fig. 2, times, machine."""
+    import torch
+
+    from torchgpvi.statistics import from_episode_median
+
+    return {
         "args": plain,
         "optimum": optimum,
         "settings": {
@@ -259,20 +325,10 @@ def run(args: ReproducePendulum) -> int:
             ],
         },
         "fig2": {"setting": traces.setting, "seed": traces.seed, "errors": traces.errors.tolist()},
-        "seconds": {
-            "learning_curves": curve_seconds,
-            "gpdp": gpdp_seconds,
-            "total": time.perf_counter() - t_start,
-        },
+        "seconds": seconds,
         "machine": {"python": platform.python_version(), "torch": torch.__version__},
         "files": written + ["summary.json"],
     }
-    write_json(os.path.join(out, "summary.json"), summary)
-    print(
-        f"\nwrote {', '.join(written)}, summary.json to {out} "
-        f"({summary['seconds']['total']:.0f} s); TensorBoard runs in {folder.path}"
-    )
-    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:

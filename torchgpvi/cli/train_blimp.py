@@ -30,16 +30,21 @@ from torchgpvi.cli.common import (
     Progress,
     RunArgs,
     RunFolder,
+    agent_overrides,
+    check_cpu_only,
     check_device,
     check_min,
     check_writable_dir,
     check_writable_file,
-    config_overrides,
+    hparams,
+    output_folder,
+    plain_args,
     run_command,
+    save_figures,
     write_json,
 )
 from torchgpvi.config import AgentConfig
-from torchgpvi.experiments.blimp import (
+from torchgpvi.experiments.blimp_results import (
     ADAPTATION_DURATION_S,
     ADAPTATION_FLIGHTS,
     CHANGE_TIME_S,
@@ -118,11 +123,9 @@ def check(args: TrainBlimp) -> None:
             f"{args.adaptation_duration})"
         )
     check_device(args.device)
-    if args.device != "cpu":
-        raise CLIError(
-            f"--device {args.device}: the blimp experiments run on cpu only (two 2-D GPs of a "
-            "few hundred points); use --device cpu"
-        )
+    check_cpu_only(
+        args.device, "the blimp experiments run on cpu only (two 2-D GPs of a few hundred points)"
+    )
     check_writable_dir(args.logdir, "--logdir")
     if args.out is not None:
         check_writable_dir(args.out, "--out")
@@ -185,7 +188,7 @@ def _plotted(result: Any) -> Any:
 def _print_table(path: str) -> int:
     import json
 
-    from torchgpvi.experiments.blimp import adaptation_table
+    from torchgpvi.experiments.blimp_report import adaptation_table
 
     try:
         data = json.loads(Path(path).read_text())
@@ -204,22 +207,16 @@ def run(args: TrainBlimp) -> int:
     import torch
 
     from torchgpvi import plots
-    from torchgpvi.experiments import blimp as experiment
-    from torchgpvi.logging import TensorBoardLogger
+    from torchgpvi.presets import blimp_config
 
     torch.set_num_threads(1)
     folder = RunFolder(args.logdir, args.name or "train", ENV, args.seed)
-    overrides = config_overrides(args.agent, BLIMP)
-    overrides.pop("seed", None)
-    config = args.agent.replace(seed=args.seed)
-    plain = {**dataclasses.asdict(args), "agent": config.to_dict(), "run_dir": str(folder.path)}
+    overrides = agent_overrides(args.agent, BLIMP)
+    plain = plain_args(args, args.agent.replace(seed=args.seed), folder)
     seeds = list(range(args.seed, args.seed + args.repeats))
     with folder.starting():
-        from torchgpvi.presets import blimp_config
-
         blimp_config(**overrides)  # a bad setting fails here, before any flight
-        out = folder.path if args.out is None else Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
+        out = output_folder(folder, args.out)
         write_json(folder / "config.json", plain)
     results = args.results or folder / "results.json"
     images = plots.available()
@@ -227,89 +224,121 @@ def run(args: TrainBlimp) -> int:
     online, adaptation = [], []
     try:
         for seed in seeds:
-            logger = TensorBoardLogger(folder / f"seed{seed}")
-            try:
-                res3 = experiment.run_online_learning(
-                    out / f"agent_seed{seed}.pt",
-                    seed=seed,
-                    duration_s=args.duration,
-                    start_h=args.start_h,
-                    eval_steps=args.eval_steps,
-                    agent_overrides=overrides,
-                    logger=logger,
-                )
-                res4 = experiment.run_adaptation(
-                    out / f"agent_seed{seed}.pt",
-                    seed=seed,
-                    duration_s=args.adaptation_duration,
-                    change_time_s=args.change_time,
-                    mass_change_kg=args.mass_change,
-                    window_s=args.steady_window,
-                    threshold_m=args.fail_threshold,
-                    flights=args.flights,
-                    explore=args.adaptation_explore,
-                    logger=logger,
-                )
-                s3, s4 = res3.summary(), res4.summary()
-                logger.record_hparams(
-                    {**{k: v for k, v in plain.items() if v is not None}, "seed": seed},
-                    {
-                        "hparams/steady_state_error_m": s3["steady_state_error_m"],
-                        "hparams/settling_time_s": s3["settling_time_s"],
-                        "hparams/recovery_s": s4["recovery_s"],
-                    },
-                )
-                logger.dump(0)
-            finally:
-                logger.close()
+            res3, res4, s3, s4 = _fly_seed(args, seed, out, folder, overrides, plain)
             online.append(s3)
             adaptation.append(s4)
             _write_results(results, seeds[: len(online)], plain, online, adaptation)
             if seed == args.seed:
-                experiment.write_csv(out / "fig3_learning.csv", experiment.fig3_columns(res3))
-                experiment.write_csv(out / "fig4_mass_change.csv", experiment.fig4_columns(res4))
-                if images:
-                    import matplotlib.pyplot as plt
-
-                    for name, fig in (
-                        ("fig3_learning.png", plots.fig3_figure(res3)),
-                        ("fig4_mass_change.png", plots.fig4_figure(_plotted(res4))),
-                    ):
-                        fig.savefig(out / name, dpi=120)
-                        plt.close(fig)
+                _write_figures(out, res3, res4, images)
             progress.update(1)
             progress.status(steady_m=f"{s3['steady_state_error_m']:.3f}")
-            progress.line(
-                f"seed {seed}: steady-state error {s3['steady_state_error_m']:.4f} m (last "
-                f"{s3['steady_state_window_s']:.0f} s), settled (20-s mean |d| <= "
-                f"{s3['settling_band_m']} m) after {s3['settling_time_s']:.1f} s, DP "
-                f"{s3['baseline_steady_state_error_m']:.4f} m, |D^d| {s3['n_dynamics']}, |D^v| "
-                f"{s3['n_value']}, value update {1e3 * s3['value_update_s']:.1f} ms; recovery "
-                f"(|d| <= {s4['band_m']} m for {s4['hold_s']:.0f} s) {s4['recovery_s']:.1f} s "
-                f"with eq. 9, {s4['recovery_s_without_projection']:.1f} s without, "
-                f"{s4['recovery_s_frozen']:.1f} s frozen, "
-                f"{s4['recovery_s_fixed_hyperparameters']:.1f} s with fixed hyperparameters; "
-                f"steady-state error after the change (last {s4['window_s']:.0f} s) "
-                + " / ".join(f"{v:.3f}" for v in s4["steady_after_m"].values())
-                + f" m (frozen fails: {s4['frozen_fails']})  ETA {progress.eta()}"
-            )
+            progress.line(f"{_seed_line(seed, s3, s4)}  ETA {progress.eta()}")
     finally:
         progress.close()
-    m3, m4 = _median(online), _median(adaptation)
     if args.repeats > 1:
-        print(
-            f"median over seeds {seeds}: steady-state error {m3['steady_state_error_m']:.4f} m, "
-            f"settled after {m3['settling_time_s']:.1f} s, recovery {m4['recovery_s']:.1f} s "
-            f"with eq. 9, {m4['recovery_s_without_projection']:.1f} s without, "
-            f"{m4['recovery_s_frozen']:.1f} s frozen; steady-state error after the change "
-            + " / ".join(f"{v:.3f}" for v in m4["steady_after_m"].values())
-            + " m",
-            flush=True,
-        )
+        print(_median_line(seeds, _median(online), _median(adaptation)), flush=True)
     print(
         f"run folder: {folder.path}; figures in {out}" + ("" if images else " (CSV only, no PNG)")
     )
     return 0
+
+
+def _fly_seed(
+    args: TrainBlimp,
+    seed: int,
+    out: Path,
+    folder: RunFolder,
+    overrides: dict[str, Any],
+    plain: dict[str, Any],
+) -> tuple[Any, Any, dict[str, Any], dict[str, Any]]:
+    """Fig. 3 and Fig. 4 of one seed, logged to ``<run folder>/seed<k>/`` with its HParams;
+    the two results and their summaries."""
+    from torchgpvi.experiments import blimp as experiment
+    from torchgpvi.logging import TensorBoardLogger
+
+    logger = TensorBoardLogger(folder / f"seed{seed}")
+    try:
+        res3 = experiment.run_online_learning(
+            out / f"agent_seed{seed}.pt",
+            seed=seed,
+            duration_s=args.duration,
+            start_h=args.start_h,
+            eval_steps=args.eval_steps,
+            agent_overrides=overrides,
+            logger=logger,
+        )
+        res4 = experiment.run_adaptation(
+            out / f"agent_seed{seed}.pt",
+            seed=seed,
+            duration_s=args.adaptation_duration,
+            change_time_s=args.change_time,
+            mass_change_kg=args.mass_change,
+            window_s=args.steady_window,
+            threshold_m=args.fail_threshold,
+            flights=args.flights,
+            explore=args.adaptation_explore,
+            logger=logger,
+        )
+        s3, s4 = res3.summary(), res4.summary()
+        logger.record_hparams(
+            {**hparams(plain), "seed": seed},
+            {
+                "hparams/steady_state_error_m": s3["steady_state_error_m"],
+                "hparams/settling_time_s": s3["settling_time_s"],
+                "hparams/recovery_s": s4["recovery_s"],
+            },
+        )
+        logger.dump(0)
+    finally:
+        logger.close()
+    return res3, res4, s3, s4
+
+
+def _write_figures(out: Path, res3: Any, res4: Any, images: bool) -> None:
+    """The first seed's figures: Fig. 3 and Fig. 4 as CSV and, with matplotlib, PNG."""
+    from torchgpvi import plots
+    from torchgpvi.experiments.blimp_report import fig3_columns, fig4_columns, write_csv
+
+    write_csv(out / "fig3_learning.csv", fig3_columns(res3))
+    write_csv(out / "fig4_mass_change.csv", fig4_columns(res4))
+    if images:
+        save_figures(
+            out,
+            {
+                "fig3_learning.png": lambda: plots.fig3_figure(res3),
+                "fig4_mass_change.png": lambda: plots.fig4_figure(_plotted(res4)),
+            },
+        )
+
+
+def _seed_line(seed: int, s3: dict[str, Any], s4: dict[str, Any]) -> str:
+    """One seed's figures in one line (``s3``, ``s4``: the Fig. 3 and Fig. 4 summaries)."""
+    return (
+        f"seed {seed}: steady-state error {s3['steady_state_error_m']:.4f} m (last "
+        f"{s3['steady_state_window_s']:.0f} s), settled (20-s mean |d| <= "
+        f"{s3['settling_band_m']} m) after {s3['settling_time_s']:.1f} s, DP "
+        f"{s3['baseline_steady_state_error_m']:.4f} m, |D^d| {s3['n_dynamics']}, |D^v| "
+        f"{s3['n_value']}, value update {1e3 * s3['value_update_s']:.1f} ms; recovery "
+        f"(|d| <= {s4['band_m']} m for {s4['hold_s']:.0f} s) {s4['recovery_s']:.1f} s "
+        f"with eq. 9, {s4['recovery_s_without_projection']:.1f} s without, "
+        f"{s4['recovery_s_frozen']:.1f} s frozen, "
+        f"{s4['recovery_s_fixed_hyperparameters']:.1f} s with fixed hyperparameters; "
+        f"steady-state error after the change (last {s4['window_s']:.0f} s) "
+        + " / ".join(f"{v:.3f}" for v in s4["steady_after_m"].values())
+        + f" m (frozen fails: {s4['frozen_fails']})"
+    )
+
+
+def _median_line(seeds: list[int], m3: dict[str, Any], m4: dict[str, Any]) -> str:
+    """The medians over ``seeds`` in one line (``m3``, ``m4``: medians of the summaries)."""
+    return (
+        f"median over seeds {seeds}: steady-state error {m3['steady_state_error_m']:.4f} m, "
+        f"settled after {m3['settling_time_s']:.1f} s, recovery {m4['recovery_s']:.1f} s "
+        f"with eq. 9, {m4['recovery_s_without_projection']:.1f} s without, "
+        f"{m4['recovery_s_frozen']:.1f} s frozen; steady-state error after the change "
+        + " / ".join(f"{v:.3f}" for v in m4["steady_after_m"].values())
+        + " m"
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -8,21 +8,23 @@ The run folder ``<logdir>/<name>__PaperPendulum-v0__<seed>__<time>/`` holds ``co
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from torchgpvi.cli.common import (
     CLIError,
     Progress,
     RunArgs,
     RunFolder,
+    agent_overrides,
     check_device,
     check_min,
     check_writable_dir,
     check_writable_file,
-    config_overrides,
+    hparams,
+    plain_args,
     run_command,
     write_json,
 )
@@ -124,79 +126,18 @@ def run(args: TrainPendulum) -> int:
     check(args)
     import torch
 
-    from torchgpvi import plots
     from torchgpvi.envs import PaperPendulum
-    from torchgpvi.evaluation import PENDULUM_OPTIMUM, pendulum_evaluator
-    from torchgpvi.logging import TensorBoardLogger
-    from torchgpvi.presets import pendulum_agent
-    from torchgpvi.training import EpisodeRecord, train
+    from torchgpvi.evaluation import pendulum_evaluator
+    from torchgpvi.training import train
 
     torch.set_num_threads(1)
     folder = RunFolder(args.logdir, args.name or "train", ENV, args.seed)
-    results = args.results or folder / "results.json"
-    ck = args.checkpoint or folder / "agent.pt"
-    config = args.agent.replace(seed=args.seed)
-    hz = None if args.deterministic else args.realtime
-    if args.deterministic:
-        config = config.replace(background=False)
-    elif hz is not None:  # the wall clock's pacing: a learner process, act never waits
-        config = config.replace(background=True)
-    plain = {**dataclasses.asdict(args), "agent": config.to_dict(), "run_dir": str(folder.path)}
-    with folder.starting():
-        logger = TensorBoardLogger(folder.path)
-        try:
-            overrides = config_overrides(config, PENDULUM)
-            overrides.pop("seed", None)
-            agent = pendulum_agent(args.seed, device=args.device, logger=logger, **overrides)
-        except BaseException:
-            logger.close()
-            raise
-        write_json(folder / "config.json", plain)
+    config, hz = _agent_config(args)
+    plain = plain_args(args, config, folder)
+    agent, logger = _start(args, config, folder, plain)
     env = PaperPendulum()
-    images = args.images and plots.available()
-    steps_per_episode = env.max_steps
-    progress = Progress(args.episodes * steps_per_episode, "step", args.progress)
-    records: list[EpisodeRecord] = []
-
-    def save_results() -> None:
-        errors = [r.eval_error for r in records]
-        write_json(
-            results,
-            {
-                "optimal_error": PENDULUM_OPTIMUM,
-                "config": plain,
-                "episodes_to_1.10x": episodes_within(errors, PENDULUM_OPTIMUM),
-                "episodes": [r.as_dict() for r in records],
-            },
-        )
-
-    def on_episode(rec: EpisodeRecord) -> None:
-        records.append(rec)
-        if images:
-            import matplotlib.pyplot as plt
-
-            fig = plots.value_and_policy_figure(agent, bounds=((-math.pi, math.pi), (-8.0, 8.0)))
-            logger.record_image("images/value_and_policy", fig)
-            plt.close(fig)
-            fig = plots.trajectory_figure(
-                rec.eval_states, title=f"evaluation after episode {rec.episode}"
-            )
-            logger.record_image("images/evaluation_trajectory", fig)
-            plt.close(fig)
-            logger.dump(rec.total_steps)
-        agent.save(ck)
-        save_results()
-        ratio = rec.eval_error / PENDULUM_OPTIMUM
-        progress.status(eval_error=f"{rec.eval_error:.1f}", x_opt=f"{ratio:.2f}")
-        progress.line(
-            f"episode {rec.episode:3d}/{args.episodes}  eval error {rec.eval_error:8.1f} "
-            f"({ratio:5.2f} x opt)  |D^d| {rec.n_dynamics:4d}  |D^v| {rec.n_value:4d}  "
-            f"{rec.mean_step_ms:6.1f} ms/step{_realtime_text(rec)}  ETA {progress.eta()}"
-        )
-        warning = starved_warning(rec)
-        if warning is not None:
-            progress.line(warning)
-
+    progress = Progress(args.episodes * env.max_steps, "step", args.progress)
+    episodes = _Episodes(args, agent, logger, progress, plain, folder)
     try:
         train(
             env,
@@ -205,21 +146,11 @@ def run(args: TrainPendulum) -> int:
             evaluate=pendulum_evaluator,
             seed=args.seed,
             logger=logger,
-            on_episode=on_episode,
+            on_episode=episodes.done,
             on_step=lambda t: progress.update(1),
             hz=hz,
         )
-        errors = [r.eval_error for r in records]
-        hp = {k: v for k, v in plain.items() if v is not None}
-        logger.record_hparams(
-            hp,
-            {
-                "hparams/last_eval_error": errors[-1],
-                "hparams/last_error_ratio": errors[-1] / PENDULUM_OPTIMUM,
-                "hparams/episodes_to_1.10x": episodes_within(errors, PENDULUM_OPTIMUM),
-            },
-        )
-        logger.dump(records[-1].total_steps)
+        episodes.record_hparams()
     finally:
         progress.close()
         agent.close()
@@ -228,6 +159,122 @@ def run(args: TrainPendulum) -> int:
         f"tensorboard --logdir {args.logdir})"
     )
     return 0
+
+
+def _agent_config(args: TrainPendulum) -> tuple[AgentConfig, float | None]:
+    """The agent's configuration (``--agent`` with ``--seed``, and the learner that the
+    pacing needs) and the control rate (``None``: no wall clock)."""
+    config = args.agent.replace(seed=args.seed)
+    hz = None if args.deterministic else args.realtime
+    if args.deterministic:
+        config = config.replace(background=False)
+    elif hz is not None:  # the wall clock's pacing: a learner process, act never waits
+        config = config.replace(background=True)
+    return config, hz
+
+
+def _start(
+    args: TrainPendulum, config: AgentConfig, folder: RunFolder, plain: dict[str, Any]
+) -> tuple[Any, Any]:
+    """Create the run folder, the TensorBoard logger and the agent, and write ``config.json``
+    (a failed start leaves no folder behind); the agent and its logger."""
+    from torchgpvi.logging import TensorBoardLogger
+    from torchgpvi.presets import pendulum_agent
+
+    with folder.starting():
+        logger = TensorBoardLogger(folder.path)
+        try:
+            overrides = agent_overrides(config, PENDULUM)
+            agent = pendulum_agent(args.seed, device=args.device, logger=logger, **overrides)
+        except BaseException:
+            logger.close()
+            raise
+        write_json(folder / "config.json", plain)
+    return agent, logger
+
+
+class _Episodes:
+    """What follows every episode: the images, the checkpoint, the results file (rewritten
+    each time, so an interrupted run keeps them) and one line of progress."""
+
+    def __init__(
+        self,
+        args: TrainPendulum,
+        agent: Any,
+        logger: Any,
+        progress: Progress,
+        plain: dict[str, Any],
+        folder: RunFolder,
+    ) -> None:
+        from torchgpvi import plots
+        from torchgpvi.evaluation import PENDULUM_OPTIMUM
+
+        self.args, self.agent, self.logger, self.progress = args, agent, logger, progress
+        self.plain, self.optimum = plain, PENDULUM_OPTIMUM
+        self.results = args.results or folder / "results.json"
+        self.checkpoint = args.checkpoint or folder / "agent.pt"
+        self.images = args.images and plots.available()
+        self.records: list[Any] = []
+
+    def done(self, rec: Any) -> None:
+        """``train``'s ``on_episode``: record, save and report the episode ``rec``."""
+        self.records.append(rec)
+        if self.images:
+            self._log_images(rec)
+        self.agent.save(self.checkpoint)
+        self._save_results()
+        ratio = rec.eval_error / self.optimum
+        progress = self.progress
+        progress.status(eval_error=f"{rec.eval_error:.1f}", x_opt=f"{ratio:.2f}")
+        progress.line(
+            f"episode {rec.episode:3d}/{self.args.episodes}  eval error {rec.eval_error:8.1f} "
+            f"({ratio:5.2f} x opt)  |D^d| {rec.n_dynamics:4d}  |D^v| {rec.n_value:4d}  "
+            f"{rec.mean_step_ms:6.1f} ms/step{_realtime_text(rec)}  ETA {progress.eta()}"
+        )
+        warning = starved_warning(rec)
+        if warning is not None:
+            progress.line(warning)
+
+    def _log_images(self, rec: Any) -> None:
+        import matplotlib.pyplot as plt
+
+        from torchgpvi import plots
+
+        bounds = ((-math.pi, math.pi), (-8.0, 8.0))
+        fig = plots.value_and_policy_figure(self.agent, bounds=bounds)
+        self.logger.record_image("images/value_and_policy", fig)
+        plt.close(fig)
+        fig = plots.trajectory_figure(
+            rec.eval_states, title=f"evaluation after episode {rec.episode}"
+        )
+        self.logger.record_image("images/evaluation_trajectory", fig)
+        plt.close(fig)
+        self.logger.dump(rec.total_steps)
+
+    def _save_results(self) -> None:
+        errors = [r.eval_error for r in self.records]
+        write_json(
+            self.results,
+            {
+                "optimal_error": self.optimum,
+                "config": self.plain,
+                "episodes_to_1.10x": episodes_within(errors, self.optimum),
+                "episodes": [r.as_dict() for r in self.records],
+            },
+        )
+
+    def record_hparams(self) -> None:
+        """The run's HParams: its arguments and the last evaluation."""
+        errors = [r.eval_error for r in self.records]
+        self.logger.record_hparams(
+            hparams(self.plain),
+            {
+                "hparams/last_eval_error": errors[-1],
+                "hparams/last_error_ratio": errors[-1] / self.optimum,
+                "hparams/episodes_to_1.10x": episodes_within(errors, self.optimum),
+            },
+        )
+        self.logger.dump(self.records[-1].total_steps)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
