@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import signal
+import threading
 import time
 import warnings
 
@@ -67,12 +68,32 @@ def test_the_learner_does_the_deterministic_work(value_until):
         lazy.close()
 
 
-def test_act_and_observe_never_wait_and_the_learner_keeps_sweeping(agent):
+def test_act_and_observe_never_wait_and_the_learner_keeps_sweeping(agent, monkeypatch):
+    """Counted, not timed: with the learner process stopped (SIGSTOP) 30 acts and observes
+    still return, and this process runs no learning step, no sweep and no round."""
+    inline: list[str] = []
+    monkeypatch.setattr(agent, "learn_transition", lambda *a, **k: inline.append("learn"))
+    monkeypatch.setattr(agent.hyper, "after_step", lambda *a, **k: inline.append("round"))
     n0 = len(agent.value)
-    for s, a, s1 in transitions(2, 30):
-        agent.act(s)
-        info = agent.observe(s, a, s1)
-        assert info.timings_ms["total"] < 1e3  # no round, no sweep inline
+    infos = []
+
+    def control() -> None:
+        for s, a, s1 in transitions(2, 30):
+            agent.act(s)
+            infos.append(agent.observe(s, a, s1))
+
+    os.kill(agent.learner.pid, signal.SIGSTOP)  # a learner that answers nothing
+    try:
+        loop = threading.Thread(target=control, daemon=True)
+        loop.start()
+        loop.join(60)  # a control loop that waited for the learner would still be blocked
+        assert not loop.is_alive() and len(infos) == 30
+        assert agent.num_steps == 30 and agent.learner_stats.transitions == 0  # none learned
+    finally:
+        os.kill(agent.learner.pid, signal.SIGCONT)
+    assert inline == [] and agent.num_sweeps == 0  # nothing learned in this process
+    assert all(i.sweeps == 0 and i.added_dynamics is None for i in infos)
+    assert all(set(i.timings_ms) == {"send", "adopt", "total"} for i in infos)
     agent.wait_learning()
     stats = agent.learner_stats
     assert stats.transitions == 30 and len(agent.value) > n0
@@ -94,6 +115,7 @@ def test_act_and_observe_never_wait_and_the_learner_keeps_sweeping(agent):
         time.sleep(0.05)
         agent.adopt_published()
     assert agent.learner_stats.transitions == 32 and agent.learner_stats.adopted > before
+    assert inline == [] and agent.num_sweeps == 0  # the learner process did all the learning
 
 
 def test_learner_caught_up_holds_what_it_drained_for_the_next_adoption():

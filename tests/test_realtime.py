@@ -252,12 +252,18 @@ def test_bad_rate_and_threads_are_rejected():
 
 def test_the_background_agent_on_the_real_clock_reports_its_learner():
     with pendulum_agent(0, background=True, value_points=20, n_actions=5) as agent:
+        before = agent.learner_stats.sweeps
         ep = run_realtime(PaperPendulum(), agent, 20.0, max_steps=20, seed=0)
         s = ep.summary()
         assert (
             s["steps"] == 20 and np.isfinite(s["act_ms_p99"]) and np.isfinite(s["observe_ms_p99"])
         )
-        assert ep.sweeps >= 0 and np.all(ep.steps_behind >= 0)
+        # the sweeps are the learner's during the episode (it sweeps each batch it learns)
+        assert ep.sweeps == agent.learner_stats.sweeps - before >= 1
+        assert s["sweeps_per_step"] == ep.sweeps / 20 and agent.num_sweeps == 0
+        # before the i-th action i transitions were observed: at most i not yet learned
+        assert ep.steps_behind[0] == 0 and np.all(ep.steps_behind <= np.arange(20))
+        assert np.all(ep.steps_behind >= 0) and ep.steps_behind.dtype.kind == "i"
         assert np.isfinite(ep.value_age_ms[-1])
 
 

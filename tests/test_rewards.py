@@ -340,7 +340,7 @@ def test_wrap_matches_utils() -> None:
     y = reward.wrap(x)
     torch.testing.assert_close(y[:, 1], wrap_angle(x[:, 1]))
     torch.testing.assert_close(y[:, [0, 2]], x[:, [0, 2]])
-    assert QuadraticReward([1.0]).wrap(x[:, :1]) is not None
+    assert torch.equal(QuadraticReward([1.0]).wrap(x[:, :1]), x[:, :1])  # no angle: unchanged
 
 
 def test_global_validation_switch() -> None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from benchmarks.soak import soak
@@ -30,9 +32,13 @@ def test_short_soak_on_the_wall_clock_reports_latencies_per_window():
     assert s["exceptions"] == 0 and s["non_finite_actions"] == 0 and s["targets_finite"]
     assert s["trainer_errors"] == 0
     assert [w["end_step"] for w in out["windows"]] == [30, 60]
-    for w in out["windows"]:
-        assert 0 < w["act_ms_p99"] < 1e3 and 0 <= w["adopt_ms_p99"] and w["missed"] >= 0
-    assert s["hz"] == 40.0 and s["missed_deadlines"] >= 0 and s["learner_errors"] == 0
+    for w in out["windows"]:  # measured on every step of the window (nan if none was)
+        assert math.isfinite(w["act_ms_p99"]) and w["act_ms_p99"] > 0
+        assert math.isfinite(w["adopt_ms_p99"]) and w["adopt_ms_p99"] >= 0
+        assert 0 <= w["missed"] <= 30 and isinstance(w["missed"], int)
+    # the windows split the run: their missed deadlines are the run's, none counted twice
+    assert s["missed_deadlines"] == sum(w["missed"] for w in out["windows"])
+    assert s["hz"] == 40.0 and s["learner_errors"] == 0
 
 
 @pytest.mark.slow

@@ -154,7 +154,7 @@ def test_restart_without_background_only_clears_the_failure(gen):
     tr.restart(background=False)
     assert not tr.failed and not tr.running
     tr.fit_fn = lambda model, steps, lr: model.fit(steps=steps, lr=lr)
-    assert tr.step() is not None
+    assert tr.step().n == len(gp)  # a round on the whole support set
 
 
 def test_a_failed_synchronous_step_raises_and_leaves_the_trainer_usable(gen):
@@ -172,7 +172,7 @@ def test_a_failed_synchronous_step_raises_and_leaves_the_trainer_usable(gen):
         tr.step()
     assert not tr.failed and len(tr.errors) == 1
     tr.poll()  # a synchronous failure was raised by step(); poll has nothing to add
-    assert tr.step() is not None
+    assert tr.step().n == len(gp)  # a round on the whole support set
 
 
 def test_synchronous_failure_raises_and_keeps_hyperparameters(gen):

@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from torchgpvi.cli import train_blimp
+from torchgpvi.envs.blimp import BlimpParams
 from torchgpvi.logging import list_tags
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -51,7 +52,16 @@ def test_train_blimp_cli_writes_results_figures_and_logs(tmp_path):
     online, adapt = data["online"], data["adaptation"]
     for key in ("steady_state_error_m", "settling_time_s", "n_dynamics", "n_value"):
         assert key in online
-    assert online["steady_state_error_m"] >= 0.0 and online["n_value"] >= 100
+    assert online["n_value"] >= 100
+    # the steady-state errors, recomputed from the flight's CSV: mean |h* - h| over the window
+    with (out / "fig3_learning.csv").open() as f:
+        rows = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
+    goal, window = BlimpParams().goal_altitude, online["steady_state_window_s"]
+    tail = [r for r in rows if r["time_s"] > rows[-1]["time_s"] - window]
+    assert len(tail) == 12  # 6 s at 0.5 s: the window holds the whole flight
+    for key, col in (("", "altitude_m"), ("baseline_", "dp_altitude_m")):
+        mine = sum(abs(goal - r[col]) for r in tail) / len(tail)
+        assert online[f"{key}steady_state_error_m"] == pytest.approx(mine, rel=1e-5, abs=1e-6)
     assert 0 < online["value_update_s"] < 1.0
     assert {
         "recovery_s",
