@@ -15,7 +15,7 @@ from torchgpvi.envs import PaperPendulum
 from torchgpvi.presets import pendulum_agent
 from torchgpvi.rewards import QuadraticReward
 from torchgpvi.rollout import greedy, rollout
-from torchgpvi.testing import DTYPES, agent_state, assert_same_state, devices
+from torchgpvi.testing import DTYPES, agent_state, assert_same_state, devices, tolerances
 from torchgpvi.value_iteration import refine_actions
 
 
@@ -102,14 +102,46 @@ def test_backup_matches_monte_carlo_averager(trained_avg):
                 assert abs(float(closed - sampled)) < 4 * float(se) + 1e-9, (i, j)
 
 
-def test_backup_is_batched_equal_to_per_point(trained):
-    S = trained.value.inputs[:6]
+@pytest.fixture(scope="module")
+def trained_at(trained, tmp_path_factory):
+    """``trained`` (float64, CPU), loaded onto a device and moved to a dtype (cached)."""
+    path = tmp_path_factory.mktemp("trained") / "agent.pt"
+    trained.save(path)
+    cache: dict[tuple[torch.dtype, str], OnlineValueIteration] = {}
+
+    def get(dtype: torch.dtype, device: str) -> OnlineValueIteration:
+        if (dtype, device) not in cache:
+            agent = OnlineValueIteration.load(path, device=device)
+            agent.to(dtype)
+            assert agent.dtype == dtype and agent.value.inputs.device.type == device
+            cache[dtype, device] = agent
+        return cache[dtype, device]
+
+    return get
+
+
+def test_backup_is_batched_equal_to_per_point(trained_at, dtype, device):
+    agent = trained_at(dtype, device)
+    S = agent.value.inputs[:6]
+    tol = tolerances(dtype, loose=True)
     with torch.no_grad():
-        res = trained.q_function.backup(S, trained.action_grid)
+        res = agent.q_function.backup(S, agent.action_grid)
+        assert res.q.dtype == dtype and res.q.device.type == device
         for i in range(6):
-            q, _ = trained.q_function(S[i].unsqueeze(0), trained.action_grid)
-            assert torch.allclose(q, res.q[i], atol=1e-10)
+            q, _ = agent.q_function(S[i].unsqueeze(0), agent.action_grid)
+            scale = float(res.q[i].abs().max())
+            torch.testing.assert_close(
+                q.reshape(res.q[i].shape), res.q[i], rtol=0, atol=tol.rtol * scale + tol.atol
+            )
         assert torch.equal(res.values, res.q.max(dim=1).values)
+    if dtype == torch.float32 or device != "cpu":  # the same backup as the float64 CPU one
+        with torch.no_grad():
+            ref = trained_at(torch.float64, "cpu").q_function.backup(
+                S.to("cpu", torch.float64), trained_at(torch.float64, "cpu").action_grid
+            )
+        scale = float(ref.q.abs().max())
+        err = float((res.q.cpu().double() - ref.q).abs().max())
+        assert err <= (1e-3 if dtype == torch.float32 else 1e-9) * scale
 
 
 def test_q_gradient_matches_finite_differences(trained):
@@ -123,17 +155,19 @@ def test_q_gradient_matches_finite_differences(trained):
     assert torch.allclose(grad[:, 0], fd, rtol=1e-4, atol=1e-6)
 
 
-def test_gradient_refinement_never_worse_and_in_bounds(trained):
-    S = trained.value.inputs[:8]
+def test_gradient_refinement_never_worse_and_in_bounds(trained_at, dtype, device):
+    agent = trained_at(dtype, device)
+    S = agent.value.inputs[:8]
     with torch.no_grad():
-        res = trained.q_function.backup(S, trained.action_grid)
-    a, q = refine_actions(
-        trained.q_function, S, res.actions, trained.action_low, trained.action_high
-    )
-    assert torch.all(q >= res.values - 1e-9 * res.values.abs().clamp_min(1.0))  # round-off
+        res = agent.q_function.backup(S, agent.action_grid)
+    a, q = refine_actions(agent.q_function, S, res.actions, agent.action_low, agent.action_high)
+    assert a.dtype == q.dtype == dtype and a.device.type == q.device.type == device
+    eps = torch.finfo(dtype).eps * 1e3  # round-off of Q's sums, relative
+    assert torch.all(q >= res.values - eps * res.values.abs().clamp_min(1.0))
     assert torch.all((a >= -5.0) & (a <= 5.0))
     with torch.no_grad():
-        assert torch.allclose(trained.q_function(S, a)[0], q, atol=1e-10)
+        q_again = agent.q_function(S, a)[0]
+    torch.testing.assert_close(q_again, q, rtol=tolerances(dtype).rtol, atol=1e-10)
 
 
 def test_same_seed_same_run():

@@ -18,6 +18,7 @@ from torchgpvi.envs import PaperPendulum
 from torchgpvi.errors import LearnerError, TorchGPVIError, TorchGPVIWarning
 from torchgpvi.presets import pendulum_agent
 from torchgpvi.rollout import rollout
+from torchgpvi.testing import DTYPES, devices, tolerances
 
 SMALL = {"value_points": 20, "n_actions": 5, "train_every": 5}
 
@@ -300,3 +301,30 @@ def test_with_a_sweep_tolerance_the_learner_stops_sweeping_once_the_values_conve
         assert torch.isfinite(agent.value.targets).all()
     finally:
         agent.close()
+
+
+@pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("dtype", DTYPES, ids=lambda t: str(t).removeprefix("torch."))
+def test_the_learner_publishes_in_the_agents_dtype_and_device(dtype, device):
+    """What the learner process publishes is adopted in the agent's dtype and on its device
+    (the publication travels as numpy), and equals the in-process agent's at that dtype: the
+    support sets exactly, targets and hyperparameters to the dtype's accuracy."""
+    kw = {**SMALL, "dtype": dtype, "device": device}
+    ref = pendulum_agent(0, background=False, **kw)
+    with pendulum_agent(0, background=True, max_sweeps=0, **kw) as lazy:
+        for s, a, s1 in transitions(1, 12):  # rounds due at 5 and 10
+            ref.observe(s, a, s1)
+            lazy.observe(s, a, s1)
+            lazy.wait_learning()
+        assert lazy.learner_stats.transitions == 12
+        assert lazy.dynamics.n_trained == ref.dynamics.n_trained >= 1  # a round was adopted
+        tol = tolerances(dtype, loose=True).as_kwargs()
+        for mine, theirs in ((lazy.dynamics, ref.dynamics), (lazy.value, ref.value)):
+            for x in (mine.inputs, mine.targets, mine.hyperparameters().lengthscale):
+                assert x.dtype == dtype and x.device.type == device
+            assert torch.equal(mine.inputs, theirs.inputs)
+            torch.testing.assert_close(mine.targets, theirs.targets, **tol)
+            h, g = mine.hyperparameters(), theirs.hyperparameters()
+            torch.testing.assert_close(h.lengthscale, g.lengthscale, **tol)
+        a = lazy.act(np.array([0.4, -1.0]), explore=False)
+        assert a.dtype == np.dtype(str(dtype).removeprefix("torch.")) and a.shape == (1,)

@@ -8,6 +8,7 @@ import torch
 
 from torchgpvi.envs import PaperPendulum
 from torchgpvi.presets import pendulum_agent
+from torchgpvi.testing import DTYPES, devices, tolerances
 
 
 def _steps(agent, n: int) -> None:
@@ -572,3 +573,44 @@ def test_the_sweep_with_a_per_term_cutoff_is_within_its_bound_while_the_models_c
         bound = agent.config.gamma * c.outputscale * c.alpha.abs().sum() * (1e-10 + K * cut)
         assert (got.q - full.q).abs().max() <= bound, t
         assert ((got.q - full.q).abs() <= 1e-6 * full.q.abs()).all(), t
+
+
+@pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("dtype", DTYPES, ids=lambda t: str(t).removeprefix("torch."))
+def test_the_backup_act_and_policy_evaluation_in_every_dtype_and_device(dtype, device):
+    """One scenario (same support sets, hyperparameters and targets) built at each dtype and
+    device: the cached backup equals the uncached one and the float64 CPU one to the dtype's
+    accuracy, act's grid argmax equals Q's, and every result stays in the dtype and on the
+    device."""
+    from torchgpvi.testing import scenario_agent
+    from torchgpvi.value_iteration import GridGreedy
+
+    agent, _ = scenario_agent(30, 40, 7, dtype=dtype, device=device)
+    ref, _ = scenario_agent(30, 40, 7)
+    qf, S, A = agent.q_function, agent.value.inputs, agent.action_grid
+    tol = tolerances(dtype, loose=True)
+    with torch.no_grad():
+        cached = qf.backup(S, A)
+        mine = (cached.q, cached.values, cached.actions)
+        assert all(x.dtype == dtype and x.device.type == device for x in mine)
+        want = ref.q_function.backup(ref.value.inputs, ref.action_grid)
+    with torch.enable_grad():
+        plain = qf.backup(S, A)
+    scale = float(want.q.abs().max())
+    torch.testing.assert_close(cached.q, plain.q.detach(), rtol=0, atol=tol.rtol * scale)
+    err = (cached.q.cpu().double() - want.q).abs().max()
+    assert float(err) <= (1e-3 if dtype == torch.float32 else 1e-9) * scale
+    lean = GridGreedy(qf)
+    with torch.no_grad():
+        for s in S[:5]:
+            got, q = lean(s, A), qf(s.unsqueeze(0), A)[0]
+            assert got.dtype == dtype and got.device.type == device
+            torch.testing.assert_close(got.reshape(q.shape), q, rtol=0, atol=tol.rtol * scale)
+        pe = qf.evaluate_policy(cached.actions)
+        assert pe.values.dtype == dtype and pe.values.device.type == device
+        pe64 = ref.q_function.evaluate_policy(want.actions)
+    if torch.equal(cached.actions.cpu().double(), want.actions):  # the same greedy policy
+        rel = (pe.values.cpu().double() - pe64.values).abs().max() / pe64.values.abs().max()
+        assert float(rel) <= (1e-2 if dtype == torch.float32 else 1e-8)
+    a = agent.act(S[0].cpu().numpy(), explore=False)
+    assert a.dtype == np.dtype(str(dtype).removeprefix("torch.")) and a.shape == (1,)
