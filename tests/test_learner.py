@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import signal
+import threading
 import time
 import warnings
 
@@ -17,6 +18,7 @@ from torchgpvi.envs import PaperPendulum
 from torchgpvi.errors import LearnerError, TorchGPVIError, TorchGPVIWarning
 from torchgpvi.presets import pendulum_agent
 from torchgpvi.rollout import rollout
+from torchgpvi.testing import DTYPES, devices, tolerances
 
 SMALL = {"value_points": 20, "n_actions": 5, "train_every": 5}
 
@@ -67,12 +69,32 @@ def test_the_learner_does_the_deterministic_work(value_until):
         lazy.close()
 
 
-def test_act_and_observe_never_wait_and_the_learner_keeps_sweeping(agent):
+def test_act_and_observe_never_wait_and_the_learner_keeps_sweeping(agent, monkeypatch):
+    """Counted, not timed: with the learner process stopped (SIGSTOP) 30 acts and observes
+    still return, and this process runs no learning step, no sweep and no round."""
+    inline: list[str] = []
+    monkeypatch.setattr(agent, "learn_transition", lambda *a, **k: inline.append("learn"))
+    monkeypatch.setattr(agent.hyper, "after_step", lambda *a, **k: inline.append("round"))
     n0 = len(agent.value)
-    for s, a, s1 in transitions(2, 30):
-        agent.act(s)
-        info = agent.observe(s, a, s1)
-        assert info.timings_ms["total"] < 1e3  # no round, no sweep inline
+    infos = []
+
+    def control() -> None:
+        for s, a, s1 in transitions(2, 30):
+            agent.act(s)
+            infos.append(agent.observe(s, a, s1))
+
+    os.kill(agent.learner.pid, signal.SIGSTOP)  # a learner that answers nothing
+    try:
+        loop = threading.Thread(target=control, daemon=True)
+        loop.start()
+        loop.join(60)  # a control loop that waited for the learner would still be blocked
+        assert not loop.is_alive() and len(infos) == 30
+        assert agent.num_steps == 30 and agent.learner_stats.transitions == 0  # none learned
+    finally:
+        os.kill(agent.learner.pid, signal.SIGCONT)
+    assert inline == [] and agent.num_sweeps == 0  # nothing learned in this process
+    assert all(i.sweeps == 0 and i.added_dynamics is None for i in infos)
+    assert all(set(i.timings_ms) == {"send", "adopt", "total"} for i in infos)
     agent.wait_learning()
     stats = agent.learner_stats
     assert stats.transitions == 30 and len(agent.value) > n0
@@ -94,6 +116,7 @@ def test_act_and_observe_never_wait_and_the_learner_keeps_sweeping(agent):
         time.sleep(0.05)
         agent.adopt_published()
     assert agent.learner_stats.transitions == 32 and agent.learner_stats.adopted > before
+    assert inline == [] and agent.num_sweeps == 0  # the learner process did all the learning
 
 
 def test_learner_caught_up_holds_what_it_drained_for_the_next_adoption():
@@ -254,3 +277,30 @@ def test_background_observe_sends_numpy_checked_in_numpy_like_the_general_path()
     finally:
         fast.close()
         slow.close()
+
+
+@pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("dtype", DTYPES, ids=lambda t: str(t).removeprefix("torch."))
+def test_the_learner_publishes_in_the_agents_dtype_and_device(dtype, device):
+    """What the learner process publishes is adopted in the agent's dtype and on its device
+    (the publication travels as numpy), and equals the in-process agent's at that dtype: the
+    support sets exactly, targets and hyperparameters to the dtype's accuracy."""
+    kw = {**SMALL, "dtype": dtype, "device": device}
+    ref = pendulum_agent(0, background=False, **kw)
+    with pendulum_agent(0, background=True, max_sweeps=0, **kw) as lazy:
+        for s, a, s1 in transitions(1, 12):  # rounds due at 5 and 10
+            ref.observe(s, a, s1)
+            lazy.observe(s, a, s1)
+            lazy.wait_learning()
+        assert lazy.learner_stats.transitions == 12
+        assert lazy.dynamics.n_trained == ref.dynamics.n_trained >= 1  # a round was adopted
+        tol = tolerances(dtype, loose=True).as_kwargs()
+        for mine, theirs in ((lazy.dynamics, ref.dynamics), (lazy.value, ref.value)):
+            for x in (mine.inputs, mine.targets, mine.hyperparameters().lengthscale):
+                assert x.dtype == dtype and x.device.type == device
+            assert torch.equal(mine.inputs, theirs.inputs)
+            torch.testing.assert_close(mine.targets, theirs.targets, **tol)
+            h, g = mine.hyperparameters(), theirs.hyperparameters()
+            torch.testing.assert_close(h.lengthscale, g.lengthscale, **tol)
+        a = lazy.act(np.array([0.4, -1.0]), explore=False)
+        assert a.dtype == np.dtype(str(dtype).removeprefix("torch.")) and a.shape == (1,)

@@ -53,7 +53,7 @@ def test_a_failed_synchronous_step_raises_and_leaves_the_trainer_usable(gen):
     with pytest.raises(TrainerError, match="first round fails"):
         tr.step()
     assert len(tr.errors) == 1
-    assert tr.step() is not None
+    assert tr.step().n == len(gp)  # a round on the whole support set
 
 
 def test_synchronous_failure_raises_and_keeps_hyperparameters(gen):
