@@ -39,6 +39,7 @@ from torch import nn
 
 from torchgpvi import _validation as V
 from torchgpvi import settings
+from torchgpvi.action_search import grid_vertex, refine_actions
 from torchgpvi.agent_inputs import InputChecks
 from torchgpvi.checkpoint import Checkpointing
 from torchgpvi.config import AgentConfig
@@ -57,7 +58,7 @@ from torchgpvi.rewards import Reward
 from torchgpvi.sb3_shape import SB3Shape
 from torchgpvi.utils import wrap_periodic
 from torchgpvi.value_guard import ValueGuard
-from torchgpvi.value_iteration import BackupResult, QFunction, grid_vertex, refine_actions
+from torchgpvi.value_iteration import BackupResult, QFunction
 
 __all__ = ["OnlineValueIteration", "StepInfo"]
 

@@ -129,9 +129,10 @@ class GaussianProcess(SEKernelGP, ChangeSource):
         self._emit("hyperparameters")
 
     @staticmethod
-    def _after_load(module: GaussianProcess, incompatible: object) -> None:
-        # load_state_dict bumps the parameters' version counters (the cache key sees it)
-        module._emit("hyperparameters")
+    def _after_load(self: GaussianProcess, incompatible: object) -> None:
+        # load_state_dict bumps the parameters' version counters (the cache key sees it); a
+        # static hook (the module is its first argument) holds no reference to the module
+        self._emit("hyperparameters")
 
     def _data_moved(self) -> None:
         self._input_version = getattr(self, "_input_version", 0) + 1
