@@ -42,6 +42,7 @@ nav:
       - torchgpvi.training: reference/training.md
       - torchgpvi.evaluation: reference/evaluation.md
       - torchgpvi.statistics: reference/statistics.md
+      - torchgpvi.provenance: reference/provenance.md
       - torchgpvi.plots: reference/plots.md
       - torchgpvi.experiments: reference/experiments.md
       - torchgpvi.sb3: reference/sb3.md

@@ -1,2 +1,2 @@
 """The benchmark scripts (a package so that tests import them as ``benchmarks.<name>``; the
-shared timing helpers are :mod:`torchgpvi._bench`)."""
+shared timing helpers are :mod:`benchmarks.common`). Repository tooling, not installed."""

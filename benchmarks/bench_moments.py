@@ -23,11 +23,16 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from dataclasses import dataclass
+from pathlib import Path
+
+if __package__ in (None, ""):  # run as a script: the checkout's root on sys.path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import torch
 
-from torchgpvi._bench import Timing, fmt_ms, header, machine, measure, table, write_json
+from benchmarks.common import Timing, fmt_ms, header, machine, measure, table, write_json
 from torchgpvi.gp import GaussianProcess
 
 N_SUPPORT = 110

@@ -31,10 +31,14 @@ import sys
 import threading
 import time
 from dataclasses import dataclass
+from pathlib import Path
+
+if __package__ in (None, ""):  # run as a script: the checkout's root on sys.path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import torch
 
-from torchgpvi._bench import (
+from benchmarks.common import (
     Timing,
     fmt_ms,
     header,

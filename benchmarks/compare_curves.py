@@ -13,12 +13,17 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
+from pathlib import Path
 
-from torchgpvi.experiments.doc_blocks import curve_row, curves_table
+if __package__ in (None, ""):  # run as a script: the checkout's root on sys.path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from scripts.docs_blocks.pendulum import curve_row, curves_table
 
 
 def row(path: str) -> dict[str, object]:
-    """The figures of one results file (:func:`~torchgpvi.experiments.doc_blocks.curve_row`)."""
+    """The figures of one results file (:func:`~scripts.docs_blocks.curve_row`)."""
     with open(path) as f:
         return {"file": path, **curve_row(json.load(f))}
 

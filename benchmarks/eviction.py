@@ -17,11 +17,15 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 from typing import Any
+
+if __package__ in (None, ""):  # run as a script: the checkout's root on sys.path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import torch
 
-from torchgpvi import _bench
+from benchmarks import common
 from torchgpvi.evaluation import PENDULUM_OPTIMUM
 from torchgpvi.experiments import pendulum as ex
 from torchgpvi.experiments import pendulum_curves as pc
@@ -81,13 +85,13 @@ def main(argv: list[str] | None = None) -> int:
     seeds = range(args.first_seed, args.first_seed + args.seeds)
     curves = pc.run_learning_curves(sts, seeds, args.episodes, jobs=args.jobs)
     summaries = [pc.summarize(c, PENDULUM_OPTIMUM) for c in curves]
-    info = _bench.machine("cpu")
+    info = common.machine("cpu")
     title = (
         f"pendulum learning curve by eviction rule: {args.seeds} seeds ({seeds.start}-"
         f"{seeds.stop - 1}), {args.episodes} episodes, budgets |D^d| <= {args.budget_dynamics}, "
         f"|D^v| <= {args.budget_value}, background={background}; optimum {PENDULUM_OPTIMUM}"
     )
-    print(_bench.header(title, info))
+    print(common.header(title, info))
     tables = [ex.format_curve_table(s) for s in summaries]
     print(side_by_side(tables[0], tables[1], (f"eviction={RULES[0]}", f"eviction={RULES[1]}")))
     if args.json:
@@ -103,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
             "n_value": {c.setting.name: c.n_value.tolist() for c in curves},
             "seconds": {c.setting.name: [r.seconds for r in c.runs] for c in curves},
         }
-        _bench.write_json(args.json, payload)
+        common.write_json(args.json, payload)
     return 0
 
 

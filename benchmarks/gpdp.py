@@ -19,17 +19,22 @@ torch thread each.
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
+
+if __package__ in (None, ""):  # run as a script: the checkout's root on sys.path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import torch
 
-from torchgpvi._bench import header, machine, write_json
+from benchmarks.common import header, machine, write_json
 from torchgpvi.evaluation import PENDULUM_OPTIMUM
 
 
 def main(argv: list[str] | None = None) -> dict:
+    from scripts.docs_blocks.pendulum import gpdp_report
     from torchgpvi._parallel import add_backend_arguments, use_backend_from
     from torchgpvi.baselines.gpdp import gpdp_results, run_gpdp_seeds
-    from torchgpvi.experiments.doc_blocks import gpdp_report
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=10)

@@ -17,12 +17,17 @@ backups start from a coarse grid of 3 or 5 actions and refine every state's argm
 from __future__ import annotations
 
 import argparse
+import sys
 from collections.abc import Callable
+from pathlib import Path
+
+if __package__ in (None, ""):  # run as a script: the checkout's root on sys.path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import torch
 
+from benchmarks.common import header, machine, measure, table, write_json
 from torchgpvi import settings
-from torchgpvi._bench import header, machine, measure, table, write_json
 from torchgpvi.envs import PaperPendulum
 from torchgpvi.presets import pendulum_agent
 from torchgpvi.testing import scenario_agent

@@ -17,10 +17,14 @@ import argparse
 import json
 import os
 import sys
+from pathlib import Path
+
+if __package__ in (None, ""):  # run as a script: the checkout's root on sys.path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import torch
 
-from torchgpvi._bench import machine
+from benchmarks.common import machine
 from torchgpvi.experiments.gym_curves import TASKS, run_curve
 
 

@@ -28,9 +28,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 from typing import Any
+
+if __package__ in (None, ""):  # run as a script: the checkout's root on sys.path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
 
@@ -189,12 +194,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                 f"{[round(m, 1) for m in r['mean']]} at {r['checkpoints']}",
                 flush=True,
             )
-    from torchgpvi.experiments.doc_blocks import learn_speed_table
+    from scripts.docs_blocks.timing import learn_speed_table
 
     print(learn_speed_table(runs), flush=True)
     import torch
 
-    from torchgpvi._bench import machine
+    from benchmarks.common import machine
 
     torch.set_num_threads(1)
     out = {"machine": machine("cpu"), "overrides": extra, "jobs": args.jobs, "runs": runs}

@@ -31,11 +31,15 @@ import tempfile
 import textwrap
 import time
 import warnings
+from pathlib import Path
+
+if __package__ in (None, ""):  # run as a script: the checkout's root on sys.path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
 
-from torchgpvi._bench import header, machine, write_json
-from torchgpvi.experiments.doc_blocks import learner_faults_table
+from benchmarks.common import header, machine, write_json
+from scripts.docs_blocks.timing import learner_faults_table
 
 SMALL = {"value_points": 20, "n_actions": 5, "train_every": 5}
 

@@ -20,11 +20,15 @@ import argparse
 import json
 import sys
 import time
+from pathlib import Path
+
+if __package__ in (None, ""):  # run as a script: the checkout's root on sys.path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
 import torch
 
-from torchgpvi._bench import machine, rss_mb
+from benchmarks.common import machine, rss_mb
 from torchgpvi.envs import PaperPendulum
 from torchgpvi.evaluation import PENDULUM_OPTIMUM, pendulum_evaluator
 from torchgpvi.presets import pendulum_agent

@@ -17,8 +17,12 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
-from torchgpvi.experiments.doc_blocks import realtime_comparison
+if __package__ in (None, ""):  # run as a script: the checkout's root on sys.path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from scripts.docs_blocks.pendulum import realtime_comparison
 
 
 def main(argv: list[str] | None = None) -> dict:

@@ -34,13 +34,18 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 import time
 from dataclasses import dataclass
+from pathlib import Path
+
+if __package__ in (None, ""):  # run as a script: the checkout's root on sys.path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
 import torch
 
-from torchgpvi._bench import fmt_ms, header, machine, table, write_json
+from benchmarks.common import fmt_ms, header, machine, table, write_json
 from torchgpvi.envs import PaperPendulum
 from torchgpvi.rollout import rollout
 from torchgpvi.testing import scenario_agent

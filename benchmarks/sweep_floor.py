@@ -21,10 +21,15 @@ method; the sweep's other work (GP^d's moments, the expected reward, the max) co
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
+
+if __package__ in (None, ""):  # run as a script: the checkout's root on sys.path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import torch
 
-from torchgpvi._bench import header, machine, measure, table, write_json
+from benchmarks.common import header, machine, measure, table, write_json
 from torchgpvi.gp import moments
 from torchgpvi.testing import scenario_agent
 

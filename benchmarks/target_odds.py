@@ -22,12 +22,16 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
+
+if __package__ in (None, ""):  # run as a script: the checkout's root on sys.path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
 
-from torchgpvi._bench import machine
+from benchmarks.common import machine
+from scripts.docs_blocks.pendulum import curve_errors
 from torchgpvi.evaluation import PENDULUM_OPTIMUM
-from torchgpvi.experiments.doc_blocks import curve_errors
 from torchgpvi.statistics import run_target_odds
 
 

@@ -24,13 +24,18 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import sys
 import time
+from pathlib import Path
+
+if __package__ in (None, ""):  # run as a script: the checkout's root on sys.path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
 import torch
 
-from torchgpvi._bench import header, machine, write_json
-from torchgpvi.experiments.doc_blocks import threads_table
+from benchmarks.common import header, machine, write_json
+from scripts.docs_blocks.timing import threads_table
 
 LEARNERS = {  # name -> (a learner process, AgentConfig.threads, the process's act pinned)
     "in-process": (False, 1, True),

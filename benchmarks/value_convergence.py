@@ -22,12 +22,17 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import sys
 import warnings
 from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+if __package__ in (None, ""):  # run as a script: the checkout's root on sys.path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import torch
 
-from torchgpvi._bench import header, machine, table, write_json
+from benchmarks.common import header, machine, table, write_json
 from torchgpvi.evaluation import PENDULUM_OPTIMUM, pendulum_evaluator
 
 

@@ -4,8 +4,9 @@
     python scripts/render_docs.py            # rewrite every <!-- results:NAME:start --> block
     python scripts/render_docs.py --check    # exit 1 naming the documents that are stale
 
-The blocks and their results files: :mod:`torchgpvi.experiments.doc_blocks`. The test suite
-runs the check, so a results file regenerated without re-rendering fails the tests.
+The blocks and their results files: ``scripts/docs_blocks/`` (repository tooling, not part of
+the installed library). The test suite runs the check, so a results file regenerated without
+re-rendering fails the tests.
 """
 
 from __future__ import annotations
@@ -14,7 +15,10 @@ import argparse
 import sys
 from pathlib import Path
 
-from torchgpvi.experiments.doc_blocks import DOCUMENTS, sync
+if __package__ in (None, ""):  # run as a script: the checkout's root on sys.path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from scripts.docs_blocks import DOCUMENTS, sync
 
 
 def main(argv: list[str] | None = None) -> int:

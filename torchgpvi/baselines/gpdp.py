@@ -316,7 +316,7 @@ def gpdp_results(summary: GPDPSummary, settings: dict[str, Any], optimum: float)
         settings: what produced them (JSON-serialisable; ``tol`` is read by the docs).
         optimum: the reference error (> 0).
     """
-    from torchgpvi._bench import machine
+    from torchgpvi.provenance import machine
 
     runs = []
     for r in summary.runs:

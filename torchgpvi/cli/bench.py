@@ -6,13 +6,15 @@ backup sweep each, in this thread: ``background=False``; hyperparameter rounds e
 ``benchmarks/run.py``) and one greedy ``act``; median and 90th percentile in ms, printed and
 written to ``<run folder>/results.json``.
 The full benchmark suite (sweeps at the paper's sizes, the loop reference, GP kernels) is
-``make bench`` in a source checkout (``benchmarks/``, not installed).
+``make bench`` in a source checkout (``benchmarks/``, not installed; ``benchmarks/run.py`` is its
+entry point).
 """
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from torchgpvi.cli.common import (
@@ -53,15 +55,33 @@ def check(args: Bench) -> None:
     check_writable_dir(args.logdir, "--logdir")
 
 
+def _times_ms(fn: Callable[[], object], reps: int, device: str) -> tuple[float, float]:
+    """Median and nearest-rank 90th percentile (ms) of ``reps`` calls of ``fn``, with CUDA
+    synchronised after each call on a CUDA ``device``."""
+    import numpy as np
+    import torch
+
+    cuda = torch.device(device).type == "cuda"
+    times = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        fn()
+        if cuda:
+            torch.cuda.synchronize(device)
+        times.append(1e3 * (time.perf_counter() - t0))
+    s = np.sort(times)
+    return float(np.median(s)), float(s[min(len(s) - 1, int(np.ceil(0.9 * len(s))) - 1)])
+
+
 def run(args: Bench) -> int:
     """The command's body (after parsing)."""
     check(args)
     import numpy as np
     import torch
 
-    from torchgpvi._bench import machine, measure, table
     from torchgpvi.envs import PaperPendulum
     from torchgpvi.presets import pendulum_agent
+    from torchgpvi.provenance import machine
 
     torch.set_num_threads(args.threads)
     folder = RunFolder(args.logdir, args.name or "bench", ENV, args.seed)
@@ -84,25 +104,25 @@ def run(args: Bench) -> int:
     try:
         for _ in range(args.warm_steps):
             step()
-        timing = measure(step, args.steps, warmup=0, device=args.device)
+        step_ms = _times_ms(step, args.steps, args.device)
     finally:
         progress.close()
-    act = measure(lambda: agent.act(state["s"], explore=False), 20, device=args.device)
-    rows = [
-        ["act + observe", f"{1e3 * timing.median:.2f}", f"{1e3 * timing.p90:.2f}"],
-        ["greedy act", f"{1e3 * act.median:.2f}", f"{1e3 * act.p90:.2f}"],
-    ]
-    print(table(["pendulum agent step", "median ms", "p90 ms"], rows))
+    greedy = lambda: agent.act(state["s"], explore=False)  # noqa: E731
+    greedy(), greedy()  # warm-up
+    act_ms = _times_ms(greedy, 20, args.device)
+    print(f"{'pendulum agent step':<20s}  median ms  p90 ms")
+    for label, (med, p90) in (("act + observe", step_ms), ("greedy act", act_ms)):
+        print(f"{label:<20s}  {med:9.2f}  {p90:6.2f}")
     print(f"support sets: |D^d| {len(agent.dynamics)}, |D^v| {len(agent.value)}")
     write_json(
         folder / "results.json",
         {
             "args": dataclasses.asdict(args),
             "machine": machine(args.device),
-            "step_ms": 1e3 * timing.median,
-            "step_ms_p90": 1e3 * timing.p90,
-            "act_ms": 1e3 * act.median,
-            "act_ms_p90": 1e3 * act.p90,
+            "step_ms": step_ms[0],
+            "step_ms_p90": step_ms[1],
+            "act_ms": act_ms[0],
+            "act_ms_p90": act_ms[1],
             "n_dynamics": len(agent.dynamics),
             "n_value": len(agent.value),
         },

@@ -1,32 +1,36 @@
 """``torchgpvi reproduce all``: every result the README and the docs quote, regenerated at the
-current defaults by one command, and the docs' numbers re-rendered from it.
+current defaults by one command, as results files.
 
-Four parts (``--parts`` picks some), each at the defaults of this checkout:
+Four parts (``--parts`` picks some), each at the library's defaults:
 
 * ``curves``: the default (deterministic) pendulum agent's learning curve on ``--seeds`` seeds
-  and on as many held-out seeds after them (``benchmarks/learning_curve.py``'s format):
-  ``curves_seeds_0-9.json``, ``curves_seeds_10-19.json``;
-* ``gpdp``: GPDP run to its tolerance on ``--gpdp-seeds`` seeds (``benchmarks/gpdp.py``'s
-  format): ``gpdp.json``;
+  and on as many held-out seeds after them: ``curves_seeds_0-9.json``,
+  ``curves_seeds_10-19.json``;
+* ``gpdp``: GPDP run to its tolerance on ``--gpdp-seeds`` seeds: ``gpdp.json``;
 * ``pendulum-figures``: ``torchgpvi reproduce pendulum`` (Fig. 1, Fig. 2):
-  ``reproduce_pendulum.json`` and its CSVs, ``figures/pendulum_fig1.png``, ``pendulum_fig2.png``;
+  ``reproduce_pendulum.json`` and its CSVs, the figures ``pendulum_fig1.png``,
+  ``pendulum_fig2.png``;
 * ``blimp``: ``torchgpvi train blimp`` over ``--blimp-repeats`` seeds (Fig. 3, Fig. 4 and the
-  mass-change table): ``blimp.json`` and its CSVs, ``figures/blimp_fig3.png``,
+  mass-change table): ``blimp.json`` and its CSVs, the figures ``blimp_fig3.png``,
   ``blimp_fig4.png``.
 
-The results files go to ``<root>/docs/data/current/``, the figures to ``<root>/docs/figures/``,
-the runs' TensorBoard logs and checkpoints to the run folder under ``--logdir``.
-``docs/data/current/index.json`` is the results file of the whole reproduction: per part its
-files, settings and seconds, the commit and the machine, and the headline figures. Then (unless
-``--no-render``) every marked block of the README and the docs is re-rendered from these files
-(:mod:`torchgpvi.experiments.doc_blocks`), so no number in them can be older than the files.
-The default run took 36 min on a 2-core CPU with ``--jobs 2``; ``--quick`` is a smoke
-test at toy sizes (it may only write into a ``--root`` other than the checkout itself).
+The results files go to ``--out`` (default: the run folder), the CSVs to ``<out>/csv/``, the
+figures to ``--figures`` (default ``<out>/figures``), the runs' TensorBoard logs and checkpoints
+to the run folder under ``--logdir``. ``<out>/index.json`` is the results file of the whole
+reproduction: per part its files (relative to ``--out``), figures (relative to ``--figures``),
+settings and seconds, and the machine (:func:`torchgpvi.provenance.machine`). Rerunning some
+parts into the same ``--out`` keeps the others' entries.
+
+A source checkout renders its docs from these files: ``python scripts/reproduce_all.py`` runs
+this command into ``docs/data/current`` and ``docs/figures`` and then re-renders every marked
+block of the README and the docs. The default run took 36 min on a 2-core CPU with
+``--jobs 2``; ``--quick`` is a smoke test at toy sizes.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import shutil
 import time
 from collections.abc import Sequence
@@ -52,19 +56,16 @@ Part = Literal["curves", "gpdp", "pendulum-figures", "blimp"]
 PARTS: tuple[Part, ...] = ("curves", "gpdp", "pendulum-figures", "blimp")
 """The parts of the reproduction, in the order they run."""
 
-DATA = Path("docs/data/current")
-"""Where the results files go, relative to ``--root`` (what the docs' blocks read)."""
-FIGURES = Path("docs/figures")
-"""Where the figures go, relative to ``--root``."""
-
 
 @dataclass(frozen=True)
 class ReproduceAll(RunArgs):
-    """Regenerate every result the README and docs quote at the current defaults, then
-    re-render the docs' numbers from the new results files."""
+    """Regenerate every result the README and docs quote at the current defaults, as results
+    files."""
 
-    root: str = "."
-    """the checkout whose docs/data/current, docs/figures and documents are rewritten"""
+    out: str | None = None
+    """the folder of the results files: index.json, the parts' files, csv/ (None: the run folder)"""
+    figures: str | None = None
+    """the folder of the figures (None: <out>/figures)"""
     parts: tuple[Part, ...] = PARTS  # type: ignore[assignment]
     """the parts to run (the others' files are left as they are)"""
     seeds: int = 10
@@ -83,10 +84,8 @@ class ReproduceAll(RunArgs):
     """the runs on a local pool of --jobs processes or as Ray tasks (pip install torchgpvi[ray])"""
     ray_address: str | None = None
     """Ray cluster as ray.init takes it (None: RAY_ADDRESS, else a local instance)"""
-    render: bool = True
-    """re-render the marked blocks of the README and docs from the new files"""
     quick: bool = False
-    """a smoke test at toy sizes (needs a --root other than the checkout)"""
+    """a smoke test at toy sizes"""
 
 
 def check(args: ReproduceAll) -> None:
@@ -107,16 +106,10 @@ def check(args: ReproduceAll) -> None:
         raise CLIError(f"--parts {' '.join(args.parts)}: parts must be distinct")
     if args.device != "cpu":
         raise CLIError(f"--device {args.device}: the experiments run on cpu worker processes")
-    root = Path(args.root)
-    if not root.is_dir():
-        raise CLIError(f"--root {args.root}: not a folder")
-    if args.quick and _is_checkout(root):
-        raise CLIError(
-            f"--quick --root {args.root}: a smoke test would overwrite this checkout's results; "
-            "give --root a scratch folder"
-        )
-    for rel in (DATA, FIGURES):
-        check_writable_dir(root / rel, "--root")
+    if args.out is not None:
+        check_writable_dir(args.out, "--out")
+    if args.figures is not None:
+        check_writable_dir(args.figures, "--figures")
     check_writable_dir(args.logdir, "--logdir")
     if args.ray_address is not None and args.backend != "ray":
         raise CLIError(f"--ray-address {args.ray_address}: only with --backend ray")
@@ -127,18 +120,21 @@ def check(args: ReproduceAll) -> None:
             raise CLIError("--backend ray: ray is not installed; pip install 'torchgpvi[ray]'")
 
 
-def _is_checkout(root: Path) -> bool:
-    """Whether ``root`` is this library's own source checkout."""
-    here = Path(__file__).resolve().parents[2]
-    return root.resolve() == here and (here / "pyproject.toml").exists()
-
-
 # ---------------------------------------------------------------------------------- parts
-def _curves(args: ReproduceAll, root: Path, work: Path) -> dict[str, Any]:
+@dataclass(frozen=True)
+class _Paths:
+    """Where one reproduction writes: results files, figures, the runs' own folders."""
+
+    data: Path
+    figures: Path
+    work: Path
+
+
+def _curves(args: ReproduceAll, to: _Paths) -> dict[str, Any]:
     from torchgpvi.evaluation import PENDULUM_OPTIMUM
     from torchgpvi.experiments import pendulum as ex
 
-    data = root / DATA
+    data = to.data
     episodes = 5 if args.quick else args.episodes  # the docs quote episodes 3 and 5
     n = 1 if args.quick else args.seeds
     setting = ex.Setting("preset", {})
@@ -171,11 +167,11 @@ def _curves(args: ReproduceAll, root: Path, work: Path) -> dict[str, Any]:
     return {"files": files, "settings": {"seeds": n, "episodes": episodes}}
 
 
-def _gpdp(args: ReproduceAll, root: Path, work: Path) -> dict[str, Any]:
+def _gpdp(args: ReproduceAll, to: _Paths) -> dict[str, Any]:
     from torchgpvi.baselines.gpdp import gpdp_results, run_gpdp_seeds
     from torchgpvi.evaluation import PENDULUM_OPTIMUM
 
-    data = root / DATA
+    data = to.data
     settings: dict[str, Any] = (
         {"n_states": 40, "max_sweeps": 30, "tol": 1e-6, "train_sweeps": 10}
         if args.quick
@@ -213,27 +209,28 @@ def _copy(src: Path, dst: Path) -> None:
 
 
 def _copy_products(
-    out: Path, data: Path, figures: Path, renames: dict[str, str], csv_prefix: str
-) -> list[str]:
-    """Copy ``out``'s CSVs to ``data/csv/`` (``<prefix>_<name>``) and its PNGs to ``figures``
-    under the names of ``renames``; returns the files written (CSVs relative to ``data``)."""
-    written = []
+    out: Path, to: _Paths, renames: dict[str, str], csv_prefix: str
+) -> tuple[list[str], list[str]]:
+    """Copy ``out``'s CSVs to ``<data>/csv/`` (``<prefix>_<name>``) and its PNGs to the figures
+    folder under the names of ``renames``; returns the CSVs written (relative to the data
+    folder) and the figures written (their names)."""
+    csvs, figures = [], []
     for f in sorted(out.glob("*.csv")):
-        _copy(f, data / "csv" / f"{csv_prefix}_{f.name}")
-        written.append(f"csv/{csv_prefix}_{f.name}")
+        _copy(f, to.data / "csv" / f"{csv_prefix}_{f.name}")
+        csvs.append(f"csv/{csv_prefix}_{f.name}")
     for src, dst in renames.items():
         if (out / src).exists():
-            _copy(out / src, figures / dst)
-            written.append(str(FIGURES / dst))
-    return written
+            _copy(out / src, to.figures / dst)
+            figures.append(dst)
+    return csvs, figures
 
 
-def _pendulum_figures(args: ReproduceAll, root: Path, work: Path) -> dict[str, Any]:
+def _pendulum_figures(args: ReproduceAll, to: _Paths) -> dict[str, Any]:
     from torchgpvi.cli import reproduce_pendulum as rp
 
     sub = rp.ReproducePendulum(
         seed=args.seed,
-        logdir=str(work),
+        logdir=str(to.work),
         name="pendulum_figures",
         progress=args.progress,
         repeats=1 if args.quick else args.figure_repeats,
@@ -245,23 +242,23 @@ def _pendulum_figures(args: ReproduceAll, root: Path, work: Path) -> dict[str, A
         jobs=args.jobs,
         backend=args.backend,
         ray_address=args.ray_address,
-        out=str(work / "pendulum_figures_out"),
+        out=str(to.work / "pendulum_figures_out"),
     )
     if rp.run(sub) != 0:
         raise RuntimeError("torchgpvi reproduce pendulum failed")
-    out, data = Path(sub.out), root / DATA
-    _copy(out / "summary.json", data / "reproduce_pendulum.json")
+    out = Path(sub.out)
+    _copy(out / "summary.json", to.data / "reproduce_pendulum.json")
     renames = {
         "fig1_learning_curve.png": "pendulum_fig1.png",
         "fig2_angle.png": "pendulum_fig2.png",
     }
-    files = ["reproduce_pendulum.json"]
-    files += _copy_products(out, data, root / FIGURES, renames, "pendulum")
+    csvs, figures = _copy_products(out, to, renames, "pendulum")
     keep = ("repeats", "episodes", "nu", "gpdp_seeds", "gpdp_states", "gpdp_sweeps")
-    return {"files": files, "settings": {k: getattr(sub, k) for k in keep}}
+    settings = {k: getattr(sub, k) for k in keep}
+    return {"files": ["reproduce_pendulum.json", *csvs], "figures": figures, "settings": settings}
 
 
-def _blimp(args: ReproduceAll, root: Path, work: Path) -> dict[str, Any]:
+def _blimp(args: ReproduceAll, to: _Paths) -> dict[str, Any]:
     from torchgpvi.cli import train_blimp as tb
 
     quick: dict[str, Any] = (
@@ -277,21 +274,21 @@ def _blimp(args: ReproduceAll, root: Path, work: Path) -> dict[str, Any]:
     )
     sub = tb.TrainBlimp(
         seed=args.seed,
-        logdir=str(work),
+        logdir=str(to.work),
         name="blimp",
         progress=args.progress,
         repeats=1 if args.quick else args.blimp_repeats,
-        out=str(work / "blimp_out"),
-        results=str(root / DATA / "blimp.json"),
+        out=str(to.work / "blimp_out"),
+        results=str(to.data / "blimp.json"),
         **quick,
     )
     if tb.run(sub) != 0:
         raise RuntimeError("torchgpvi train blimp failed")
     renames = {"fig3_learning.png": "blimp_fig3.png", "fig4_mass_change.png": "blimp_fig4.png"}
-    files = ["blimp.json"]
-    files += _copy_products(Path(sub.out), root / DATA, root / FIGURES, renames, "blimp")
+    csvs, figures = _copy_products(Path(sub.out), to, renames, "blimp")
     keep = ("repeats", "duration", "adaptation_duration", "change_time", "mass_change")
-    return {"files": files, "settings": {k: getattr(sub, k) for k in keep}}
+    settings = {k: getattr(sub, k) for k in keep}
+    return {"files": ["blimp.json", *csvs], "figures": figures, "settings": settings}
 
 
 _RUNNERS = {
@@ -303,40 +300,41 @@ _RUNNERS = {
 
 
 # ------------------------------------------------------------------------------------ run
+def _old_parts(index_path: Path, quick: bool) -> dict[str, Any]:
+    """The entries of an earlier reproduction into the same folder (at the same ``--quick``)."""
+    if not index_path.exists():
+        return {}
+    with open(index_path) as fh:
+        old = json.load(fh)
+    return dict(old.get("parts", {})) if old.get("quick") == quick else {}
+
+
 def run(args: ReproduceAll) -> int:
     """The command's body (after parsing)."""
     check(args)
     import torch
 
     from torchgpvi import _parallel
-    from torchgpvi._bench import machine
-    from torchgpvi.experiments import doc_blocks
+    from torchgpvi.provenance import machine
 
     torch.set_num_threads(1)
     _parallel.use_backend(args.backend, args.ray_address)
-    root = Path(args.root)
-    data = root / DATA
-    data.mkdir(parents=True, exist_ok=True)
-    (root / FIGURES).mkdir(parents=True, exist_ok=True)
-    index_path = data / "index.json"
-    index: dict[str, Any] = {"parts": {}}
-    if index_path.exists():  # parts not rerun keep their entries
-        import json
-
-        with open(index_path) as fh:
-            old = json.load(fh)
-        if old.get("quick") == args.quick:
-            index["parts"] = dict(old.get("parts", {}))
     folder = RunFolder(args.logdir, args.name or "reproduce_all", ENV, args.seed)
     with folder.starting():
         write_json(folder / "config.json", dataclasses.asdict(args))
+    data = folder.path if args.out is None else Path(args.out)
+    to = _Paths(data, data / "figures" if args.figures is None else Path(args.figures), folder.path)
+    to.data.mkdir(parents=True, exist_ok=True)
+    to.figures.mkdir(parents=True, exist_ok=True)
+    index_path = to.data / "index.json"
+    index: dict[str, Any] = {"parts": _old_parts(index_path, args.quick)}
     t_start = time.perf_counter()
     for part in PARTS:
         if part not in args.parts:
             continue
         print(f"== {part}", flush=True)
         t0 = time.perf_counter()
-        entry = _RUNNERS[part](args, root, folder.path)
+        entry = _RUNNERS[part](args, to)
         entry["seconds"] = time.perf_counter() - t0
         entry["machine"] = machine("cpu")
         index["parts"][part] = entry
@@ -344,13 +342,8 @@ def run(args: ReproduceAll) -> int:
         write_json(index_path, index)  # after every part: a later failure keeps the earlier
         print(f"== {part}: {entry['seconds']:.0f} s, wrote {', '.join(entry['files'])}")
     index["seconds"] = time.perf_counter() - t_start
-    index["headline"] = doc_blocks.headline(root)
     write_json(index_path, index)
     print(f"wrote {index_path} ({index['seconds']:.0f} s)")
-    if args.render:
-        present = [d for d in doc_blocks.DOCUMENTS if (root / d).exists()]
-        changed = doc_blocks.sync(root, present)
-        print(f"re-rendered {', '.join(changed) if changed else 'nothing (already current)'}")
     return 0
 
 

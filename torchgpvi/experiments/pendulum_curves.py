@@ -388,7 +388,7 @@ def curve_results(
     curve: LearningCurve, settings: dict[str, Any], optimum: float = PENDULUM_OPTIMUM
 ) -> dict[str, Any]:
     """A learning curve as a results file (``benchmarks/learning_curve.py --json``'s format,
-    which :mod:`torchgpvi.experiments.doc_blocks` reads): ``optimum``, ``args`` (``settings``:
+    which ``scripts/docs_blocks`` reads): ``optimum``, ``args`` (``settings``:
     ``first_seed``, ``set`` (the overrides as ``KEY=VALUE``), ...) and ``runs`` (per seed the
     episode records as dicts).
 

@@ -1,4 +1,5 @@
-"""The docs' generated numbers: in sync with the results files, re-rendered when one changes."""
+"""The docs' generated numbers (``scripts/docs_blocks``): in sync with the results files,
+re-rendered when one changes."""
 
 from __future__ import annotations
 
@@ -9,21 +10,23 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from scripts import docs_blocks
+from scripts.docs_blocks.pendulum import realtime_comparison
 from torchgpvi.errors import InputValidationError
-from torchgpvi.experiments import doc_blocks
+from torchgpvi.evaluation import PENDULUM_OPTIMUM
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_the_committed_docs_are_rendered_from_the_committed_results_files():
-    assert doc_blocks.sync(ROOT, check=True) == [], "run scripts/render_docs.py"
-    text = "".join((ROOT / d).read_text() for d in doc_blocks.DOCUMENTS)
-    for name in doc_blocks.BLOCKS:  # every block is used somewhere
+    assert docs_blocks.sync(ROOT, check=True) == [], "run scripts/render_docs.py"
+    text = "".join((ROOT / d).read_text() for d in docs_blocks.DOCUMENTS)
+    for name in docs_blocks.BLOCKS:  # every block is used somewhere
         assert f"<!-- results:{name}:start -->" in text, name
 
 
 def _copy(tmp: Path) -> Path:
-    for rel in [*doc_blocks.DOCUMENTS, "docs/data"]:
+    for rel in [*docs_blocks.DOCUMENTS, "docs/data"]:
         src, dst = ROOT / rel, tmp / rel
         dst.parent.mkdir(parents=True, exist_ok=True)
         if src.is_dir():
@@ -40,11 +43,11 @@ def test_a_changed_results_file_makes_its_block_stale_and_rendering_rewrites_it(
     data["runs"][0]["eval_error"] = 1000.0  # seed 0 now fails
     path.write_text(json.dumps(data))
     both = ["docs/performance.md", "docs/experiments.md"]  # the table, the paper-vs-ours row
-    assert doc_blocks.sync(root, check=True) == both
+    assert docs_blocks.sync(root, check=True) == both
     before = (root / "docs/performance.md").read_text()
-    assert doc_blocks.sync(root, check=True) == both  # check wrote nothing
+    assert docs_blocks.sync(root, check=True) == both  # check wrote nothing
     assert (root / "docs/performance.md").read_text() == before
-    assert doc_blocks.sync(root) == both
+    assert docs_blocks.sync(root) == both
     text = (root / "docs/performance.md").read_text()
     errors = np.array([r["eval_error"] for r in data["runs"]])
     opt = data["summary"]["optimum"]
@@ -56,7 +59,7 @@ def test_a_changed_results_file_makes_its_block_stale_and_rendering_rewrites_it(
     assert f"quartiles {q25:.1f} .. {q75:.1f}" in text
     paper = (root / "docs/experiments.md").read_text()
     assert f"| {med:.1f} ({med / opt:.3f} x; quartiles {q25 / opt:.3f}-{q75 / opt:.3f} x)" in paper
-    assert doc_blocks.sync(root, check=True) == []
+    assert docs_blocks.sync(root, check=True) == []
     # everything outside the blocks is untouched
     outside = before.split("<!-- results:gpdp-converged:start -->")[0]
     assert text.startswith(outside)
@@ -71,7 +74,7 @@ def test_the_readme_status_follows_the_default_curve(tmp_path):
             rec["eval_error"] = 1.2 * data["optimum"]
     path.write_text(json.dumps(data))
     cite = ["README.md", "docs/experiments.md"]  # the status, the paper-vs-ours rows
-    assert doc_blocks.sync(root) == cite
+    assert docs_blocks.sync(root) == cite
     readme = (root / "README.md").read_text()
     assert "from the fifth episode on is 1.20-1.20 x the optimum (seeds 0-9;" in readme
     assert "within the paper's 1.10 x in 0 (" in readme
@@ -82,14 +85,11 @@ def test_the_readme_status_follows_the_default_curve(tmp_path):
 
 def test_unknown_blocks_are_named_and_the_script_checks(tmp_path, capsys):
     with pytest.raises(InputValidationError, match="no-such-block"):
-        doc_blocks.render_text(
+        docs_blocks.render_text(
             "<!-- results:no-such-block:start -->\nx\n<!-- results:no-such-block:end -->", ROOT
         )
-    import importlib.util
+    from scripts import render_docs as mod
 
-    spec = importlib.util.spec_from_file_location("render_docs", ROOT / "scripts/render_docs.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)  # type: ignore[union-attr]
     root = _copy(tmp_path)
     assert mod.main(["--check", "--root", str(root)]) == 0
     (root / "README.md").write_text(
@@ -117,8 +117,8 @@ def test_the_reproduction_summary_gives_back_its_curves_and_gpdp():
 
 
 def test_the_default_curve_tables_are_the_medians_of_their_files():
-    text = doc_blocks.render_block("default-curves", ROOT)
-    files = doc_blocks.current_files(ROOT, "curves")
+    text = docs_blocks.render_block("default-curves", ROOT)
+    files = docs_blocks.current_files(ROOT, "curves")
     assert len(files) == 2 and all(f in text for f in files)
     for rel, part in zip(files, text.split("\n\n")):
         data = json.loads((ROOT / rel).read_text())
@@ -137,9 +137,9 @@ def test_the_realtime_block_counts_the_episodes_within_the_target(tmp_path):
             {"seed": s, "episode": e, "eval_error": 100.0 + s} for s in range(3) for e in (1, 2)
         ]
     }
-    opt = doc_blocks.PENDULUM_OPTIMUM
+    opt = PENDULUM_OPTIMUM
     sy = {"runs": [[{"eval_error": opt * f} for f in (2.0, 1.05)] for _ in range(2)]}
-    text, figs = doc_blocks.realtime_comparison(rt, sy, start=2)
+    text, figs = realtime_comparison(rt, sy, start=2)
     assert figs["synchronous"] == {
         "episodes": 1,
         "median_within": 1,

@@ -1,8 +1,9 @@
-"""Timing helpers of the scripts in ``benchmarks/`` (private: not part of the library's API).
+"""Timing helpers shared by the scripts in ``benchmarks/`` (repository tooling, not installed).
 
-They live in the package so that a benchmark runs the same as a script
-(``python benchmarks/run.py``), as a module (``python -m benchmarks.run``) and imported by a test
-(``from benchmarks import run``), without editing ``sys.path``.
+A benchmark runs as a script (``python benchmarks/run.py``: its first lines put the checkout on
+``sys.path``), as a module (``python -m benchmarks.run``) and imported by a test
+(``from benchmarks import run``). What a results file records about the machine is the
+library's :func:`torchgpvi.provenance.machine` (the experiments' results files record it too).
 
 Every figure is a wall-clock time from :func:`time.perf_counter`, after warm-up calls, with CUDA
 synchronised around each repetition; the summary is the median and the 90th percentile.
@@ -10,10 +11,8 @@ synchronised around each repetition; the summary is the median and the 90th perc
 
 from __future__ import annotations
 
-import datetime
 import json
 import math
-import platform
 import resource
 import statistics
 import time
@@ -23,7 +22,20 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["Timing", "machine", "measure", "measure_with_setup", "summarise", "table", "write_json"]
+from torchgpvi.provenance import machine
+
+__all__ = [
+    "Timing",
+    "fmt_ms",
+    "header",
+    "machine",
+    "measure",
+    "measure_with_setup",
+    "rss_mb",
+    "summarise",
+    "table",
+    "write_json",
+]
 
 
 @dataclass(frozen=True)
@@ -131,64 +143,6 @@ def table(headers: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
 
     rule = "  ".join("-" * w for w in widths)
     return "\n".join([line(cells[0]), rule] + [line(r) for r in cells[1:]])
-
-
-def machine(device: torch.device | str) -> dict[str, object]:
-    """What the figures were measured on."""
-    device = torch.device(device)
-    info: dict[str, object] = {
-        "date": datetime.date.today().isoformat(),
-        "python": platform.python_version(),
-        "torch": torch.__version__,
-        "platform": platform.platform(),
-        "processor": platform.processor() or platform.machine(),
-        "torch_threads": torch.get_num_threads(),
-        "device": str(device),
-    }
-    try:
-        import gpytorch
-
-        info["gpytorch"] = gpytorch.__version__
-    except ImportError:  # pragma: no cover - gpytorch is a dependency
-        pass
-    try:
-        import os
-
-        info["cpu_count"] = os.cpu_count()
-        info["load_average_1min"] = os.getloadavg()[0]
-    except (AttributeError, OSError):  # pragma: no cover - not on every platform
-        pass
-    info.update(_git_state())
-    if device.type == "cuda":
-        info["cuda_device"] = torch.cuda.get_device_name(device)
-    return info
-
-
-def _git_state() -> dict[str, object]:
-    """The commit measured and whether the library had uncommitted changes."""
-    import subprocess
-
-    root = Path(__file__).resolve().parent.parent
-    try:
-        commit = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"],
-            cwd=root,
-            capture_output=True,
-            text=True,
-            timeout=10,
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no", "--", "torchgpvi"],
-            cwd=root,
-            capture_output=True,
-            text=True,
-            timeout=10,
-        ).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return {}
-    if not commit:
-        return {}
-    return {"commit": commit, "library_modified": bool(dirty)}
 
 
 def header(title: str, info: dict[str, object]) -> str:

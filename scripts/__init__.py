@@ -1,0 +1,1 @@
+"""Repository tooling that renders the docs (not installed: the wheel holds ``torchgpvi`` only)."""
