@@ -34,7 +34,8 @@ if __package__ in (None, ""):  # run as a script: the checkout's root on sys.pat
 import numpy as np
 import torch
 
-from benchmarks.common import header, machine, rss_mb, table, write_json
+from benchmarks.common import header, machine, rss_mb, write_json
+from scripts.docs_blocks.timing import soak_text
 from torchgpvi.envs import PaperPendulum
 from torchgpvi.errors import TorchGPVIWarning
 from torchgpvi.presets import pendulum_agent
@@ -210,27 +211,8 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
         background=not a.sync,
         seed=a.seed,
     )
-    rows = [
-        [
-            w["end_step"],
-            f"{w['step_ms_median']:.2f}",
-            f"{w['step_ms_p99']:.2f}",
-            f"{w['act_ms_p99']:.2f}",
-            f"{w['observe_ms_p99']:.2f}",
-            f"{w['adopt_ms_p99']:.2f}",
-            w["missed"],
-            f"{w['rss_mb']:.0f}",
-            w["n_dynamics"],
-            w["n_value"],
-        ]
-        for w in out["windows"]
-    ]
     print()
-    cols = ["step", "median ms", "p99 ms", "act p99", "obs p99", "adopt p99", "missed", "RSS MiB"]
-    print(table([*cols, "|D^d|", "|D^v|"], rows))
-    print()
-    for k, v in out["summary"].items():
-        print(f"{k}: {v:.2f}" if isinstance(v, float) else f"{k}: {v}")
+    print(soak_text(out))
     if a.json:
         write_json(a.json, {"machine": info, "settings": vars(a), **out})
     return out

@@ -4,6 +4,7 @@ work and with nothing left behind; the dispatcher; the progress output."""
 from __future__ import annotations
 
 import io
+import json
 import os
 import subprocess
 import sys
@@ -183,3 +184,18 @@ def test_the_real_time_cli_line_counts_dropped_transitions():
         ("act_ms_p99", "observe_ms_p99", "adopt_ms_p99", "missed_deadlines", "sweeps_per_step"), 1
     )
     assert "dropped 7" in _realtime_text(SimpleNamespace(realtime=rt, dropped=7))
+
+
+def test_bench_times_the_installed_agent_and_records_the_machine(capsys, tmp_path):
+    argv = ["bench", "--warm-steps", "3", "--steps", "4", "--logdir", str(tmp_path)]
+    assert cli.main([*argv, "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "act + observe" in out and "greedy act" in out
+    (path,) = tmp_path.glob("*/results.json")
+    res = json.loads(path.read_text())
+    assert res["args"]["steps"] == 4 and res["args"]["warm_steps"] == 3
+    assert 0 < res["step_ms"] <= res["step_ms_p90"] and 0 < res["act_ms"] <= res["act_ms_p90"]
+    assert 1 <= res["n_dynamics"] <= 7  # at most one point per observed transition
+    assert res["machine"]["torch_threads"] == 1 and res["machine"]["device"] == "cpu"
+    if (ROOT / ".git").exists():  # a source checkout records its commit
+        assert len(res["machine"]["commit"]) >= 7

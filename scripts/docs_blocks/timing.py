@@ -15,6 +15,8 @@ from .files import load
 __all__ = [
     "BLOCKS",
     "REALTIME_FLAT",
+    "SOAK",
+    "soak_text",
     "learn_speed_table",
     "learner_faults_table",
     "realtime_flat_text",
@@ -245,6 +247,46 @@ def _learner_faults(root: Path) -> str:
     )
 
 
+def soak_text(data: dict) -> str:
+    """``benchmarks/soak.py``'s table (per window: the tick's median and p99, ``act`` /
+    ``observe`` / adoption p99 in ms, missed deadlines, resident memory, support sizes) and its
+    summary lines, from its ``--json`` results file."""
+    rows = [
+        [
+            w["end_step"],
+            f"{w['step_ms_median']:.2f}",
+            f"{w['step_ms_p99']:.2f}",
+            f"{w['act_ms_p99']:.2f}",
+            f"{w['observe_ms_p99']:.2f}",
+            f"{w['adopt_ms_p99']:.2f}",
+            w["missed"],
+            f"{w['rss_mb']:.0f}",
+            w["n_dynamics"],
+            w["n_value"],
+        ]
+        for w in data["windows"]
+    ]
+    cols = ["step", "median ms", "p99 ms", "act p99", "obs p99", "adopt p99", "missed", "RSS MiB"]
+    summary = [
+        f"{k}: {v:.2f}" if isinstance(v, float) else f"{k}: {v}" for k, v in data["summary"].items()
+    ]
+    return table([*cols, "|D^d|", "|D^v|"], rows) + "\n\n" + "\n".join(summary)
+
+
+SOAK = {
+    "soak-lead": "docs/data/soak_realtime_20000_lead.json",
+    "soak-process": "docs/data/soak_realtime_20000.json",
+}
+"""The soak blocks' results files (``benchmarks/soak.py --steps 20000 --json ...``)."""
+
+
+def _soak(rel: str) -> Callable[[Path], str]:
+    def render(root: Path) -> str:
+        return f"```text\n{soak_text(load(root, rel))}\n```\n"
+
+    return render
+
+
 BLOCKS: dict[str, Callable[[Path], str]] = {
     "sweep-floor": _sweep_floor,
     "learn-speed": _learn_speed,
@@ -253,5 +295,6 @@ BLOCKS: dict[str, Callable[[Path], str]] = {
     "threads-loaded": _threads_loaded,
     "learner-faults": _learner_faults,
     "realtime-flat": _realtime_flat,
+    **{name: _soak(rel) for name, rel in SOAK.items()},
 }
 """The timing block names -> renderers."""

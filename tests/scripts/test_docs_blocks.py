@@ -148,3 +148,22 @@ def test_the_realtime_block_counts_the_episodes_within_the_target(tmp_path):
     }
     assert figs["realtime"]["worst_median"] == pytest.approx(101.0 / opt)
     assert f"{101.0 / opt:.3f}" in text and "2/2" in text
+
+
+def test_a_soak_block_is_the_table_of_its_results_file(tmp_path):
+    root = _copy(tmp_path)
+    path = root / "docs/data/soak_realtime_20000_lead.json"
+    data = json.loads(path.read_text())
+    data["windows"][3]["act_ms_p99"] = 12.345  # window 4000's act p99
+    data["summary"]["missed_deadlines"] = 7
+    path.write_text(json.dumps(data))
+    assert docs_blocks.sync(root) == ["docs/history.md"]
+    text = docs_blocks.render_block("soak-lead", root)
+    row = next(line.split() for line in text.splitlines() if line.strip().startswith("4000 "))
+    assert row[:5] == ["4000", f"{data['windows'][3]['step_ms_median']:.2f}"] + [
+        f"{data['windows'][3]['step_ms_p99']:.2f}",
+        "12.35",
+        f"{data['windows'][3]['observe_ms_p99']:.2f}",
+    ]
+    assert "missed_deadlines: 7" in text
+    assert len([ln for ln in text.splitlines() if ln.strip()[:1].isdigit()]) == 20  # windows
