@@ -29,6 +29,7 @@ import numpy as np
 import torch
 
 from benchmarks.common import machine, rss_mb
+from scripts.docs_blocks.timing import realtime_text
 from torchgpvi.envs import PaperPendulum
 from torchgpvi.evaluation import PENDULUM_OPTIMUM, pendulum_evaluator
 from torchgpvi.presets import pendulum_agent
@@ -145,24 +146,8 @@ def main(argv: list[str] | None = None) -> int:
     for seed in range(args.first_seed, args.first_seed + args.seeds):
         rows += run_seed(seed, args.episodes, args.hz, not args.deterministic, **overrides)
     per, overall = summarise(rows, args.episodes)
-    mode = "deterministic" if args.deterministic else "real-time (background learner)"
-    print(f"\npendulum at {args.hz:g} Hz, {mode}, {args.seeds} seed(s), overrides {overrides}")
-    print(" ep  median  ratio  within1.10  sweeps/step  |D^d|  |D^v|")
-    for r in per:
-        print(
-            f"{r['episode']:3d} {r['median_error']:7.1f} {r['median_ratio']:6.3f} "
-            f"{r['within_1_10']:5d}/{r['seeds']:<4d} {r['sweeps_per_step']:10.1f} "
-            f"{r['n_dynamics']:6.0f} {r['n_value']:6.0f}"
-        )
-    print(
-        f"act p50/p99/max {overall['act_ms_p50']:.2f}/{overall['act_ms_p99']:.2f}/"
-        f"{overall['act_ms_max']:.2f} ms; observe p50/p99/max {overall['observe_ms_p50']:.2f}/"
-        f"{overall['observe_ms_p99']:.2f}/{overall['observe_ms_max']:.2f} ms; adopt (slack) "
-        f"p50/p99/max {overall['adopt_ms_p50']:.2f}/{overall['adopt_ms_p99']:.2f}/"
-        f"{overall['adopt_ms_max']:.2f} ms; missed deadlines "
-        f"{overall['missed_deadlines']} of {overall['steps']}; sweeps per step (median) "
-        f"{overall['sweeps_per_step_median']:.1f}"
-    )
+    print()
+    print(realtime_text({"args": vars(args), "per_episode": per, "overall": overall}))
     if args.json:
         with open(args.json, "w") as f:
             json.dump(

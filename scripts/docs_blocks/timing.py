@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -15,7 +16,10 @@ from .files import load
 __all__ = [
     "BLOCKS",
     "REALTIME_FLAT",
+    "REALTIME_FLAT_RUNS",
+    "REALTIME_RUNS",
     "SOAK",
+    "realtime_text",
     "soak_text",
     "learn_speed_table",
     "learner_faults_table",
@@ -103,7 +107,7 @@ def realtime_flat_text(data: dict) -> str:
 
 
 REALTIME_FLAT = "docs/data/realtime_seed0_100ep_issue25.json"
-"""The real-time agent over 100 episodes after issue "Every transition counts"
+"""The real-time agent over 100 episodes at release 0.3.0
 (``benchmarks/realtime.py --episodes 100``)."""
 
 
@@ -273,6 +277,75 @@ def soak_text(data: dict) -> str:
     return table([*cols, "|D^d|", "|D^v|"], rows) + "\n\n" + "\n".join(summary)
 
 
+def realtime_text(data: dict) -> str:
+    """``benchmarks/realtime.py``'s report from its ``--json`` results file: per episode the
+    median error over seeds, its ratio to the optimum, the seeds within 1.10 x, sweeps per step
+    and the support sizes; then the latencies (ms) and the deadlines missed."""
+    args, o = data["args"], data["overall"]
+    overrides = {}
+    for kv in args.get("set", []):
+        k, v = kv.split("=", 1)
+        overrides[k] = json.loads(v)
+    mode = "deterministic" if args.get("deterministic") else "real-time (background learner)"
+    lines = [
+        f"pendulum at {args['hz']:g} Hz, {mode}, {args['seeds']} seed(s), overrides {overrides}",
+        " ep  median  ratio  within1.10  sweeps/step  |D^d|  |D^v|",
+    ]
+    for r in data["per_episode"]:
+        lines.append(
+            f"{r['episode']:3d} {r['median_error']:7.1f} {r['median_ratio']:6.3f} "
+            f"{r['within_1_10']:5d}/{r['seeds']:<4d} {r['sweeps_per_step']:10.1f} "
+            f"{r['n_dynamics']:6.0f} {r['n_value']:6.0f}"
+        )
+    lines.append(
+        f"act p50/p99/max {o['act_ms_p50']:.2f}/{o['act_ms_p99']:.2f}/{o['act_ms_max']:.2f} ms; "
+        f"observe p50/p99/max {o['observe_ms_p50']:.2f}/{o['observe_ms_p99']:.2f}/"
+        f"{o['observe_ms_max']:.2f} ms; adopt (slack) p50/p99/max {o['adopt_ms_p50']:.2f}/"
+        f"{o['adopt_ms_p99']:.2f}/{o['adopt_ms_max']:.2f} ms; missed deadlines "
+        f"{o['missed_deadlines']} of {o['steps']}; sweeps per step (median) "
+        f"{o['sweeps_per_step_median']:.1f}"
+    )
+    return "\n".join(lines)
+
+
+REALTIME_RUNS: dict[str, str] = {
+    f"realtime-run-{Path(rel).stem.removeprefix('realtime_').replace('_', '-')}": rel
+    for rel in (
+        "docs/data/realtime_10seeds_20ep_lead_until300.json",
+        "docs/data/realtime_10seeds_20ep_default_rerun.json",
+        "docs/data/realtime_seed0_50ep_lead.json",
+        "docs/data/realtime_10seeds_20ep_seeds10-19.json",
+        "docs/data/realtime_10seeds_20ep_value_until200.json",
+        "docs/data/realtime_10seeds_20ep_kept_map.json",
+        "docs/data/realtime_10seeds_20ep.json",
+        "docs/data/realtime_10seeds_10ep_max_sweeps0.json",
+        "docs/data/realtime_seed0_50ep.json",
+    )
+}
+"""The blocks of ``benchmarks/realtime.py`` runs -> their results files."""
+
+
+def _realtime_run(rel: str) -> Callable[[Path], str]:
+    def render(root: Path) -> str:
+        return f"```text\n{realtime_text(load(root, rel))}\n```\n"
+
+    return render
+
+
+REALTIME_FLAT_RUNS = {
+    "realtime-flat-lead": "docs/data/realtime_seed0_100ep_lead.json",
+    "realtime-flat-rerun": "docs/data/realtime_seed0_100ep_a49fd88.json",
+}
+"""Earlier 100-episode runs (:func:`realtime_flat_text`, without the command line)."""
+
+
+def _realtime_flat_run(rel: str) -> Callable[[Path], str]:
+    def render(root: Path) -> str:
+        return f"```text\n{realtime_flat_text(load(root, rel))}\n```\n"
+
+    return render
+
+
 SOAK = {
     "soak-lead": "docs/data/soak_realtime_20000_lead.json",
     "soak-process": "docs/data/soak_realtime_20000.json",
@@ -296,5 +369,7 @@ BLOCKS: dict[str, Callable[[Path], str]] = {
     "learner-faults": _learner_faults,
     "realtime-flat": _realtime_flat,
     **{name: _soak(rel) for name, rel in SOAK.items()},
+    **{name: _realtime_run(rel) for name, rel in REALTIME_RUNS.items()},
+    **{name: _realtime_flat_run(rel) for name, rel in REALTIME_FLAT_RUNS.items()},
 }
 """The timing block names -> renderers."""

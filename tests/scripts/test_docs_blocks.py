@@ -167,3 +167,21 @@ def test_a_soak_block_is_the_table_of_its_results_file(tmp_path):
     ]
     assert "missed_deadlines: 7" in text
     assert len([ln for ln in text.splitlines() if ln.strip()[:1].isdigit()]) == 20  # windows
+
+
+def test_a_realtime_run_block_is_the_report_of_its_results_file(tmp_path):
+    from scripts.docs_blocks.timing import REALTIME_RUNS
+
+    name = "realtime-run-10seeds-20ep"
+    root = _copy(tmp_path)
+    path = root / REALTIME_RUNS[name]
+    data = json.loads(path.read_text())
+    data["per_episode"][4].update(median_error=111.1, median_ratio=0.989, within_1_10=9)
+    data["overall"]["missed_deadlines"] = 3
+    path.write_text(json.dumps(data))
+    assert docs_blocks.sync(root) == ["docs/history.md"]
+    text = docs_blocks.render_block(name, root)
+    row = next(ln.split() for ln in text.splitlines() if ln.startswith("  5 "))
+    assert row[:4] == ["5", "111.1", "0.989", f"9/{data['per_episode'][4]['seeds']}"]
+    assert f"missed deadlines 3 of {data['overall']['steps']}" in text
+    assert len([ln for ln in text.splitlines() if ln[:3].strip().isdigit()]) == 20  # episodes

@@ -307,7 +307,7 @@ def _run_gpdp_quiet(seed: int, **kwargs: Any) -> GPDPRun:
 
 def gpdp_results(summary: GPDPSummary, settings: dict[str, Any], optimum: float) -> dict[str, Any]:
     """GPDP over seeds as a results file (``benchmarks/gpdp.py --json``'s format, which
-    :mod:`torchgpvi.experiments.doc_blocks` reads): ``machine``, ``settings``, ``runs`` (per
+    ``scripts/docs_blocks`` reads): ``machine``, ``settings``, ``runs`` (per
     seed the :class:`GPDPRun` fields but the trajectory, and ``ratio`` to ``optimum``) and
     ``summary`` (median, quartiles, ``optimum``, ``converged``: how many runs converged).
 
