@@ -18,11 +18,15 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
+
+if __package__ in (None, ""):  # run as a script: the checkout's root on sys.path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
 import torch
 
-from torchgpvi._bench import header, machine, table, write_json
+from benchmarks.common import header, machine, table, write_json
 from torchgpvi.envs import PaperPendulum
 from torchgpvi.presets import pendulum_agent
 from torchgpvi.rollout import rollout
