@@ -208,14 +208,11 @@ class FixedQueries:
         self.extended += 1
 
     @staticmethod
-    def _same_hypers(a: Factor, b: Factor) -> bool:
-        return (
-            a.jitter == 0.0
-            and b.jitter == 0.0
-            and torch.equal(a.lengthscale, b.lengthscale)
-            and torch.equal(a.outputscale, b.outputscale)
-            and torch.equal(a.noise, b.noise)
-        )
+    def _exact_downdate(a: Factor, b: Factor) -> bool:
+        """Whether the posterior without removed points follows from ``a`` exactly: ``b`` has
+        ``a``'s :attr:`~Factor.generation` (the same hyperparameters: checked by the caller,
+        never by comparing contents) and neither factor needed jitter."""
+        return a.jitter == 0.0 and b.jitter == 0.0
 
     def _sync_factor(self) -> Factor:
         """Bring the cache up to the GP's current factor, as the pending events allow."""
@@ -239,7 +236,7 @@ class FixedQueries:
             self.reused += 1
             return c
         if n_kept < self._n:
-            if not self._same_hypers(old, c):
+            if not self._exact_downdate(old, c):
                 self._recompute(c)
                 return c
             oldest = trail.removed_oldest()
