@@ -32,18 +32,19 @@ def test_quick_run_writes_the_figures(tmp_path, capsys):
     assert payload["machine"]["torch_threads"] == 1
 
 
-def test_gradient_backup_compares_grids_and_gradient_backups(tmp_path):
-    from benchmarks import gradient_backup
+def test_gradient_act_measures_time_and_the_q_gap_to_a_fine_grid(tmp_path):
+    from benchmarks import gradient_act
 
     out = tmp_path / "grad.json"
-    res = gradient_backup.main(["--episodes", "1", "--reps", "1", "--quick", "--json", str(out)])
-    assert json.loads(out.read_text())["results"].keys() == {"main_job", "paper_sizes"}
-    for part in res.values():
-        rows = {r["backup"]: r for r in part["rows"]}
-        assert rows["grid 41"]["ms_vs_grid41"] == 1.0 and rows["grid 41"]["reaches_grid41"] == 1
-        assert len(rows) == 4 and all(r["ms"] > 0 for r in rows.values())
-        # the 201-action reference is the optimum on the grid: nothing falls short by < 0
-        assert all(r["max_shortfall"] >= -1e-6 for r in rows.values())
+    res = gradient_act.main(["--episodes", "1", "--states", "4", "--json", str(out)])
+    assert json.loads(out.read_text())["rows"] == res["rows"]
+    rows = {(r["grid_points"], r["gradient_steps"]): r for r in res["rows"]}
+    assert set(rows) == {(g, k) for g in (41, 5) for k in gradient_act.STEPS}
+    for (g, _), r in rows.items():
+        # the 2,001-point grid is the reference optimum: no action beats it by more than its
+        # spacing allows, and refinement never ends below the grid argmax
+        assert r["q_gap_max"] >= -1e-3 and r["act_ms_median"] > 0
+        assert r["q_gap_mean"] <= rows[(g, 0)]["q_gap_mean"] + 1e-9
 
 
 def test_value_convergence_evaluates_every_way_of_converging(tmp_path):
