@@ -57,15 +57,15 @@ def test_non_finite_targets_are_not_applied(monkeypatch):
     agent = _diverging_agent()
     agent.sweep()
     before = agent.value.targets.clone()
-    real = agent.q_function.backup
+    real = agent.q_function.sweep
 
-    def poisoned(S, A, **kw):
-        res = real(S, A, **kw)
+    def poisoned(A, **kw):
+        res = real(A, **kw)
         vals = res.values.clone()
         vals[0] = math.nan
         return type(res)(vals, res.actions, res.q, res.expected_reward)
 
-    monkeypatch.setattr(agent.q_function, "backup", poisoned)
+    monkeypatch.setattr(agent.q_function, "sweep", poisoned)
     with pytest.warns(DivergenceWarning, match="not applied"):
         assert agent.sweep() == 1.0
         assert agent.divergences == 1  # reported when the host looks

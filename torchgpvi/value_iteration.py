@@ -78,8 +78,8 @@ class QFunction:
 
     **One Q.** :meth:`q_from_moments` is the one formula of ``Q``: the sweep (:meth:`sweep`,
     GPDP's loop through the agent's sweep), ``act`` and ``predict`` (:meth:`at_state`),
-    the backup of any states (:meth:`backup`) and gradient refinement (:meth:`__call__`,
-    :func:`refine_actions`) differ only in where the next-state moments come from.
+    the backup of any states (:meth:`backup`) and gradient refinement (calling the
+    Q-function, :func:`refine_actions`) differ only in where the next-state moments come from.
 
     **Truncation** (the sweeps, :meth:`sweep` and :meth:`backup`). With angle coordinates the eq. 8
     sum runs over periodic images of every GP^v support point (the product form sums ``2M + 2`` per
@@ -228,7 +228,7 @@ class QFunction:
         per model version and grid: about 60 tensor operations a call, against about 150
         through the general layers; on a CPU that sleeps between control ticks the count is
         what ``act``'s latency is, ``docs/performance.md``). Used in float64 with a non-empty
-        GP^d; otherwise through :meth:`__call__`.
+        GP^d; otherwise through the general path (calling the Q-function).
         """
         dyn = self.next_state.dynamics
         if state.dtype != torch.float64 or len(dyn) == 0:
