@@ -35,6 +35,7 @@ def quick_run(tmp_path_factory):
     return root, before, tmp
 
 
+@pytest.mark.slow  # the whole quick reproduction (about 95 s on 2 cores)
 def test_every_part_writes_its_results_and_the_index_names_them(quick_run):
     root, _, _ = quick_run
     data = root / "docs/data/current"
@@ -59,6 +60,7 @@ def test_every_part_writes_its_results_and_the_index_names_them(quick_run):
     assert (data / "csv/blimp_fig4_mass_change.csv").exists()
 
 
+@pytest.mark.slow  # the whole quick reproduction (about 95 s on 2 cores)
 def test_the_headline_is_recomputed_from_the_files(quick_run):
     root, _, _ = quick_run
     data = root / "docs/data/current"
@@ -78,6 +80,7 @@ def test_the_headline_is_recomputed_from_the_files(quick_run):
     assert head["blimp"]["seeds"] == 1 and blimp["seeds"] == [0]
 
 
+@pytest.mark.slow  # the whole quick reproduction (about 95 s on 2 cores)
 def test_the_docs_are_re_rendered_from_the_new_files(quick_run):
     root, before, _ = quick_run
     assert docs_blocks.sync(root, check=True) == []  # nothing left stale
@@ -91,6 +94,7 @@ def test_the_docs_are_re_rendered_from_the_new_files(quick_run):
     assert docs_blocks.BLOCK.sub("", paper) == strip
 
 
+@pytest.mark.slow  # the whole quick reproduction (about 95 s on 2 cores)
 def test_a_part_run_alone_keeps_the_others_entries(quick_run):
     root, _, tmp = quick_run
     index_path = root / "docs/data/current/index.json"
