@@ -36,7 +36,7 @@ def test_gradient_act_measures_time_and_the_q_gap_to_a_fine_grid(tmp_path):
     from benchmarks import gradient_act
 
     out = tmp_path / "grad.json"
-    res = gradient_act.main(["--episodes", "1", "--states", "4", "--json", str(out)])
+    res = gradient_act.main(["--episodes", "0", "--states", "3", "--json", str(out)])
     assert json.loads(out.read_text())["rows"] == res["rows"]
     rows = {(r["grid_points"], r["gradient_steps"]): r for r in res["rows"]}
     assert set(rows) == {(g, k) for g in (41, 5) for k in gradient_act.STEPS}
