@@ -360,8 +360,36 @@ def _soak(rel: str) -> Callable[[Path], str]:
     return render
 
 
+def gradient_act_table(rows: Sequence[dict]) -> str:
+    """``benchmarks/gradient_act.py``'s rows as a markdown table."""
+    head = (
+        "| grid points | gradient steps | act ms median | act ms p99 | Q gap mean | Q gap max |\n"
+        "|---|---|---|---|---|---|\n"
+    )
+    body = [
+        f"| {r['grid_points']} | {r['gradient_steps'] or '0 (the grid argmax)'} | "
+        f"{r['act_ms_median']:.2f} | {r['act_ms_p99']:.2f} | {r['q_gap_mean']:.2e} | "
+        f"{r['q_gap_max']:.2e} |"
+        for r in rows
+    ]
+    return head + "\n".join(body)
+
+
+def _gradient_act(root: Path) -> str:
+    """:func:`gradient_act_table` of ``docs/data/gradient_act.json``."""
+    data = load(root, "docs/data/gradient_act.json")
+    m, st = data["machine"], data["settings"]
+    return (
+        f"`benchmarks/gradient_act.py` at commit {m.get('commit')}, {m.get('date')} "
+        f"({st['episodes']} learning episodes first, {st['states']} random states per row; "
+        "the Q gap is to the best of a 2,001-point action grid):\n\n"
+        f"{gradient_act_table(data['rows'])}\n"
+    )
+
+
 BLOCKS: dict[str, Callable[[Path], str]] = {
     "sweep-floor": _sweep_floor,
+    "gradient-act": _gradient_act,
     "learn-speed": _learn_speed,
     "learn-speed-solo": _learn_speed_solo,
     "threads": _threads,
