@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Any
 
 from torchgpvi import envs, errors, settings  # envs: registers the Gymnasium ids
 
-__version__ = "0.3.0"
+__version__ = "0.4.0"
 
 _LAZY: dict[str, str] = {
     "OnlineValueIteration": "torchgpvi.agent",
