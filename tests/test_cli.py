@@ -199,3 +199,56 @@ def test_bench_times_the_installed_agent_and_records_the_machine(capsys, tmp_pat
     assert res["machine"]["torch_threads"] == 1 and res["machine"]["device"] == "cpu"
     if (ROOT / ".git").exists():  # a source checkout records its commit
         assert len(res["machine"]["commit"]) >= 7
+
+
+def test_what_closing_says_after_ctrl_c_is_folded_into_the_one_interrupted_line(capsys):
+    """After Ctrl-C, transitions the learner process had not learned are discarded and said:
+    in the command's one ``interrupted`` line, not as a warning before it."""
+    import dataclasses
+    import warnings
+
+    from torchgpvi.cli.common import close_agent, run_command
+    from torchgpvi.errors import TorchGPVIWarning
+
+    class Agent:
+        closed = 0
+
+        def close(self):
+            self.closed += 1
+            warnings.warn(
+                "close(): 2 observed transitions were not yet learned",
+                TorchGPVIWarning,
+                stacklevel=2,
+            )
+
+    agent = Agent()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # nothing escapes as a warning
+        with pytest.raises(KeyboardInterrupt, match="2 observed transitions"):
+            close_agent(agent, interrupted=True)
+    assert agent.closed == 1
+
+    @dataclasses.dataclass
+    class Args:
+        pass
+
+    def main(args):
+        try:
+            raise KeyboardInterrupt
+        finally:
+            close_agent(agent, interrupted=True)
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert run_command("torchgpvi x", Args, main, []) == 130
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert err == [
+        "torchgpvi x: interrupted; the results written so far are kept "
+        "(close(): 2 observed transitions were not yet learned)"
+    ]
+    with warnings.catch_warnings(record=True) as caught:  # without Ctrl-C: a warning, as ever
+        warnings.simplefilter("always")
+        close_agent(agent, interrupted=False)
+    assert agent.closed == 3 and [str(w.message) for w in caught] == [
+        "close(): 2 observed transitions were not yet learned"
+    ]

@@ -15,6 +15,7 @@ import re
 import shutil
 import sys
 import time
+import warnings
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -22,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from torchgpvi.config import AgentConfig
-from torchgpvi.errors import InputValidationError
+from torchgpvi.errors import InputValidationError, TorchGPVIWarning
 
 __all__ = [
     "CLIError",
@@ -320,8 +321,9 @@ def run_command(
     except (CLIError, InputValidationError) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"{prog}: interrupted; the results written so far are kept", file=sys.stderr)
+    except KeyboardInterrupt as exc:
+        note = f" ({exc.args[0]})" if exc.args and exc.args[0] else ""
+        print(f"{prog}: interrupted; the results written so far are kept{note}", file=sys.stderr)
         return 130
 
 
@@ -350,3 +352,20 @@ def _one_line_value_errors() -> Iterator[None]:
 
     with on_parse_error(hook):
         yield
+
+
+def close_agent(agent: Any, *, interrupted: bool) -> None:
+    """Close ``agent`` at the end of a command. After Ctrl-C (``interrupted``) what closing has
+    to say (e.g. transitions the learner process had not learned yet, discarded) is folded into
+    the command's one ``interrupted`` line: a ``KeyboardInterrupt`` carrying it is raised."""
+    if not interrupted:
+        agent.close()
+        return
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        agent.close()
+    notes = [str(w.message) for w in caught if issubclass(w.category, TorchGPVIWarning)]
+    for w in caught:  # anything else is not the library's to fold: shown as it came
+        if not issubclass(w.category, TorchGPVIWarning):
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    raise KeyboardInterrupt("; ".join(notes)) if notes else KeyboardInterrupt()

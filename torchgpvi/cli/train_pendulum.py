@@ -23,6 +23,7 @@ from torchgpvi.cli.common import (
     check_min,
     check_writable_dir,
     check_writable_file,
+    close_agent,
     hparams,
     plain_args,
     run_command,
@@ -138,6 +139,7 @@ def run(args: TrainPendulum) -> int:
     env = PaperPendulum()
     progress = Progress(args.episodes * env.max_steps, "step", args.progress)
     episodes = _Episodes(args, agent, logger, progress, plain, folder)
+    interrupted = False
     try:
         train(
             env,
@@ -151,9 +153,12 @@ def run(args: TrainPendulum) -> int:
             hz=hz,
         )
         episodes.record_hparams()
+    except KeyboardInterrupt:
+        interrupted = True
+        raise
     finally:
         progress.close()
-        agent.close()
+        close_agent(agent, interrupted=interrupted)
     print(
         f"run folder: {folder.path}  (results, checkpoint, TensorBoard: "
         f"tensorboard --logdir {args.logdir})"
