@@ -60,6 +60,7 @@ def test_every_flat_key_reaches_its_field():
                 "adam": "lbfgs",
                 "averager": "gp",
                 "gp": "averager",
+                "include": "exclude",
             }[v],
             tuple: lambda v, shift=-1.0 if "low" in name else 1.0: tuple(x + shift for x in v),
             type(None): lambda v: 3,

@@ -154,7 +154,7 @@ def test_a_learner_failure_is_surfaced_once_and_control_goes_on(agent):
     agent.wait_learning()
     targets = agent.value.targets.clone()
     # a transition the process cannot take, past the agent's checks
-    agent.learner._proc.inbox.put(("transition", np.zeros(5), np.zeros(1), np.zeros(5)))
+    agent.learner._proc.inbox.put(("transition", np.zeros(5), np.zeros(1), np.zeros(5), False))
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         deadline = time.time() + 30

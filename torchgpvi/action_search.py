@@ -2,6 +2,7 @@
 
 * :func:`grid_vertex`: the grid argmax moved to its parabola's vertex along each action axis
   (free: the grid's Q-values are at hand);
+* :func:`refine_greedy`: ``act``'s refinement of one state's grid argmax (the two above);
 * :func:`refine_actions`: projected gradient ascent on ``Q(s, a)`` in ``a`` through the
   differentiable moments (the design card's "actions optimised by gradient").
 """
@@ -13,9 +14,10 @@ from typing import TYPE_CHECKING
 import torch
 
 if TYPE_CHECKING:
+    from torchgpvi.config_sections import ActionConfig
     from torchgpvi.value_iteration import QFunction
 
-__all__ = ["grid_vertex", "refine_actions"]
+__all__ = ["grid_vertex", "refine_actions", "refine_greedy"]
 
 
 def grid_vertex(
@@ -107,3 +109,35 @@ def refine_actions(
         a = low + u * span
         keep_best(a, qf(states, a)[0])
     return best_a, best_q
+
+
+def refine_greedy(
+    qf: QFunction, state: torch.Tensor, q: torch.Tensor, grid: torch.Tensor, acts: ActionConfig
+) -> torch.Tensor:
+    """One state's grid argmax refined: moved to its parabola's vertex (:func:`grid_vertex`),
+    then ``acts.gradient_steps`` projected Adam steps on ``Q`` (:func:`refine_actions`); the
+    grid argmax where that is not better. No host sync.
+
+    Args:
+        qf: the Q-function.
+        state: ``d``.
+        q: ``p`` Q-values of ``state`` on ``grid`` (``p x da``).
+        acts: the action settings (bounds, points per dimension, steps, step size).
+
+    Returns:
+        ``da``.
+    """
+    low = torch.as_tensor(acts.low, dtype=grid.dtype, device=grid.device)
+    high = torch.as_tensor(acts.high, dtype=grid.dtype, device=grid.device)
+    with torch.no_grad():
+        start = grid_vertex(q, grid, acts.grid_points, low, high)
+    refined, q_ref = refine_actions(
+        qf,
+        state.unsqueeze(0),
+        start.unsqueeze(0),
+        low,
+        high,
+        steps=acts.gradient_steps,
+        lr=acts.gradient_lr,
+    )
+    return torch.where(q_ref[0] > q.max(), refined[0], grid[q.argmax()])

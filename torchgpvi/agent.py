@@ -39,7 +39,7 @@ from torch import nn
 
 from torchgpvi import _validation as V
 from torchgpvi import settings
-from torchgpvi.action_search import grid_vertex, refine_actions
+from torchgpvi.action_search import refine_greedy
 from torchgpvi.agent_inputs import InputChecks
 from torchgpvi.checkpoint import Checkpointing
 from torchgpvi.config import AgentConfig
@@ -154,7 +154,7 @@ class OnlineValueIteration(LearnerOwner, SB3Shape, Checkpointing, nn.Module):
         self.reward = reward.to(**kw)
         self.register_buffer("action_low", torch.tensor(cfg.actions.low, **kw))
         self.register_buffer("action_high", torch.tensor(cfg.actions.high, **kw))
-        self.register_buffer("action_grid", self._make_grid())
+        self.register_buffer("action_grid", cfg.actions.grid(**kw))
         self.dynamics = OnlineGP(
             d + da,
             d,
@@ -206,6 +206,7 @@ class OnlineValueIteration(LearnerOwner, SB3Shape, Checkpointing, nn.Module):
         self.state_names: tuple[str, ...] | None = None
         self.last_backup: BackupResult | None = None
         self.num_sweeps = 0  # sweeps this object ran (a diagnostic; not checkpointed)
+        self.num_constrained = 0  # transitions kept out of GP^d (observe's constrained)
         self.inputs = InputChecks(cfg)
         if value_states is not None:
             self.value.add(value_states, torch.zeros(value_states.shape[0], 1, **kw))
@@ -282,20 +283,6 @@ class OnlineValueIteration(LearnerOwner, SB3Shape, Checkpointing, nn.Module):
         self.guard.flush(self.logger)
         return self.guard.divergences
 
-    def _make_grid(
-        self, points: int | None = None, like: torch.Tensor | None = None
-    ) -> torch.Tensor:
-        acts = self.config.actions
-        points = acts.grid_points if points is None else points
-        kw = (
-            {"dtype": self._dtype, "device": self._device}
-            if like is None
-            else {"dtype": like.dtype, "device": like.device}
-        )
-        axes = [torch.linspace(lo, hi, points, **kw) for lo, hi in zip(acts.low, acts.high)]
-        mesh = torch.meshgrid(*axes, indexing="ij")
-        return torch.stack([m.reshape(-1) for m in mesh], dim=-1)  # p x da
-
     def _state(self, s: object, name: str) -> torch.Tensor:
         return self.inputs.state(s, name, self._dtype, self._device)
 
@@ -310,9 +297,7 @@ class OnlineValueIteration(LearnerOwner, SB3Shape, Checkpointing, nn.Module):
     # ---------------------------------------------------------------- act
     def greedy_action(self, state: torch.Tensor) -> torch.Tensor:
         """eq. 2 for one state (``d``) -> ``da``: the grid argmax, or (``selection="gradient"``)
-        the argmax moved to its parabola's vertex
-        (:func:`~torchgpvi.value_iteration.grid_vertex`) and refined from there by projected
-        gradient ascent on ``Q`` (never worse than the grid argmax).
+        that refined by :func:`~torchgpvi.action_search.refine_greedy`.
 
         No host sync: the state was validated at the boundary, so the internal calls skip
         their input checks."""
@@ -322,20 +307,7 @@ class OnlineValueIteration(LearnerOwner, SB3Shape, Checkpointing, nn.Module):
                 q = self.q_function.at_state(state, self.action_grid)  # p
                 a = self.action_grid[q.argmax()]
             if acts.selection == "gradient":
-                with torch.no_grad():
-                    start = grid_vertex(
-                        q, self.action_grid, acts.grid_points, self.action_low, self.action_high
-                    )
-                refined, q_ref = refine_actions(
-                    self.q_function,
-                    state.unsqueeze(0),
-                    start.unsqueeze(0),
-                    self.action_low,
-                    self.action_high,
-                    steps=acts.gradient_steps,
-                    lr=acts.gradient_lr,
-                )
-                a = torch.where(q_ref[0] > q.max(), refined[0], a)
+                a = refine_greedy(self.q_function, state, q, self.action_grid, acts)
         return a
 
     def act(self, state: object, explore: bool = True) -> np.ndarray:
@@ -357,7 +329,13 @@ class OnlineValueIteration(LearnerOwner, SB3Shape, Checkpointing, nn.Module):
 
     # ------------------------------------------------------------ observe
     def observe(
-        self, state: object, action: object, next_state: object, *, adopt: bool = True
+        self,
+        state: object,
+        action: object,
+        next_state: object,
+        *,
+        adopt: bool = True,
+        constrained: bool = False,
     ) -> StepInfo:
         """Lines 3-14 of Algorithm 1 for one transition, run by the agent's :attr:`learner`:
         learned before this returns (the in-process learner), or sent to the learner process,
@@ -368,14 +346,23 @@ class OnlineValueIteration(LearnerOwner, SB3Shape, Checkpointing, nn.Module):
             state: ``d`` state ``s_t``; action: ``da`` action ``a_t`` (within the bounds);
             next_state: ``d`` observed ``s_{t+1}``.
             adopt: the process learner: also adopt what it published (ignored otherwise).
+            constrained: a bound of the state, not the free dynamics, decided this step (the
+                blimp on the floor: ``v`` stays 0 whatever the thrust). The env says so in its
+                step's ``info["constrained"]``, which :func:`~torchgpvi.rollout.rollout`
+                passes on. With ``dynamics.constrained="exclude"`` such a transition is kept
+                out of GP^d (neither added nor folded in by eq. 9, which would spread the
+                bound's dynamics over the whole model); GP^v's addition and the sweeps go on.
+                Counted in :attr:`num_constrained` either way.
 
         Raises:
             InputValidationError: naming the bad argument (``state``, ``action``,
                 ``next_state``: shape, NaN/inf, bounds, a state far outside the state box);
                 everything is checked before anything changes, so the agent is unchanged.
         """
+        if not isinstance(constrained, bool):
+            raise InputValidationError(f"constrained: expected a bool, got {constrained!r}")
         with self.compute_threads():
-            return self.learner.observe(state, action, next_state, adopt)
+            return self.learner.observe(state, action, next_state, adopt, constrained)
 
     def compute_threads(self) -> contextlib.AbstractContextManager[None]:
         """The torch thread setting the agent's calls run under: ``config.threads`` (restored
@@ -417,7 +404,14 @@ class OnlineValueIteration(LearnerOwner, SB3Shape, Checkpointing, nn.Module):
         return s, a, s1
 
     def learn_transition(
-        self, s: torch.Tensor, a: torch.Tensor, s1: torch.Tensor, *, sweeps: int, train: bool
+        self,
+        s: torch.Tensor,
+        a: torch.Tensor,
+        s1: torch.Tensor,
+        *,
+        sweeps: int,
+        train: bool,
+        constrained: bool = False,
     ) -> StepInfo:
         """Algorithm 1's learning from one transition checked by :meth:`check_transition`:
         GP^d add or project, GP^v addition, ``sweeps`` backups and (``train``) the
@@ -429,6 +423,7 @@ class OnlineValueIteration(LearnerOwner, SB3Shape, Checkpointing, nn.Module):
             s, s1: ``d`` states; a: ``da`` action (tensors on the agent's device, wrapped).
             sweeps: backups of every GP^v target after the additions.
             train: run the hyperparameter rounds due at this transition.
+            constrained: keep the transition out of GP^d (see :meth:`observe`).
         """
         t = {"start": time.perf_counter()}
         # everything that can fail on the data is computed before anything changes
@@ -439,7 +434,13 @@ class OnlineValueIteration(LearnerOwner, SB3Shape, Checkpointing, nn.Module):
                 v1 = self.q_function.value_at(s1.unsqueeze(0))  # 1: V as the backup reads it
                 y = (self.reward(s1.unsqueeze(0)) + self.config.gamma * v1).unsqueeze(-1)
         # GP^d: add or project (lines 3-8); the target is the wrapped state change
-        added_d = self.dynamics.observe(torch.cat([s, a]), target_d)
+        if constrained:
+            self.num_constrained += 1
+            self.logger.record("dynamics/constrained", float(self.num_constrained))
+        if constrained and self.config.dynamics.constrained == "exclude":
+            added_d = None  # the bound decided the step, not the free dynamics GP^d models
+        else:
+            added_d = self.dynamics.observe(torch.cat([s, a]), target_d)
         t["dynamics"] = time.perf_counter()
         # GP^v: add s_t with R(s_{t+1}) + gamma V(s_{t+1}) (lines 10-12)
         if added_v:

@@ -165,12 +165,16 @@ class ChangeMonitor:
         z = (target - mu[0]) / var[0].clamp_min(1e-300).sqrt()
         return z.cpu().numpy()
 
-    def observe(self, state: Any, action: Any, next_state: Any) -> Any:
-        """Score, update, log, then ``agent.observe``."""
+    def observe(
+        self, state: Any, action: Any, next_state: Any, *, constrained: bool = False
+    ) -> Any:
+        """Score, update, log, then ``agent.observe`` (a ``constrained`` transition that GP^d
+        excludes is not scored either: the bound, not the dynamics GP^d models, decided it)."""
         self.num_steps += 1
         z = np.full(self.agent.config.state_dim, np.nan)
         alarm = False
-        if self.num_steps > self.config.warmup:
+        skip = constrained and self.agent.config.dynamics.constrained == "exclude"
+        if self.num_steps > self.config.warmup and not skip:
             z = self.residual(state, action, next_state)
             if np.isfinite(z).all():
                 alarm = self.cusum.update(z)
@@ -183,4 +187,4 @@ class ChangeMonitor:
             if self.config.policy == "pause":
                 hyper = self.agent.hyper
                 hyper.pause_until(self.agent.num_steps + self.config.pause_transitions)
-        return self.agent.observe(state, action, next_state)
+        return self.agent.observe(state, action, next_state, constrained=constrained)

@@ -80,6 +80,7 @@ FLAT_KEYS: dict[str, tuple[str, str]] = {
     "eviction_dynamics": ("dynamics", "eviction"),
     "dynamics_noise_floor": ("dynamics", "noise_floor"),
     "projection": ("dynamics", "projection"),
+    "dynamics_constrained": ("dynamics", "constrained"),
     "nu_value": ("value", "nu"),
     "capacity_value": ("value", "budget"),
     "eviction_value": ("value", "eviction"),

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+import torch
 
 from torchgpvi import _validation as V
 from torchgpvi.errors import InputValidationError
@@ -104,6 +105,16 @@ class ActionConfig:
         """``da``."""
         return len(self.low)
 
+    def grid(self, **tensor_kw: object) -> torch.Tensor:
+        """The ``grid_points^da x da`` action grid (bounds included, ``meshgrid(ij)`` order);
+        ``tensor_kw``: ``dtype``, ``device``."""
+        axes = [
+            torch.linspace(lo, hi, self.grid_points, **tensor_kw)
+            for lo, hi in zip(self.low, self.high)
+        ]  # type: ignore[arg-type]
+        mesh = torch.meshgrid(*axes, indexing="ij")
+        return torch.stack([m.reshape(-1) for m in mesh], dim=-1)
+
 
 @dataclass(frozen=True)
 class SupportSetConfig:
@@ -143,15 +154,23 @@ class DynamicsConfig(SupportSetConfig):
             into the targets with the stable, posterior-mean gain; see ``docs/gp.md``) or
             ``"none"`` (dropped). The literal gain of the paper diverges and is available only
             on :class:`~torchgpvi.gp.OnlineGP`, where its test documents that.
+        constrained: what GP^d does with a transition a state bound decided (``observe(...,
+            constrained=True)``, from the env's ``info["constrained"]``: the blimp on the floor,
+            whose velocity stays 0 whatever the thrust): ``"include"`` (the paper: learned as
+            if it were free dynamics, and eq. 9 spreads it over the model) or ``"exclude"``
+            (kept out of GP^d; GP^v's addition and the sweeps go on). ``"include"`` stays the
+            default until the blimp experiment's tables are measured with ``"exclude"``.
     """
 
     budget: int | None = 150
     eviction: str = "informative"
     projection: Literal["posterior", "none"] = "posterior"
+    constrained: Literal["include", "exclude"] = "include"
 
     def __post_init__(self) -> None:
         self._check("dynamics")
         check_choice(self.projection, "projection", ("posterior", "none"))
+        check_choice(self.constrained, "dynamics_constrained", ("include", "exclude"))
 
 
 @dataclass(frozen=True)

@@ -339,7 +339,7 @@ class _TickLoop:
             self.behind.append(0)
         return a
 
-    def observe(self, s: np.ndarray, a: np.ndarray, s1: np.ndarray) -> Any:
+    def observe(self, s: np.ndarray, a: np.ndarray, s1: np.ndarray, **kw: Any) -> Any:
         """The learner: ``agent.observe`` (just sending it, in the background), the adoption
         without a lead, and the tick's lateness; moves ``tick`` to the next one."""
         agent, clock = self.agent, self.clock
@@ -347,9 +347,9 @@ class _TickLoop:
         if not self.learn:
             out = None
         elif self.background:
-            out = agent.observe(s, a, s1, adopt=False)
+            out = agent.observe(s, a, s1, adopt=False, **kw)
         else:
-            out = agent.observe(s, a, s1)
+            out = agent.observe(s, a, s1, **kw)
         t1 = clock()
         if self.background and self.lead is None:  # the slack: adopt the newest models now
             agent.adopt_published()

@@ -42,9 +42,12 @@ ObsToState = Callable[[np.ndarray], np.ndarray]
 
 
 class Learner(Protocol):
-    """What :func:`rollout` feeds: ``observe(s, a, s1)`` for every transition."""
+    """What :func:`rollout` feeds: ``observe(s, a, s1)`` for every transition, and
+    ``observe(s, a, s1, constrained=True)`` for one whose step's ``info["constrained"]`` the env
+    set (a bound of the state, not the free dynamics, decided it: the agent keeps it out of
+    GP^d)."""
 
-    def observe(self, state: Any, action: Any, next_state: Any) -> Any: ...
+    def observe(self, state: Any, action: Any, next_state: Any, **kw: Any) -> Any: ...
 
 
 class Actor(Protocol):
@@ -183,7 +186,12 @@ def rollout(
             a = a.reshape(shape)
         obs, r, terminated, truncated, info1 = env.step(a)
         s1 = to_state(obs)
-        out = learner.observe(s, a, s1) if learner is not None else None
+        if learner is None:
+            out = None
+        elif info1.get("constrained", False):  # a bound decided the step (env's info)
+            out = learner.observe(s, a, s1, constrained=True)
+        else:
+            out = learner.observe(s, a, s1)
         ms = 1e3 * (timer() - t0)
         states.append(s1)
         actions.append(a)

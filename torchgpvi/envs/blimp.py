@@ -397,7 +397,11 @@ class Blimp(gym.Env[np.ndarray, np.ndarray]):
 
         Returns:
             ``(observation, r_t, terminated=False, truncated, info)`` with ``r_t = -d_t^2`` of the
-            true state before the step; ``info`` also holds the applied ``"action"``.
+            true state before the step; ``info`` also holds the applied ``"action"`` and
+            ``"constrained"``: whether the true altitude ends the step at the floor or the
+            ceiling (the bound then stopped the blimp, whatever the thrust: not the free
+            dynamics; the agent keeps such a transition out of GP^d, see
+            :meth:`~torchgpvi.OnlineValueIteration.observe`; lifting off a bound is free).
         """
         a = np.asarray(action, dtype=np.float64).reshape(-1)
         if a.shape != (1,) or not np.isfinite(a[0]):
@@ -423,6 +427,8 @@ class Blimp(gym.Env[np.ndarray, np.ndarray]):
         info = self._info()
         info["extra_mass"] = extra
         info["action"] = u
+        h1 = p.goal_altitude - float(d)
+        info["constrained"] = bool(h1 <= 0.0 or h1 >= p.ceiling)
         truncated = self._steps >= self.max_steps
         return self._observe(), reward, False, truncated, info
 

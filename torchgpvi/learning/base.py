@@ -89,8 +89,16 @@ class Learner(Protocol):
     stats: LearnerStats
     errors: list[str]
 
-    def observe(self, state: Any, action: Any, next_state: Any, adopt: bool = True) -> StepInfo:
-        """Learn (or queue) one transition; validated by the agent before anything changes."""
+    def observe(
+        self,
+        state: Any,
+        action: Any,
+        next_state: Any,
+        adopt: bool = True,
+        constrained: bool = False,
+    ) -> StepInfo:
+        """Learn (or queue) one transition; validated by the agent before anything changes.
+        ``constrained``: keep it out of GP^d (the agent's ``observe``)."""
         ...
 
     def adopt(self) -> bool:

@@ -33,16 +33,25 @@ class InProcessLearner:
         self.stats = LearnerStats(transitions=agent.num_steps)
         self.errors: list[str] = []
 
-    def observe(self, state: Any, action: Any, next_state: Any, adopt: bool = True) -> StepInfo:
+    def observe(
+        self,
+        state: Any,
+        action: Any,
+        next_state: Any,
+        adopt: bool = True,
+        constrained: bool = False,
+    ) -> StepInfo:
         """Validate, then learn one transition (``d`` / ``da`` / ``d``; ``adopt`` is ignored:
-        the models are always current).
+        the models are always current; ``constrained``: kept out of GP^d).
 
         Raises:
             InputValidationError: naming the bad argument; nothing changed.
         """
         agent = self._agent
         s, a, s1 = agent.check_transition(state, action, next_state)
-        info = agent.learn_transition(s, a, s1, sweeps=agent.config.sweeps, train=True)
+        info = agent.learn_transition(
+            s, a, s1, sweeps=agent.config.sweeps, train=True, constrained=constrained
+        )
         st = self.stats
         st.transitions = agent.num_steps
         st.sweeps = agent.num_sweeps

@@ -105,8 +105,8 @@ class LearnerOwner:
         if not pending:
             return
         self.num_steps = pending[0][0]
-        for _, s, a, s1 in pending:
-            self.learner.observe(s, a, s1)
+        for _, s, a, s1, constrained in pending:
+            self.learner.observe(s, a, s1, constrained=constrained)
 
     def wait_learning(self, timeout: float | None = None) -> None:
         """Block until the models in use include every observed transition (for evaluations

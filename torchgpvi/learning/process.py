@@ -179,8 +179,8 @@ class ProcessLearner:
     Args:
         agent: the owning :class:`~torchgpvi.OnlineValueIteration`; the process starts from
             its current models.
-        pending: ``(index, s, a, s1)`` transitions observed but not learned by those models
-            (a restart's), sent to the process first.
+        pending: ``(index, s, a, s1, constrained)`` transitions observed but not learned by
+            those models (a restart's), sent to the process first.
         dropped: transitions lost before (carried over from a previous learner's stats).
 
     Raises:
@@ -192,7 +192,8 @@ class ProcessLearner:
     def __init__(
         self,
         agent: Any,
-        pending: collections.deque[tuple[int, np.ndarray, np.ndarray, np.ndarray]] | None = None,
+        pending: collections.deque[tuple[int, np.ndarray, np.ndarray, np.ndarray, bool]]
+        | None = None,
         *,
         learned: int | None = None,
         dropped: int = 0,
@@ -212,7 +213,7 @@ class ProcessLearner:
         self._flushes = 0
         self.sent = learned  # the index of the next transition
         self.learned = learned  # transitions learned, as of the newest publication read
-        self._pending: collections.deque[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = (
+        self._pending: collections.deque[tuple[int, np.ndarray, np.ndarray, np.ndarray, bool]] = (
             collections.deque()
         )
         payload = checkpoint.payload(agent)
@@ -252,9 +253,16 @@ class ProcessLearner:
         return self._proc.heartbeat_age() > self.config.heartbeat_timeout
 
     # ---------------------------------------------------------------- observe
-    def observe(self, state: Any, action: Any, next_state: Any, adopt: bool = True) -> StepInfo:
-        """Validate and send one transition (never blocks); with ``adopt``, adopt what was
-        published.
+    def observe(
+        self,
+        state: Any,
+        action: Any,
+        next_state: Any,
+        adopt: bool = True,
+        constrained: bool = False,
+    ) -> StepInfo:
+        """Validate and send one transition (never blocks; ``constrained`` travels with it);
+        with ``adopt``, adopt what was published.
 
         Raises:
             InputValidationError: naming the bad argument; nothing changed.
@@ -262,7 +270,7 @@ class ProcessLearner:
         agent = self._agent()
         t0 = time.perf_counter()
         s, a, s1 = agent.check_transition(state, action, next_state, numpy=True)
-        self._send(agent.num_steps, s, a, s1)
+        self._send(agent.num_steps, s, a, s1, constrained)
         agent.num_steps += 1
         t1 = time.perf_counter()
         if adopt:
@@ -273,7 +281,9 @@ class ProcessLearner:
             agent.logger.record(f"time/{k}_ms", v)
         return StepInfo(None, None, 0.0, timings)
 
-    def _send(self, index: int, s: np.ndarray, a: np.ndarray, s1: np.ndarray) -> None:
+    def _send(
+        self, index: int, s: np.ndarray, a: np.ndarray, s1: np.ndarray, constrained: bool = False
+    ) -> None:
         """Keep the transition until adopted models include it; queue it if the process
         runs. Past ``max_backlog`` kept transitions the oldest is let go: still learned if the
         process has it, else lost (counted, warned once)."""
@@ -284,9 +294,9 @@ class ProcessLearner:
                 self._drop(1)
             else:  # the process has it: lost only if it dies before publishing it
                 self._let_go = oldest + 1
-        pend.append((index, s, a, s1))
+        pend.append((index, s, a, s1, constrained))
         if self.alive:
-            self._proc.inbox.put(("transition", s, a, s1))
+            self._proc.inbox.put(("transition", s, a, s1, constrained))
             self.sent = index + 1
 
     def _drop(self, n: int) -> None:

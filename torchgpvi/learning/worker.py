@@ -282,11 +282,12 @@ def _serve(agent: Any, inbox: Any, outbox: Any) -> None:
         ended = False
         if moved:  # (1) every queued transition, one set of sweeps for the batch
             last = len(moved) - 1
-            for i, (s, a, s1) in enumerate(moved):
+            for i, (s, a, s1, constrained) in enumerate(moved):
                 agent.learn_transition(
                     *agent.check_transition(s, a, s1),
                     sweeps=agent.config.sweeps if i == last else 0,
                     train=False,
+                    constrained=constrained,
                 )
             extra = 0
         elif rounds.gen is not None:  # (2) a slice of the round in progress
