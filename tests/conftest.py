@@ -42,6 +42,7 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(skip)
 
 
+@pytest.hookimpl(optionalhook=True)  # pytest-xdist's hook: unknown without it
 def pytest_xdist_auto_num_workers(config):
     """``-n auto`` (``make test``): one worker more than the cores. Many tests wait on learner
     processes and command-line subprocesses as much as they compute, so a spare worker keeps

@@ -108,7 +108,6 @@ def test_a_flight_on_the_floor_keeps_floor_transitions_out_of_gp_d():
     assert len(agent.dynamics) == 20 - n_constrained - agent.dynamics.n_projected
 
 
-
 def test_by_default_a_constrained_transition_is_learned_as_the_paper_does_and_counted():
     agent = blimp_agent(0, background=False)
     assert agent.config.dynamics.constrained == "include"

@@ -112,7 +112,13 @@ def refine_actions(
 
 
 def refine_greedy(
-    qf: QFunction, state: torch.Tensor, q: torch.Tensor, grid: torch.Tensor, acts: ActionConfig
+    qf: QFunction,
+    state: torch.Tensor,
+    q: torch.Tensor,
+    grid: torch.Tensor,
+    low: torch.Tensor,
+    high: torch.Tensor,
+    acts: ActionConfig,
 ) -> torch.Tensor:
     """One state's grid argmax refined: moved to its parabola's vertex (:func:`grid_vertex`),
     then ``acts.gradient_steps`` projected Adam steps on ``Q`` (:func:`refine_actions`); the
@@ -122,13 +128,12 @@ def refine_greedy(
         qf: the Q-function.
         state: ``d``.
         q: ``p`` Q-values of ``state`` on ``grid`` (``p x da``).
-        acts: the action settings (bounds, points per dimension, steps, step size).
+        low, high: ``da`` bounds, on ``grid``'s device (the agent's buffers: no copy per call).
+        acts: the action settings (points per dimension, steps, step size).
 
     Returns:
         ``da``.
     """
-    low = torch.as_tensor(acts.low, dtype=grid.dtype, device=grid.device)
-    high = torch.as_tensor(acts.high, dtype=grid.dtype, device=grid.device)
     with torch.no_grad():
         start = grid_vertex(q, grid, acts.grid_points, low, high)
     refined, q_ref = refine_actions(

@@ -307,7 +307,15 @@ class OnlineValueIteration(LearnerOwner, SB3Shape, Checkpointing, nn.Module):
                 q = self.q_function.at_state(state, self.action_grid)  # p
                 a = self.action_grid[q.argmax()]
             if acts.selection == "gradient":
-                a = refine_greedy(self.q_function, state, q, self.action_grid, acts)
+                a = refine_greedy(
+                    self.q_function,
+                    state,
+                    q,
+                    self.action_grid,
+                    self.action_low,
+                    self.action_high,
+                    acts,
+                )
         return a
 
     def act(self, state: object, explore: bool = True) -> np.ndarray:

@@ -325,9 +325,11 @@ REALTIME_RUNS: dict[str, str] = {
 """The blocks of ``benchmarks/realtime.py`` runs -> their results files."""
 
 
-def _realtime_run(rel: str) -> Callable[[Path], str]:
+def _text_block(text: Callable[[dict], str], rel: str) -> Callable[[Path], str]:
+    """A renderer: ``text`` of the results file ``rel``, as a ``text`` code block."""
+
     def render(root: Path) -> str:
-        return f"```text\n{realtime_text(load(root, rel))}\n```\n"
+        return f"```text\n{text(load(root, rel))}\n```\n"
 
     return render
 
@@ -339,25 +341,11 @@ REALTIME_FLAT_RUNS = {
 """Earlier 100-episode runs (:func:`realtime_flat_text`, without the command line)."""
 
 
-def _realtime_flat_run(rel: str) -> Callable[[Path], str]:
-    def render(root: Path) -> str:
-        return f"```text\n{realtime_flat_text(load(root, rel))}\n```\n"
-
-    return render
-
-
 SOAK = {
     "soak-lead": "docs/data/soak_realtime_20000_lead.json",
     "soak-process": "docs/data/soak_realtime_20000.json",
 }
 """The soak blocks' results files (``benchmarks/soak.py --steps 20000 --json ...``)."""
-
-
-def _soak(rel: str) -> Callable[[Path], str]:
-    def render(root: Path) -> str:
-        return f"```text\n{soak_text(load(root, rel))}\n```\n"
-
-    return render
 
 
 def gradient_act_table(rows: Sequence[dict]) -> str:
@@ -396,8 +384,8 @@ BLOCKS: dict[str, Callable[[Path], str]] = {
     "threads-loaded": _threads_loaded,
     "learner-faults": _learner_faults,
     "realtime-flat": _realtime_flat,
-    **{name: _soak(rel) for name, rel in SOAK.items()},
-    **{name: _realtime_run(rel) for name, rel in REALTIME_RUNS.items()},
-    **{name: _realtime_flat_run(rel) for name, rel in REALTIME_FLAT_RUNS.items()},
+    **{name: _text_block(soak_text, rel) for name, rel in SOAK.items()},
+    **{name: _text_block(realtime_text, rel) for name, rel in REALTIME_RUNS.items()},
+    **{name: _text_block(realtime_flat_text, rel) for name, rel in REALTIME_FLAT_RUNS.items()},
 }
 """The timing block names -> renderers."""
