@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import os
-
 import pytest
 import torch
 
@@ -40,11 +38,3 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     for item in items:
         if "cuda" in item.keywords and not torch.cuda.is_available():
             item.add_marker(skip)
-
-
-@pytest.hookimpl(optionalhook=True)  # pytest-xdist's hook: unknown without it
-def pytest_xdist_auto_num_workers(config):
-    """``-n auto`` (``make test``): one worker more than the cores. Many tests wait on learner
-    processes and command-line subprocesses as much as they compute, so a spare worker keeps
-    the cores busy (on 2 cores: 4.1 min against 4.5 with one worker per core)."""
-    return (os.cpu_count() or 1) + 1
