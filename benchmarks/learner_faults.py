@@ -16,13 +16,17 @@ is quick), per case (``--repeats`` times, the median and the largest):
 * the owner killed (SIGTERM, SIGKILL), the agent dropped (garbage-collected) and the interpreter
   exiting with a hung learner and no ``close()``: seconds until the learner process is gone;
 * an absurd state (``theta_dot = 1e200``): rejected naming ``next_state``, the models unchanged,
-  the learner alive.
+  the learner alive;
+* starting a learner, in a fresh interpreter per start method: seconds of the first start and
+  of the later ones (``forkserver``, the default where the platform has it, pays the imports of
+  torch, GPyTorch and the package once, in the fork server; ``spawn`` pays them per learner).
 """
 
 from __future__ import annotations
 
 import argparse
 import gc
+import json
 import os
 import signal
 import subprocess
@@ -188,6 +192,35 @@ def case_owner(mode: str) -> dict:
         proc.kill()
 
 
+_STARTS = textwrap.dedent(
+    """
+    import json, sys, time
+    from torchgpvi.learning import process
+    from torchgpvi.presets import pendulum_agent
+    if sys.argv[1] == "spawn":
+        import multiprocessing as mp
+        process._context = lambda: mp.get_context("spawn")
+    times = []
+    for _ in range(4):
+        t0 = time.perf_counter()
+        agent = pendulum_agent(0, background=True, value_points=20, n_actions=5)
+        times.append(time.perf_counter() - t0)
+        agent.close()
+    print(json.dumps(times), flush=True)
+    """
+)
+
+
+def case_start(method: str) -> dict:
+    """Seconds to construct a background agent (its learner started and ready): the first
+    start in a fresh interpreter and the median of the three after it."""
+    out = subprocess.run(
+        [sys.executable, "-c", _STARTS, method], capture_output=True, text=True, check=True
+    )
+    times = json.loads(out.stdout.splitlines()[-1])
+    return {"first_start_s": times[0], "later_start_s": float(np.median(times[1:]))}
+
+
 def case_gc() -> dict:
     agent = _agent()
     pid = agent.learner.pid
@@ -249,6 +282,8 @@ def main(argv: list[str] | None = None) -> dict:
         gc.collect()
     results["learner dead for 60 transitions"] = [case_dead()]
     results["absurd state 1e200"] = [case_absurd()]
+    for method in ("spawn", "forkserver"):
+        results[f"learner start ({method})"] = [case_start(method) for _ in range(a.repeats)]
     print(learner_faults_table(results))
     out = {"machine": info, "repeats": a.repeats, "results": results}
     if a.json:

@@ -99,7 +99,9 @@ def test_close_drains_the_queue_and_returns_within_a_second(agent):
     assert gone_within(pid, 1.0)
 
 
-def test_a_hung_learner_raises_a_named_error_writes_nothing_and_is_killed(agent, tmp_path):
+def test_a_hung_learner_raises_a_named_error_writes_nothing_and_is_killed(tmp_path):
+    """(A 2.5 s heartbeat timeout instead of the default 5 s: the same path, sooner.)"""
+    agent = pendulum_agent(0, background=True, heartbeat_timeout=2.5, **SMALL)
     for s, a, s1 in transitions(2, 10):
         agent.observe(s, a, s1)
     agent.wait_learning()
@@ -202,9 +204,11 @@ def test_the_learner_is_closed_when_the_agent_is_garbage_collected():
 _SCRIPT = textwrap.dedent(
     """
     import os, signal, sys, time
+    from multiprocessing import forkserver
     from torchgpvi.presets import pendulum_agent
     agent = pendulum_agent(0, background=True, value_points=20, n_actions=5)
-    print(agent.learner.pid, flush=True)
+    server = forkserver._forkserver._forkserver_pid or 0  # 0: spawned (no fork server)
+    print(agent.learner.pid, server, flush=True)
     if sys.argv[1] == "stop-and-exit":
         os.kill(agent.learner.pid, signal.SIGSTOP)
         sys.exit(0)  # no close(): the interpreter must still exit
@@ -213,37 +217,44 @@ _SCRIPT = textwrap.dedent(
 )
 
 
-def _start(mode: str) -> tuple[subprocess.Popen, int]:
+def _start(mode: str) -> tuple[subprocess.Popen, int, int]:
     proc = subprocess.Popen(
         [sys.executable, "-c", _SCRIPT, mode], stdout=subprocess.PIPE, text=True
     )
     line = proc.stdout.readline()
-    assert line.strip().isdigit(), line
-    return proc, int(line)
+    learner, server = line.split()
+    return proc, int(learner), int(server)
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
 def test_the_learner_dies_with_its_owner(sig):
-    owner, learner = _start("wait")
+    """The learner and the fork server it was forked from (where the platform has one)."""
+    owner, learner, server = _start("wait")
     try:
+        if sys.platform == "linux":
+            assert server > 0 and server != learner
         owner.send_signal(sig)
         owner.wait(10)
         assert gone_within(learner, 5.0), "the learner outlived its owner"
+        assert not server or gone_within(server, 5.0), "the fork server outlived its owner"
     finally:
         owner.kill()
-        if not gone_within(learner, 0):
-            os.kill(learner, signal.SIGKILL)
+        for pid in (learner, server):
+            if pid and not gone_within(pid, 0):
+                os.kill(pid, signal.SIGKILL)
 
 
 def test_the_interpreter_exits_with_a_hung_learner_and_no_close():
-    owner, learner = _start("stop-and-exit")
+    owner, learner, server = _start("stop-and-exit")
     try:
         assert owner.wait(15) == 0
         assert gone_within(learner, 5.0)
+        assert not server or gone_within(server, 5.0)
     finally:
         owner.kill()
-        if not gone_within(learner, 0):
-            os.kill(learner, signal.SIGKILL)
+        for pid in (learner, server):
+            if pid and not gone_within(pid, 0):
+                os.kill(pid, signal.SIGKILL)
 
 
 @pytest.mark.parametrize("background", [False, True])

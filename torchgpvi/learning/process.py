@@ -14,9 +14,11 @@ models it last published. What this side guarantees:
 * **Nothing hangs.** A heartbeat shared with the process tells a stopped or frozen learner
   from a busy one; :meth:`ProcessLearner.flush` raises
   :class:`~torchgpvi.errors.LearnerTimeoutError` past its timeout, or as soon as the heartbeat
-  stops, instead of returning models that miss transitions. :meth:`ProcessLearner.close`
-  drains the process's queue while it waits (the multiprocessing "joining processes that use
-  queues" deadlock), then terminates and finally kills it: it returns within about a second.
+  stops, instead of returning models that miss transitions. Publications come through a
+  pipe that a reading thread empties (:mod:`~torchgpvi.learning.channel`): no read waits on
+  half a message from a process stopped or killed while it was sending.
+  :meth:`ProcessLearner.close` asks the process to stop, then terminates and finally kills
+  it: it returns within about a second.
 * **Nothing outlives its owner.** The process ends by itself when its owner dies (SIGTERM,
   SIGKILL: its watchdog sees it re-parented) and is closed when the agent is
   garbage-collected or the interpreter exits without ``close()``.
@@ -33,7 +35,6 @@ import collections
 import contextlib
 import copy
 import multiprocessing as mp
-import queue
 import sys
 import threading
 import time
@@ -46,6 +47,7 @@ import numpy as np
 
 from torchgpvi import checkpoint
 from torchgpvi.errors import LearnerError, LearnerTimeoutError, TorchGPVIError, TorchGPVIWarning
+from torchgpvi.learning import channel
 from torchgpvi.learning.base import LearnerStats, StepInfo, at_threads
 from torchgpvi.learning.worker import Publication, adopt, learner_main, merge
 
@@ -90,22 +92,43 @@ def _main_module_hidden() -> Iterator[None]:
                 main.__dict__[key] = value
 
 
+_PRELOAD = ["torchgpvi.learning.worker"]
+
+
+def _context() -> Any:
+    """The start method of learner processes: ``forkserver`` where the platform has it, else
+    ``spawn`` (never ``fork``: unsafe with threads and CUDA).
+
+    The fork server is a fresh interpreter, started on the first learner, that imports torch,
+    GPyTorch and this package once (:func:`multiprocessing.set_forkserver_preload`); each
+    learner is then forked from it, so starting one does not pay those imports again
+    (``docs/learner.md``). It exits with its owner, and what it forks is re-parented then
+    (the learner's watchdog ends it). It sees the environment of the moment it started:
+    a variable such as ``CUDA_VISIBLE_DEVICES`` must be set before the first learner.
+    """
+    if "forkserver" in mp.get_all_start_methods():
+        ctx = mp.get_context("forkserver")
+        ctx.set_forkserver_preload(_PRELOAD)
+        return ctx
+    return mp.get_context("spawn")
+
+
 class _Process:
     """The learner process, its two queues and its heartbeat (no reference to the agent, so
     that a finaliser of the agent can close it)."""
 
     def __init__(self, payload: dict[str, Any], threads: int, start_timeout: float) -> None:
         global _ATEXIT
-        ctx = mp.get_context("spawn")  # fork is unsafe with threads and CUDA
+        ctx = _context()
         self.inbox = ctx.Queue()
-        self.outbox = ctx.Queue()
+        self.outbox, writer = channel.pipe(ctx)
         self.beat = ctx.Value("d", time.monotonic(), lock=False)
         self.proc = ctx.Process(
             target=learner_main,
             args=(
                 {**payload, "threads": threads},
                 self.inbox,
-                self.outbox,
+                writer,
                 self.beat,
                 mp.current_process().pid,
             ),
@@ -117,38 +140,34 @@ class _Process:
         if not _ATEXIT:  # registered after multiprocessing's hook: runs before it
             atexit.register(_close_all)
             _ATEXIT = True
-        with _main_module_hidden():
-            self.proc.start()
-        _LIVE.add(self)
         try:
-            kind, _, msg = self.outbox.get(timeout=start_timeout)
-        except queue.Empty:
+            with _main_module_hidden():
+                self.proc.start()
+        finally:
+            self.outbox.started()
+        _LIVE.add(self)
+        first = self.outbox.get(timeout=start_timeout)
+        if first is None:
             self.close()
-            raise LearnerError(
-                f"the learner process did not start within {start_timeout} s"
-            ) from None
+            raise LearnerError(f"the learner process did not start within {start_timeout} s")
+        kind, _, msg = first
         if kind != "ready":
             self.close()
             raise LearnerError(f"the learner process failed to start: {msg}")
 
     def get(self, timeout: float | None) -> tuple[str, Any, Any] | None:
-        """The next message (``None``: none within ``timeout``; ``0``: do not wait)."""
-        try:
-            if timeout is None or timeout <= 0:
-                return self.outbox.get_nowait()
-            return self.outbox.get(timeout=timeout)
-        except queue.Empty:
-            return None
-        except (EOFError, OSError):  # the pipe went away with the process
-            return None
+        """The next message (``None``: none within ``timeout``, or the process is gone;
+        ``0``: do not wait). Never blocks longer than ``timeout`` (:mod:`.channel`)."""
+        return self.outbox.get(timeout)
 
     def heartbeat_age(self) -> float:
         """Seconds since the process last beat."""
         return time.monotonic() - self.beat.value
 
     def close(self, grace: float = 0.5) -> None:
-        """Stop the process (idempotent) within about ``grace + 0.3`` s: ask, drain the queue
-        while it ends, then SIGTERM, then SIGKILL."""
+        """Stop the process (idempotent) within about ``grace + 0.3`` s: ask, then SIGTERM,
+        then SIGKILL. (The outbox's reading thread keeps reading meanwhile, so the process's
+        sending is never what it waits on.)"""
         with self._lock:
             if self.closed:
                 return
@@ -158,19 +177,16 @@ class _Process:
             if self.proc.is_alive():
                 with contextlib.suppress(Exception):
                     self.inbox.put(("stop",))
-                deadline = time.monotonic() + grace
-                while self.proc.is_alive() and time.monotonic() < deadline:
-                    self.get(0.02)  # drain: the process's feeder thread must not block
-                    self.proc.join(0.005)
+                self.proc.join(grace)
             for stop in (self.proc.terminate, self.proc.kill):
                 if not self.proc.is_alive():
                     break
                 stop()
                 self.proc.join(0.15)
         finally:
-            for q in (self.inbox, self.outbox):
-                q.cancel_join_thread()
-                q.close()
+            self.inbox.cancel_join_thread()  # a dead process's unread pipe must not block exit
+            self.inbox.close()
+            self.outbox.close()
 
 
 class ProcessLearner:

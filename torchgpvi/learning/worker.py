@@ -31,6 +31,7 @@ import numpy as np
 import torch
 
 from torchgpvi.gp.factor import Factor
+from torchgpvi.learning.channel import Sender
 
 __all__ = ["GPState", "Publication", "adopt", "learner_main", "merge", "publication"]
 
@@ -183,10 +184,26 @@ def _drain(inbox: Any, block: bool) -> list[Any]:
     return items
 
 
+def _owner_alive(owner: int) -> bool:
+    try:
+        os.kill(owner, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # a process of another user took the pid: the owner is gone
+        return False
+    return True
+
+
 def _watchdog(beat: Any, owner: int) -> None:
-    """Beat the heartbeat; end the process as soon as its owner is gone (re-parented)."""
+    """Beat the heartbeat; end the process as soon as its owner is gone.
+
+    The process's parent is the owner (``spawn``) or the fork server the owner started
+    (``forkserver``), which exits when the owner does: either way the process is re-parented
+    when its owner dies. The owner's pid is also checked directly.
+    """
+    parent = os.getppid()
     while True:
-        if os.getppid() != owner:
+        if os.getppid() != parent or not _owner_alive(owner):
             os._exit(0)
         beat.value = time.monotonic()
         time.sleep(_BEAT_S)
@@ -233,10 +250,10 @@ class _Rounds:
         return ended
 
 
-def learner_main(payload: dict[str, Any], inbox: Any, outbox: Any, beat: Any, owner: int) -> None:
+def learner_main(payload: dict[str, Any], inbox: Any, conn: Any, beat: Any, owner: int) -> None:
     """The learner process: rebuild the agent from ``payload`` (``payload["agent_class"]``,
-    in-process learning), then learn from the transitions in ``inbox`` and publish to
-    ``outbox`` until told to stop.
+    in-process learning), then learn from the transitions in ``inbox`` and publish through
+    ``conn`` (the writing end of the owner's :func:`.channel.pipe`) until told to stop.
 
     Its work, by priority: (1) the queued transitions, all of them at once (each added or
     projected, then one set of ``config.sweeps`` sweeps for the batch), published at once;
@@ -248,6 +265,7 @@ def learner_main(payload: dict[str, Any], inbox: Any, outbox: Any, beat: Any, ow
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the owner's
     threading.Thread(target=_watchdog, args=(beat, owner), daemon=True).start()
+    outbox = Sender(conn)
     try:
         torch.set_num_threads(payload.pop("threads"))
         warnings.simplefilter("ignore")  # reported through the publications instead
@@ -256,8 +274,7 @@ def learner_main(payload: dict[str, Any], inbox: Any, outbox: Any, beat: Any, ow
         _serve(agent, inbox, outbox)
     except BaseException as exc:  # reported, never swallowed
         outbox.put(("error", None, f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}"))
-        outbox.close()
-        outbox.join_thread()  # the message is in the pipe before the process ends
+        outbox.close(timeout=30.0)  # the message is in the pipe before the process ends
         return
     os._exit(0)  # told to stop: no interpreter teardown (the owner drains nothing more)
 
