@@ -81,7 +81,7 @@ def _results(root: Path) -> list[Path]:
     return sorted(root.glob("runs/*/results.json"))
 
 
-@pytest.mark.parametrize("mode", [["--realtime", "10"], ["--deterministic"]])
+@pytest.mark.parametrize("mode", [["--realtime", "40"], ["--deterministic"]])
 def test_ctrl_c_in_train_pendulum_is_one_line_and_keeps_the_results(tmp_path, mode):
     argv = ["train", "pendulum", *mode, "--episodes", "40", "--no-progress"]
     took, rc, err = _interrupt(argv, lambda: bool(_results(tmp_path)), tmp_path)

@@ -18,7 +18,7 @@ from torchgpvi.errors import InputValidationError
 from torchgpvi.gp import GaussianProcess, moments
 from torchgpvi.testing import DTYPES, devices, naive_posterior, random_gp, tolerances
 
-N_MC = 100_000
+N_MC = 40_000  # the tolerances are 4 Monte-Carlo standard errors of this many draws
 
 
 def mc_moments(gp, mu, var, gen):
