@@ -284,3 +284,24 @@ def test_sweep_floor_counts_the_terms_a_bounded_cutoff_must_keep():
     loose, _ = sweep_floor.kept_terms(agent, 1e3)
     strict, _ = sweep_floor.kept_terms(agent, 1e-12)
     assert loose == 0 and kept < strict
+
+
+def test_the_simplex_projection_of_the_contraction_probe_meets_its_optimality_conditions():
+    """``benchmarks/contraction_bounded.simplex_rows``: rows on the simplex, and the KKT
+    conditions of the Euclidean projection (one shift ``theta`` on the support, below it off)."""
+    import torch
+
+    from benchmarks.contraction_bounded import simplex_rows, stochastic_rows
+
+    gen = torch.Generator().manual_seed(0)
+    B = torch.randn(50, 30, generator=gen, dtype=torch.float64) * 3
+    P = simplex_rows(B)
+    assert torch.allclose(P.sum(1), torch.ones(50, dtype=torch.float64)) and (P >= 0).all()
+    for b, p in zip(B, P):
+        theta = (b - p)[p > 0]
+        assert torch.allclose(theta, theta[0].expand_as(theta))
+        assert ((b - theta[0])[p == 0] <= 1e-12).all()
+    e = torch.eye(30, dtype=torch.float64)[:5]
+    assert torch.equal(simplex_rows(e), e)  # already stochastic: unchanged
+    Q = stochastic_rows("positive", B)
+    assert torch.allclose(Q.sum(1), torch.ones(50, dtype=torch.float64)) and (Q >= 0).all()
