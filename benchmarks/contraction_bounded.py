@@ -126,7 +126,7 @@ def _row_stats(agent) -> tuple[float, float]:
     return float(B.abs().sum(1).median()), float(B.sum(1).median())
 
 
-def run(variant: str, seed: int, episodes: int) -> dict:
+def run(variant: str, seed: int, episodes: int, overrides: dict | None = None) -> dict:
     torch.set_num_threads(1)
     from torchgpvi.envs import PaperPendulum
     from torchgpvi.evaluation import pendulum_evaluator
@@ -136,7 +136,7 @@ def run(variant: str, seed: int, episodes: int) -> dict:
     shrunk: list[float] = []
     if variant != "gp":
         install(variant, shrunk)
-    agent = pendulum_agent(seed, background=False)
+    agent = pendulum_agent(seed, background=False, **(overrides or {}))
     rho, clipped, l1, sums = [], [], [], []
 
     def on_episode(rec) -> None:
@@ -152,6 +152,7 @@ def run(variant: str, seed: int, episodes: int) -> dict:
     out = {
         "variant": variant,
         "seed": seed,
+        "overrides": overrides or {},
         "rho_by_episode": rho,
         "clipped_sweeps_by_episode": clipped,
         "sweeps": agent.num_sweeps,
@@ -171,11 +172,15 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     ap.add_argument("--episodes", type=int, default=8)
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--value-points", type=int, default=None, help="preloaded GP^v states")
+    ap.add_argument("--value-budget", type=int, default=None, help="GP^v's budget")
     ap.add_argument("--out", required=True)
     a = ap.parse_args(argv)
     from benchmarks.common import machine, write_json
 
-    jobs = [(v, s, a.episodes) for v in a.variants for s in a.seeds]
+    over = {k: v for k, v in (("value_points", a.value_points), ("capacity_value", a.value_budget))}
+    over = {k: v for k, v in over.items() if v is not None}
+    jobs = [(v, s, a.episodes, over) for v in a.variants for s in a.seeds]
     ctx = multiprocessing.get_context("spawn")
     # a fresh process per run: install() replaces the read-out for the whole process
     with ProcessPoolExecutor(a.jobs, mp_context=ctx, max_tasks_per_child=1) as pool:
