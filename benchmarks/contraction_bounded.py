@@ -5,6 +5,10 @@
         --out docs/data/contraction_bounded_probe.json
     python benchmarks/contraction_bounded.py --variants simplex positive \
         --out docs/data/contraction_simplex_probe.json
+    python benchmarks/contraction_bounded.py --variants simplex --value-points 600 \
+        --value-budget 700 --out docs/data/contraction_simplex_dense_probe.json
+    python benchmarks/contraction_bounded.py --variants barycentric \
+        --out docs/data/contraction_barycentric_probe.json
 
 The GP read-out's backup is ``y -> max_a [I_R + gamma B_a y]``, where row ``b`` of ``B_a`` is
 ``K^-1 w`` and ``w = E[k(s', X)]`` (eq. 8). It is a sup-norm contraction when every row has
@@ -22,6 +26,14 @@ therefore shrinks them about threefold, which shortens the horizon. Two candidat
 and drop the negative lobes instead. ``simplex`` projects each row onto the probability simplex;
 ``positive`` keeps the positive part and renormalises. Both give stochastic rows, so the backup
 is a ``gamma``-contraction (rho = ``gamma``) whatever the data.
+
+Stochastic rows lose what the GP's negative lobes give: a read-out that follows the next state
+between support points. When one step moves the state by less than the points' spacing, the
+weights then fall on the state's own neighbourhood, and the backup sees no progress.
+``barycentric`` therefore projects each row onto the stochastic rows whose mean is the next
+state's mean (:func:`barycentric_rows`). Such rows reproduce every linear function of the state,
+like the barycentric interpolators of Munos & Moore, and the backup is still a
+``gamma``-contraction.
 
 Each candidate is installed by replacing
 :meth:`~torchgpvi.value_iteration.QFunction.expected_value` and ``policy_operator`` in this
@@ -47,8 +59,8 @@ if __package__ in (None, ""):  # run as a script: the checkout's root on sys.pat
 
 import torch
 
-VARIANTS = ("gp", "zero", "ybar", "low", "simplex", "positive")
-STOCHASTIC = ("simplex", "positive")
+VARIANTS = ("gp", "zero", "ybar", "low", "simplex", "positive", "barycentric")
+STOCHASTIC = ("simplex", "positive", "barycentric")
 
 
 def simplex_rows(B: torch.Tensor) -> torch.Tensor:
@@ -62,13 +74,62 @@ def simplex_rows(B: torch.Tensor) -> torch.Tensor:
     return torch.clamp(B - css.gather(1, r - 1) / r, min=0)
 
 
-def stochastic_rows(variant: str, B: torch.Tensor) -> torch.Tensor:
-    """The GP read-out's rows ``B`` (``q x n``) made stochastic: ``simplex`` (the projection)
-    or ``positive`` (the positive part, renormalised)."""
+def barycentric_rows(
+    B: torch.Tensor, D: torch.Tensor, iters: int = 40
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Each row ``b`` of ``B`` (``q x n``) projected onto ``{p >= 0, sum p = 1, sum_j p_j D_j =
+    0}``, with ``D`` (``q x n x d``) the offsets ``x_j - mu`` of the support points from the
+    row's next-state mean. The weights reproduce every linear function of the state, as
+    barycentric interpolation does (Munos & Moore), and they stay stochastic. The solver is a
+    semi-smooth Newton method on the ``1 + d`` multipliers, started from the simplex
+    projection. Rows where it does not converge (``mu`` outside the hull of the points) keep the
+    simplex projection. Returns ``(P, converged)``."""
+    q, n, d = D.shape
+    A = torch.cat([D.new_ones(q, n, 1), D], dim=2)  # q x n x (1 + d)
+    c = D.new_zeros(q, 1 + d)
+    c[:, 0] = 1.0
+    P0 = simplex_rows(B)
+    on = P0 > 0
+    lam = D.new_zeros(q, 1 + d)
+    lam[:, 0] = -((B - P0) * on).sum(1) / on.sum(1)
+    ridge = 1e-12 * torch.eye(1 + d, dtype=B.dtype, device=B.device)
+    for _ in range(iters):
+        z = B + (A @ lam.unsqueeze(-1)).squeeze(-1)
+        F = (A * z.clamp(min=0).unsqueeze(-1)).sum(1) - c
+        J = (A * (z > 0).to(B.dtype).unsqueeze(-1)).transpose(1, 2) @ A + ridge
+        lam = lam - torch.linalg.solve(J, F.unsqueeze(-1)).squeeze(-1)
+    P = (B + (A @ lam.unsqueeze(-1)).squeeze(-1)).clamp(min=0)
+    ok = ((A * P.unsqueeze(-1)).sum(1) - c).abs().amax(1) < 1e-6
+    return torch.where(ok.unsqueeze(1), P, P0), ok
+
+
+def offsets(fv, mu: torch.Tensor) -> torch.Tensor:
+    """``x_j - mu`` for GP^v's support ``x`` and ``q x d`` means: ``q x n x d`` (periodic
+    coordinates wrapped to the nearest image)."""
+    D = fv.X[0].unsqueeze(0) - mu.unsqueeze(1)
+    for i in fv.periodic:
+        D[..., i] = torch.remainder(D[..., i] + fv.period / 2, fv.period) - fv.period / 2
+    return D
+
+
+def stochastic_rows(
+    variant: str, B: torch.Tensor, fv=None, mu: torch.Tensor | None = None
+) -> torch.Tensor:
+    """The GP read-out's rows ``B`` (``q x n``) made stochastic: ``simplex`` (the projection),
+    ``positive`` (the positive part, renormalised) or ``barycentric`` (the projection that also
+    keeps the mean, :func:`barycentric_rows`; it needs GP^v's factor ``fv`` and the ``q x d``
+    means ``mu``)."""
     if variant == "simplex":
         return simplex_rows(B)
+    if variant == "barycentric":
+        P, ok = barycentric_rows(B, offsets(fv, mu))
+        CONVERGED.append(float(ok.double().mean()))
+        return P
     P = B.clamp(min=0)
     return P / P.sum(1, keepdim=True).clamp(min=1e-300)
+
+
+CONVERGED: list[float] = []  # per barycentric read-out: the fraction of rows that converged
 
 
 def _m0(variant: str, y: torch.Tensor) -> torch.Tensor | float:
@@ -92,7 +153,8 @@ def install(variant: str, shrunk: list[float]) -> None:
         Bt = fv.solve(W.T.unsqueeze(0))[0]  # n x q: the rows b, as columns
         if variant in STOCHASTIC:
             shrunk.append(float((Bt < 0).any(0).double().mean()))
-            return (stochastic_rows(variant, Bt.T) @ self.value.targets[:, 0]).reshape(batch)
+            P = stochastic_rows(variant, Bt.T, fv, m2)
+            return (P @ self.value.targets[:, 0]).reshape(batch)
         l1 = Bt.abs().sum(0)
         lam = torch.clamp(1.0 / l1, max=1.0)
         m0 = _m0(variant, self.value.targets[:, 0])
@@ -107,7 +169,8 @@ def install(variant: str, shrunk: list[float]) -> None:
             W = fv.expected_kernel(mu, var)[0]
             B = fv.solve(W.T.unsqueeze(0))[0].T  # m x m
             if variant in STOCHASTIC:
-                return self.gamma * stochastic_rows(variant, B), self.reward.expected(mu, var)
+                P = stochastic_rows(variant, B, fv, mu)
+                return self.gamma * P, self.reward.expected(mu, var)
             lam = torch.clamp(1.0 / B.abs().sum(1), max=1.0)
             m0 = _m0(variant, self.value.targets[:, 0])
             r = self.reward.expected(mu, var) + self.gamma * m0 * (1 - lam * B.sum(1))
@@ -163,6 +226,8 @@ def run(variant: str, seed: int, episodes: int, overrides: dict | None = None) -
         out["median_row_sum_by_episode"] = sums
     else:
         out["fraction_of_rows_shrunk"] = sum(shrunk) / max(1, len(shrunk))
+    if CONVERGED:
+        out["fraction_of_rows_barycentric"] = sum(CONVERGED) / len(CONVERGED)
     return out
 
 

@@ -305,3 +305,23 @@ def test_the_simplex_projection_of_the_contraction_probe_meets_its_optimality_co
     assert torch.equal(simplex_rows(e), e)  # already stochastic: unchanged
     Q = stochastic_rows("positive", B)
     assert torch.allclose(Q.sum(1), torch.ones(50, dtype=torch.float64)) and (Q >= 0).all()
+
+
+def test_the_barycentric_rows_of_the_contraction_probe_are_stochastic_and_keep_the_mean():
+    """``benchmarks/contraction_bounded.barycentric_rows`` on a 1-D SE GP's read-out weights:
+    inside the points' hull each row is stochastic and reproduces the query (every linear
+    function); outside it the row falls back to the simplex projection, still stochastic."""
+    import torch
+
+    from benchmarks.contraction_bounded import barycentric_rows, simplex_rows
+
+    X = torch.linspace(-3, 3, 25, dtype=torch.float64).unsqueeze(1)
+    K = torch.exp(-0.5 * (X - X.T) ** 2 / 0.25) + 1e-4 * torch.eye(25, dtype=torch.float64)
+    mu = torch.tensor([[-2.9], [0.13], [1.77], [3.5]], dtype=torch.float64)
+    B = torch.linalg.solve(K, torch.exp(-0.5 * (mu - X.T) ** 2 / 0.25).T).T
+    assert (B.abs().sum(1) > 1.5).all()  # the GP's rows have negative lobes
+    P, ok = barycentric_rows(B, (X.T - mu).unsqueeze(-1))
+    assert ok.tolist() == [True, True, True, False]
+    assert (P >= 0).all() and torch.allclose(P.sum(1), torch.ones(4, dtype=torch.float64))
+    assert torch.allclose((P[:3] * X.T).sum(1), mu[:3, 0], atol=1e-9)
+    assert torch.equal(P[3], simplex_rows(B[3:])[0])
