@@ -9,6 +9,8 @@
         --value-budget 700 --out docs/data/contraction_simplex_dense_probe.json
     python benchmarks/contraction_bounded.py --variants barycentric \
         --out docs/data/contraction_barycentric_probe.json
+    python benchmarks/contraction_bounded.py --variants simplex-act simplex-sweep \
+        --out docs/data/contraction_split_probe.json
 
 The GP read-out's backup is ``y -> max_a [I_R + gamma B_a y]``, where row ``b`` of ``B_a`` is
 ``K^-1 w`` and ``w = E[k(s', X)]`` (eq. 8). It is a sup-norm contraction when every row has
@@ -35,6 +37,10 @@ state's mean (:func:`barycentric_rows`). Such rows reproduce every linear functi
 like the barycentric interpolators of Munos & Moore, and the backup is still a
 ``gamma``-contraction.
 
+``simplex-act`` and ``simplex-sweep`` use the simplex read-out in one place only: in ``act``
+(the greedy actions, the evaluation included) with GP sweeps, or in the sweeps with the GP's
+``act``. They say which of the two the GP's negative lobes are needed for.
+
 Each candidate is installed by replacing
 :meth:`~torchgpvi.value_iteration.QFunction.expected_value` and ``policy_operator`` in this
 process: ``act``, the sweeps and ``backup_spectral_radius()`` all use it.
@@ -59,7 +65,12 @@ if __package__ in (None, ""):  # run as a script: the checkout's root on sys.pat
 
 import torch
 
-VARIANTS = ("gp", "zero", "ybar", "low", "simplex", "positive", "barycentric")
+VARIANTS = (
+    "gp", "zero", "ybar", "low", "simplex", "positive", "barycentric", "simplex-act",
+    "simplex-sweep",
+)  # fmt: skip
+SPLIT = {"simplex-act": True, "simplex-sweep": False}  # the simplex read-out only in act / not
+IN_ACT = [False]  # whether the agent's act (or predict) is running
 STOCHASTIC = ("simplex", "positive", "barycentric")
 
 
@@ -141,7 +152,14 @@ def install(variant: str, shrunk: list[float]) -> None:
     ``shrunk`` receives, per read-out, the fraction of rows with ``||b||_1 > 1``."""
     from torchgpvi import value_iteration as vi
 
+    gp_value, gp_operator = vi.QFunction.expected_value, vi.QFunction.policy_operator
+    split = SPLIT.get(variant)
+    if split is not None:
+        variant = "simplex"
+
     def expected_value(self, mu, var, *, n_images=None, cutoff=0.0):
+        if split is not None and IN_ACT[0] != split:
+            return gp_value(self, mu, var, n_images=n_images, cutoff=cutoff)
         if len(self.value) == 0:
             return mu.new_zeros(mu.shape[:-1])
         fv = self.value.factor()
@@ -162,6 +180,8 @@ def install(variant: str, shrunk: list[float]) -> None:
         return (m0 + lam * (W @ fv.alpha[0] - m0 * Bt.sum(0))).reshape(batch)
 
     def policy_operator(self, actions):
+        if split is True:  # the sweep's operator is the GP's
+            return gp_operator(self, actions)
         S = self.value.inputs
         with torch.no_grad():
             mu, var = self.next_state(S, actions)
@@ -200,6 +220,17 @@ def run(variant: str, seed: int, episodes: int, overrides: dict | None = None) -
     if variant != "gp":
         install(variant, shrunk)
     agent = pendulum_agent(seed, background=False, **(overrides or {}))
+    if variant in SPLIT:
+        act = agent.act
+
+        def act_flagged(*args, **kwargs):
+            IN_ACT[0] = True
+            try:
+                return act(*args, **kwargs)
+            finally:
+                IN_ACT[0] = False
+
+        agent.act = act_flagged
     rho, clipped, l1, sums = [], [], [], []
 
     def on_episode(rec) -> None:
