@@ -148,8 +148,10 @@ def _m0(variant: str, y: torch.Tensor) -> torch.Tensor | float:
 
 
 def install(variant: str, shrunk: list[float]) -> None:
-    """Replace the GP read-out by the bounded one (``variant`` in ``zero``, ``ybar``, ``low``);
-    ``shrunk`` receives, per read-out, the fraction of rows with ``||b||_1 > 1``."""
+    """Replace the GP read-out by ``variant``'s (any of :data:`VARIANTS` but ``gp``; the split
+    ones only in ``act`` or only elsewhere). ``shrunk`` receives, per read-out, the fraction of
+    rows the variant changes: ``||b||_1 > 1`` for the bounded ones, a negative weight for the
+    stochastic ones (the results' ``fraction_of_rows_shrunk``)."""
     from torchgpvi import value_iteration as vi
 
     gp_value, gp_operator = vi.QFunction.expected_value, vi.QFunction.policy_operator

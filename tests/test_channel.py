@@ -65,8 +65,9 @@ def test_a_sender_whose_owner_is_gone_stops_quietly():
 
 
 @pytest.mark.skipif(os.name != "posix", reason="SIGSTOP")
-def test_close_returns_while_the_learner_is_stopped_in_the_middle_of_a_publication():
-    """The fault as it happened: the learner stopped while its publications are in flight."""
+def test_close_returns_while_the_learner_is_stopped_with_its_publications_in_flight():
+    """The fault as it happened, as far as a test can time it: the learner is stopped while its
+    publications are in flight (the half-message case itself is the first test)."""
     import signal
     import warnings
 

@@ -88,10 +88,8 @@ class Receiver:
         try:
             while True:
                 self._queue.put(self._reader.recv())
-        except (EOFError, OSError):  # the process ended, or the owner closed this end
-            pass
-        except Exception:  # a message that does not unpickle: as if the process ended
-            pass
+        except Exception:  # EOF (the process ended), a closed end, or a message that does not
+            pass  # unpickle: each is the end of this channel
         finally:
             self._reader.close()  # here, not in close(): never under a read in progress
             self._queue.put(_END)

@@ -100,11 +100,13 @@ def _context() -> Any:
     ``spawn`` (never ``fork``: unsafe with threads and CUDA).
 
     The fork server is a fresh interpreter, started on the first learner, that imports torch,
-    GPyTorch and this package once (:func:`multiprocessing.set_forkserver_preload`); each
-    learner is then forked from it, so starting one does not pay those imports again
-    (``docs/learner.md``). It exits with its owner, and what it forks is re-parented then
-    (the learner's watchdog ends it). It sees the environment of the moment it started:
-    a variable such as ``CUDA_VISIBLE_DEVICES`` must be set before the first learner.
+    GPyTorch and this package once (:func:`multiprocessing.set_forkserver_preload`; the list
+    replaces one the program set for its own fork server). Each learner is then forked from
+    it, so starting one does not pay those imports again (``docs/api.md``, the process
+    learner; ``learner start`` in ``docs/performance.md``). It exits with its owner, and what
+    it forks is re-parented then (the learner's watchdog ends it). It sees the environment of
+    the moment it started: a variable such as ``CUDA_VISIBLE_DEVICES`` must be set before the
+    first learner.
     """
     if "forkserver" in mp.get_all_start_methods():
         ctx = mp.get_context("forkserver")
@@ -114,8 +116,8 @@ def _context() -> Any:
 
 
 class _Process:
-    """The learner process, its two queues and its heartbeat (no reference to the agent, so
-    that a finaliser of the agent can close it)."""
+    """The learner process, its inbox (a queue), its outbox (a :mod:`.channel` pipe) and its
+    heartbeat (no reference to the agent, so that a finaliser of the agent can close it)."""
 
     def __init__(self, payload: dict[str, Any], threads: int, start_timeout: float) -> None:
         global _ATEXIT
