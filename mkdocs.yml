@@ -35,6 +35,7 @@ nav:
       - torchgpvi.config: reference/config.md
       - torchgpvi.presets: reference/presets.md
       - torchgpvi.rewards: reference/rewards.md
+      - torchgpvi.learned_reward: reference/learned_reward.md
       - torchgpvi.value_iteration: reference/value_iteration.md
       - torchgpvi.gp: reference/gp.md
       - torchgpvi.rollout: reference/rollout.md

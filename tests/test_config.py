@@ -65,6 +65,8 @@ def test_every_flat_key_reaches_its_field():
             tuple: lambda v, shift=-1.0 if "low" in name else 1.0: tuple(x + shift for x in v),
             type(None): lambda v: 3,
         }[type(value)](value)
+        if name == "scales":  # one per input coordinate: (s, a) for GP^d and GP^r, s for GP^v
+            new = (2.0,) * (cfg.state_dim + (0 if section == "value" else cfg.action_dim))
         got = getattr(getattr(cfg.replace(**{key: new}), section), name)
         assert got == new, key
 

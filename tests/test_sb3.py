@@ -45,8 +45,10 @@ def test_from_env_derives_sizes_bounds_and_scales_from_the_spaces():
     assert c.state_dim == 2 and c.actions.low == (-2.0,) and c.actions.high == (2.0,)
     assert c.periodic == (0,)  # from the wrapper
     assert c.state_low == pytest.approx((-math.pi, -8.0)) and c.state_high == (math.pi, 8.0)
-    # nu: a fixed fraction of the smallest box width (here the action's: 4 N m)
-    assert c.dynamics.nu == pytest.approx(NU_FRACTION * 4.0) == c.value.nu
+    # nu: a fixed fraction of every coordinate's box width (the per-coordinate scales)
+    assert c.dynamics.nu == NU_FRACTION == c.value.nu
+    assert c.dynamics.scales == pytest.approx((2 * math.pi, 16.0, 4.0))
+    assert c.value.scales == pytest.approx((2 * math.pi, 16.0))
     assert c.value.preload == 20 and len(agent.value) == 20  # the setting wins
     states = agent.value.inputs.numpy()
     assert (states >= [-math.pi, -8.0]).all() and (states <= [math.pi, 8.0]).all()
@@ -58,7 +60,8 @@ def test_settings_from_spaces_numbers():
     act = gym.spaces.Box(-5.0, 5.0, (1,), dtype=np.float64)
     r = QuadraticReward([1.0, 0.0])
     s = settings_from_spaces(box, act, r)
-    assert s["value_points"] == 200 and s["nu_dynamics"] == pytest.approx(0.032 * 4.0)
+    assert s["value_points"] == 200 and s["nu_dynamics"] == 0.032
+    assert s["dynamics_scales"] == [4.0, 20.0, 10.0] and s["value_scales"] == [4.0, 20.0]
     # the reward's range over the box is at most 9 (s0 = 3) and at least 0: spread <= 9
     assert 0 < s["value_noise_floor"] <= (0.24 * 9.0) ** 2
     # the pendulum preset is the calibration point: nu 0.2; the noise floor is (2 x 0.12 x the
@@ -68,7 +71,7 @@ def test_settings_from_spaces_numbers():
         gym.spaces.Box(-5.0, 5.0, (1,), dtype=np.float64),
         QuadraticReward([1.0, 1.0], periodic=[0]),
     )
-    assert pend["nu_dynamics"] == pytest.approx(0.2, abs=0.005)
+    assert pend["nu_dynamics"] * pend["dynamics_scales"][0] == pytest.approx(0.2, abs=0.005)
     assert 4 * 20 < pend["value_noise_floor"] < 4 * 35
     unbounded = gym.spaces.Box(-np.inf, np.inf, (2,), dtype=np.float64)
     s = settings_from_spaces(unbounded, act, r)
@@ -175,7 +178,8 @@ def test_mountain_car_with_a_scaled_observation_and_a_goal_reward():
     assert agent.config.state_low == (-1.0, -1.0) and agent.config.periodic == ()
     small = OnlineValueIteration.from_env(env, reward_mc(env), capacity_value=25, background=False)
     assert small.config.value.preload == 25 == len(small.value)  # the preload fits the budget
-    assert agent.config.dynamics.nu == pytest.approx(NU_FRACTION * 2.0)
+    assert agent.config.dynamics.nu == NU_FRACTION
+    assert agent.config.dynamics.scales == (2.0, 2.0, 2.0)  # the scaled box and the action's
     agent.learn(env, 12, seed=0)
     a, _ = agent.predict(np.zeros((3, 2)))
     assert a.shape == (3, 1) and (np.abs(a) <= 1.0).all()

@@ -30,6 +30,8 @@ _LAZY: dict[str, str] = {
     "QuadraticReward": "torchgpvi.rewards",
     "SaturatingReward": "torchgpvi.rewards",
     "Reward": "torchgpvi.rewards",
+    "LearnedReward": "torchgpvi.learned_reward",
+    "RewardConfig": "torchgpvi.config",
     "AgentConfig": "torchgpvi.config",
     "ActionConfig": "torchgpvi.config",
     "DynamicsConfig": "torchgpvi.config",
@@ -45,10 +47,12 @@ __all__ = [
     "DynamicsConfig",
     "GaussianProcess",
     "GuardConfig",
+    "LearnedReward",
     "OnlineGP",
     "OnlineValueIteration",
     "QuadraticReward",
     "Reward",
+    "RewardConfig",
     "SaturatingReward",
     "SupportSetConfig",
     "TrainingConfig",
@@ -66,11 +70,13 @@ if TYPE_CHECKING:
         AgentConfig,
         DynamicsConfig,
         GuardConfig,
+        RewardConfig,
         SupportSetConfig,
         TrainingConfig,
         ValueConfig,
     )
     from torchgpvi.gp import GaussianProcess, OnlineGP
+    from torchgpvi.learned_reward import LearnedReward
     from torchgpvi.rewards import QuadraticReward, Reward, SaturatingReward
 
 

@@ -49,6 +49,7 @@ from torchgpvi.errors import (
 )
 from torchgpvi.gp.online import OnlineGP
 from torchgpvi.hyperparameters import HyperparameterSchedule
+from torchgpvi.learned_reward import check_reward, follow_rewards, make_reward
 from torchgpvi.learning import InProcessLearner, Learner, StepInfo
 from torchgpvi.learning.base import at_threads
 from torchgpvi.learning.owner import LearnerOwner
@@ -84,7 +85,9 @@ class OnlineValueIteration(LearnerOwner, SB3Shape, Checkpointing, nn.Module):
                              periodic=[0], seed=0, nu_dynamics=0.2, ...)  # builds the same
 
     Args:
-        reward: the reward of the next state, with a closed-form ``expected`` (eq. 7's I_R).
+        reward: the reward of the next state, with a closed-form ``expected`` (eq. 7's I_R);
+            ``None``: learn the env's reward from the observed ``(s, a, r)``
+            (:mod:`torchgpvi.learned_reward`: ``observe`` then takes each step's ``reward``).
         config: the :class:`~torchgpvi.config.AgentConfig`; or give ``state_dim``,
             ``action_low``, ``action_high`` and settings instead.
         state_dim: ``d`` (keyword form).
@@ -133,14 +136,6 @@ class OnlineValueIteration(LearnerOwner, SB3Shape, Checkpointing, nn.Module):
         cfg = AgentConfig.from_arguments(
             config, state_dim, action_low, action_high, periodic, seed, settings
         )
-        if not isinstance(reward, Reward):
-            raise InputValidationError(
-                f"reward: expected a torchgpvi Reward, got {type(reward).__name__}"
-            )
-        if reward.dim != cfg.state_dim:
-            raise InputValidationError(
-                f"reward: dimension {reward.dim} != state_dim {cfg.state_dim}"
-            )
         if dtype not in (torch.float32, torch.float64):
             raise InputValidationError(f"dtype: expected float32 or float64, got {dtype}")
         self.config = cfg
@@ -151,7 +146,7 @@ class OnlineValueIteration(LearnerOwner, SB3Shape, Checkpointing, nn.Module):
             value_states = cfg.initial_value_states()
         if value_states is not None:
             value_states = V.as_tensor(value_states, "value_states", ndim=2, last_dim=d, **kw)
-        self.reward = reward.to(**kw)
+        self.reward = make_reward(reward, cfg, dtype, self._device)
         self.register_buffer("action_low", torch.tensor(cfg.actions.low, **kw))
         self.register_buffer("action_high", torch.tensor(cfg.actions.high, **kw))
         self.register_buffer("action_grid", cfg.actions.grid(**kw))
@@ -161,6 +156,7 @@ class OnlineValueIteration(LearnerOwner, SB3Shape, Checkpointing, nn.Module):
             nu=cfg.dynamics.nu,
             capacity=cfg.dynamics.budget,
             eviction=cfg.dynamics.eviction,
+            scales=cfg.dynamics.scales,
             projection=cfg.dynamics.projection,
             periodic=cfg.periodic,
             noise_floor=cfg.dynamics.noise_floor,
@@ -172,6 +168,7 @@ class OnlineValueIteration(LearnerOwner, SB3Shape, Checkpointing, nn.Module):
             nu=cfg.value.nu,
             capacity=cfg.value.budget,
             eviction=cfg.value.eviction,
+            scales=cfg.value.scales,
             projection="none",
             periodic=cfg.periodic,
             noise_floor=cfg.value.noise_floor,
@@ -188,9 +185,10 @@ class OnlineValueIteration(LearnerOwner, SB3Shape, Checkpointing, nn.Module):
             prior_weight=cfg.value.prior_weight,
         )
         self.guard = ValueGuard(cfg.guard, self.reward.bounds, cfg.gamma)
-        self.hyper = HyperparameterSchedule(
-            {"dynamics": self.dynamics, "value": self.value}, cfg.training
-        )
+        models = {"dynamics": self.dynamics, "value": self.value}
+        if self.learns_reward:
+            models["reward"] = self.reward.model
+        self.hyper = HyperparameterSchedule(models, cfg.training)
         # exploration draws on the CPU: no device sync for the coin, and checkpoints move
         # across devices
         self.generator = torch.Generator()
@@ -344,6 +342,7 @@ class OnlineValueIteration(LearnerOwner, SB3Shape, Checkpointing, nn.Module):
         *,
         adopt: bool = True,
         constrained: bool = False,
+        reward: float | None = None,
     ) -> StepInfo:
         """Lines 3-14 of Algorithm 1 for one transition, run by the agent's :attr:`learner`:
         learned before this returns (the in-process learner), or sent to the learner process,
@@ -361,6 +360,8 @@ class OnlineValueIteration(LearnerOwner, SB3Shape, Checkpointing, nn.Module):
                 out of GP^d (neither added nor folded in by eq. 9, which would spread the
                 bound's dynamics over the whole model); GP^v's addition and the sweeps go on.
                 Counted in :attr:`num_constrained` either way.
+            reward: the env's reward for this step: learned by GP^r where the agent learns the
+                reward (:attr:`learns_reward`; then required), ignored otherwise.
 
         Raises:
             InputValidationError: naming the bad argument (``state``, ``action``,
@@ -369,8 +370,11 @@ class OnlineValueIteration(LearnerOwner, SB3Shape, Checkpointing, nn.Module):
         """
         if not isinstance(constrained, bool):
             raise InputValidationError(f"constrained: expected a bool, got {constrained!r}")
+        r = check_reward(reward) if self.learns_reward else None
         with self.compute_threads():
-            return self.learner.observe(state, action, next_state, adopt, constrained)
+            if r is None:
+                return self.learner.observe(state, action, next_state, adopt, constrained)
+            return self.learner.observe(state, action, next_state, adopt, constrained, r)
 
     def compute_threads(self) -> contextlib.AbstractContextManager[None]:
         """The torch thread setting the agent's calls run under: ``config.threads`` (restored
@@ -420,6 +424,7 @@ class OnlineValueIteration(LearnerOwner, SB3Shape, Checkpointing, nn.Module):
         sweeps: int,
         train: bool,
         constrained: bool = False,
+        reward: float | None = None,
     ) -> StepInfo:
         """Algorithm 1's learning from one transition checked by :meth:`check_transition`:
         GP^d add or project, GP^v addition, ``sweeps`` backups and (``train``) the
@@ -432,6 +437,8 @@ class OnlineValueIteration(LearnerOwner, SB3Shape, Checkpointing, nn.Module):
             sweeps: backups of every GP^v target after the additions.
             train: run the hyperparameter rounds due at this transition.
             constrained: keep the transition out of GP^d (see :meth:`observe`).
+            reward: the step's reward, checked (a learned reward: learned by GP^r, and a new
+                GP^v state's target is ``r + gamma V(s_{t+1})``).
         """
         t = {"start": time.perf_counter()}
         # everything that can fail on the data is computed before anything changes
@@ -440,7 +447,8 @@ class OnlineValueIteration(LearnerOwner, SB3Shape, Checkpointing, nn.Module):
         if added_v:
             with torch.no_grad():
                 v1 = self.q_function.value_at(s1.unsqueeze(0))  # 1: V as the backup reads it
-                y = (self.reward(s1.unsqueeze(0)) + self.config.gamma * v1).unsqueeze(-1)
+                r1 = self.reward(s1.unsqueeze(0)) if reward is None else v1.new_full((1,), reward)
+                y = (r1 + self.config.gamma * v1).unsqueeze(-1)
         # GP^d: add or project (lines 3-8); the target is the wrapped state change
         if constrained:
             self.num_constrained += 1
@@ -449,6 +457,9 @@ class OnlineValueIteration(LearnerOwner, SB3Shape, Checkpointing, nn.Module):
             added_d = None  # the bound decided the step, not the free dynamics GP^d models
         else:
             added_d = self.dynamics.observe(torch.cat([s, a]), target_d)
+        if reward is not None and self.learns_reward:
+            self.reward.observe(s, a, reward)  # GP^r: add or project (eq. 9)
+            follow_rewards(self)
         t["dynamics"] = time.perf_counter()
         # GP^v: add s_t with R(s_{t+1}) + gamma V(s_{t+1}) (lines 10-12)
         if added_v:
@@ -528,18 +539,6 @@ class OnlineValueIteration(LearnerOwner, SB3Shape, Checkpointing, nn.Module):
         """Record support-set sizes and hyperparameters to the logger (no dump; tags named
         after the coordinates: :func:`torchgpvi.logging.log_models`)."""
         log_models(self, self.logger)
-
-    def close(self) -> None:
-        """Stop a learner process and close the logger (idempotent; returns within about a
-        second)."""
-        self.learner.close()
-        self.logger.close()
-
-    def __enter__(self) -> OnlineValueIteration:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     def extra_repr(self) -> str:
         c = self.config

@@ -26,6 +26,7 @@ import torch
 
 from torchgpvi import _validation as V
 from torchgpvi.errors import CheckpointError, InputValidationError, TorchGPVIError
+from torchgpvi.learned_reward import follow_rewards
 from torchgpvi.logging import Logger
 from torchgpvi.rewards import QuadraticReward, Reward, SaturatingReward
 
@@ -64,7 +65,10 @@ def to_cpu(obj: Any) -> Any:
 
 
 def reward_spec(reward: Reward) -> dict[str, object]:
-    """Plain data that rebuilds a built-in reward (``{"type": "custom"}`` for other classes)."""
+    """Plain data that rebuilds a built-in reward (``{"type": "custom"}`` for other classes;
+    ``{"type": "learned"}`` for a learned reward, whose GP^r is in the state dict)."""
+    if getattr(reward, "learned", False):
+        return {"type": "learned"}
     if type(reward) not in _REWARDS.values():
         return {"type": "custom"}
     return {
@@ -75,12 +79,15 @@ def reward_spec(reward: Reward) -> dict[str, object]:
     }
 
 
-def reward_from_spec(spec: dict[str, Any], dtype: torch.dtype) -> Reward:
-    """Inverse of :func:`reward_spec`.
+def reward_from_spec(spec: dict[str, Any], dtype: torch.dtype) -> Reward | None:
+    """Inverse of :func:`reward_spec` (``None`` for a learned reward: the agent builds GP^r
+    and its state dict fills it).
 
     Raises:
         CheckpointError: for a custom reward (it cannot be rebuilt: pass ``reward=``).
     """
+    if spec["type"] == "learned":
+        return None
     if spec["type"] == "custom":
         raise CheckpointError("reward: the agent was saved with a custom reward; pass reward=")
     cls = _REWARDS[spec["type"]]
@@ -206,7 +213,7 @@ def restore(
         config = config.replace(**overrides)
     dtype = getattr(torch, ck["dtype"])
     reward = reward if reward is not None else ck.get("reward_module")
-    if reward is None:
+    if reward is None and ck["reward"]["type"] != "learned":
         reward = reward_from_spec(ck["reward"], dtype)
     device = device if device is not None else ck.get("device", "cpu")
     agent = cls(reward, config.replace(background=False), device=device, dtype=dtype, logger=logger)
@@ -216,6 +223,7 @@ def restore(
     agent.learner_stats.transitions = agent.num_steps
     agent.guard.load_state_dict(ck["guard"])
     agent.config = config
+    follow_rewards(agent)  # a learned reward's observed range sets the guard's bounds
     if config.background:
         agent.start_learning()
     return agent

@@ -37,6 +37,7 @@ from torchgpvi.config_sections import (
     DynamicsConfig,
     GuardConfig,
     LearnerConfig,
+    RewardConfig,
     SupportSetConfig,
     TrainingConfig,
     ValueConfig,
@@ -52,6 +53,7 @@ __all__ = [
     "FLAT_KEYS",
     "GuardConfig",
     "LearnerConfig",
+    "RewardConfig",
     "SupportSetConfig",
     "TrainingConfig",
     "ValueConfig",
@@ -63,6 +65,7 @@ _SECTIONS: dict[str, type] = {
     "actions": ActionConfig,
     "dynamics": DynamicsConfig,
     "value": ValueConfig,
+    "reward_model": RewardConfig,
     "training": TrainingConfig,
     "learner": LearnerConfig,
     "guard": GuardConfig,
@@ -81,6 +84,7 @@ FLAT_KEYS: dict[str, tuple[str, str]] = {
     "dynamics_noise_floor": ("dynamics", "noise_floor"),
     "projection": ("dynamics", "projection"),
     "dynamics_constrained": ("dynamics", "constrained"),
+    "dynamics_scales": ("dynamics", "scales"),
     "nu_value": ("value", "nu"),
     "capacity_value": ("value", "budget"),
     "eviction_value": ("value", "eviction"),
@@ -89,6 +93,14 @@ FLAT_KEYS: dict[str, tuple[str, str]] = {
     "value_truncation": ("value", "truncation"),
     "value_form": ("value", "form"),
     "value_prior_weight": ("value", "prior_weight"),
+    "value_scales": ("value", "scales"),
+    "value_noise_fraction": ("value", "noise_fraction"),
+    "nu_reward": ("reward_model", "nu"),
+    "capacity_reward": ("reward_model", "budget"),
+    "eviction_reward": ("reward_model", "eviction"),
+    "reward_noise_floor": ("reward_model", "noise_floor"),
+    "reward_scales": ("reward_model", "scales"),
+    "reward_projection": ("reward_model", "projection"),
     "train_every": ("training", "every"),
     "hyper_steps": ("training", "steps"),
     "hyper_lr": ("training", "lr"),
@@ -122,6 +134,8 @@ class AgentConfig:
         epsilon: exploration probability (a uniform random action).
         sweeps: eq. 8 backups of all GP^v targets per observed transition.
         dynamics, value: the two support sets.
+        reward_model: GP^r's support set (used only where the agent learns the env's reward:
+            no closed-form reward given).
         training: hyperparameter rounds.
         background: learn in a background process (the process learner,
             :mod:`torchgpvi.learning.process`): ``act`` answers from the latest published
@@ -153,6 +167,7 @@ class AgentConfig:
     sweeps: int = 1
     dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
     value: ValueConfig = field(default_factory=ValueConfig)
+    reward_model: RewardConfig = field(default_factory=RewardConfig)
     training: TrainingConfig = field(default_factory=TrainingConfig)
     background: bool = False
     learner: LearnerConfig = field(default_factory=LearnerConfig)
@@ -174,6 +189,13 @@ class AgentConfig:
         if len(set(periodic)) != len(periodic):
             raise InputValidationError(f"periodic: repeated index in {periodic}")
         set_frozen(self, "periodic", periodic)
+        da = self.actions.dim
+        for name, n in (("dynamics", d + da), ("value", d), ("reward", d + da)):
+            sc = getattr(self, "reward_model" if name == "reward" else name).scales
+            if sc is not None and len(sc) != n:
+                raise InputValidationError(
+                    f"{name}_scales: expected {n} scales (one per input coordinate), got {len(sc)}"
+                )
         if self.threads is not None:
             V.check_int(self.threads, "threads", minimum=1)
         if (self.state_low is None) != (self.state_high is None):

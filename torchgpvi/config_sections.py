@@ -3,7 +3,8 @@ on construction (a bad value is an :class:`~torchgpvi.errors.InputValidationErro
 setting by its flat name).
 
 * :class:`ActionConfig`: the action box and how eq. 2 is maximised (grid, gradient refinement).
-* :class:`DynamicsConfig` / :class:`ValueConfig`: one support set each (Section VI).
+* :class:`DynamicsConfig` / :class:`ValueConfig` / :class:`RewardConfig`: one support set each
+  (Section VI; GP^r only where the agent learns the env's reward).
 * :class:`TrainingConfig`: the hyperparameter rounds.
 * :class:`LearnerConfig`: the learner process (the real-time pacing).
 * :class:`GuardConfig`: the value guard.
@@ -28,6 +29,7 @@ __all__ = [
     "DynamicsConfig",
     "GuardConfig",
     "LearnerConfig",
+    "RewardConfig",
     "SupportSetConfig",
     "TrainingConfig",
     "ValueConfig",
@@ -129,15 +131,25 @@ class SupportSetConfig:
         eviction: ``"oldest"`` (first in, first out) or ``"informative"`` (the point whose
             removal changes the posterior mean least; see :class:`~torchgpvi.gp.OnlineGP`).
         noise_floor: lower bound of the GP's noise variance (in the targets' units squared).
+        scales: per-input-coordinate distance scales of the criterion (``None``: all 1): an
+            input is new when ``||(x - x_i) / scales|| > nu`` for every support point ``x_i``
+            (GP^d and GP^r: ``d + da`` scales over ``(s, a)``; GP^v: ``d``). ``from_env`` sets
+            the box widths, so ``nu`` is a fraction of every coordinate's range.
     """
 
     nu: float = 0.5
     budget: int | None = None
     eviction: str = "oldest"
     noise_floor: float = 1e-6
+    scales: tuple[float, ...] | None = None
 
     def _check(self, prefix: str) -> None:
         V.check_nonnegative(self.nu, f"nu_{prefix}")
+        if self.scales is not None:
+            sc = as_floats(self.scales, f"{prefix}_scales")
+            if not all(math.isfinite(v) and v > 0 for v in sc):
+                raise InputValidationError(f"{prefix}_scales: expected finite values > 0, got {sc}")
+            set_frozen(self, "scales", sc)
         if self.budget is not None:
             V.check_int(self.budget, f"capacity_{prefix}", minimum=1)
         check_choice(self.eviction, f"eviction_{prefix}", tuple(EVICTIONS))
@@ -198,6 +210,11 @@ class ValueConfig(SupportSetConfig):
         prior_weight: ``c`` of the averager in units of GP^v's prior variance ``k(x, x)``: the
             targets' mean weighs as much as ``prior_weight`` support points at the query
             (> 0; it also bounds the averager's modulus below ``gamma`` when it is used alone).
+        noise_fraction: with a learned reward (whose range is not known in advance), GP^v's
+            noise floor follows the rewards observed: it is raised to ``(noise_fraction x
+            (max r - min r))^2`` whenever that grows past ``noise_floor``
+            (``from_env``: 0.24, :data:`torchgpvi.sb3.VALUE_NOISE_FRACTION`); ``None``: the
+            fixed ``noise_floor``.
     """
 
     budget: int | None = 250
@@ -206,13 +223,37 @@ class ValueConfig(SupportSetConfig):
     truncation: float = 1e-10
     form: Literal["averager", "gp"] = "gp"
     prior_weight: float = 0.1
+    noise_fraction: float | None = None
 
     def __post_init__(self) -> None:
         self._check("value")
+        if self.noise_fraction is not None:
+            V.check_positive(self.noise_fraction, "value_noise_fraction")
         check_choice(self.form, "value_form", ("averager", "gp"))
         V.check_positive(self.prior_weight, "value_prior_weight")
         V.check_int(self.preload, "value_points", minimum=0)
         V.check_in_range(self.truncation, "value_truncation", 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class RewardConfig(SupportSetConfig):
+    """GP^r's support set: the env's reward learned from the observed ``(s, a, r)``, where the
+    agent is given no closed-form reward (:mod:`torchgpvi.learned_reward`; by default at most
+    150 points, the least informative evicted, as GP^d).
+
+    Attributes:
+        projection: an observation that is not added is folded into the targets (eq. 9,
+            ``"posterior"``: the reward follows a change of the env) or dropped (``"none"``).
+    """
+
+    nu: float = 0.2
+    budget: int | None = 150
+    eviction: str = "informative"
+    projection: Literal["posterior", "none"] = "posterior"
+
+    def __post_init__(self) -> None:
+        self._check("reward")
+        check_choice(self.projection, "reward_projection", ("posterior", "none"))
 
 
 @dataclass(frozen=True)

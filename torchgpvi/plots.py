@@ -375,34 +375,43 @@ def _moving_average(t: np.ndarray, u: np.ndarray, window_s: float) -> np.ndarray
 
 # ------------------------------------------------------------------ Gymnasium's own envs
 def gym_curves_figure(results: dict[str, Any], reference: dict[str, Any]) -> Any:
-    """One panel per task: the greedy return over environment steps (median, quartile band,
-    each seed thin) and the published model-free returns as horizontal lines.
+    """One panel per env: the greedy return over environment steps (mean over seeds and
+    evaluation episodes with a ± std band, each seed's mean thin; a closed-form-reward variant
+    of the same env in the same panel), the learning wall time on a top axis, and the
+    published RL Zoo returns as horizontal lines.
 
     Args:
         results: ``{"tasks": {name: ...}}`` of ``benchmarks/gym_curves.py``.
         reference: ``docs/data/gym_reference.json`` (cited figures).
     """
-    from torchgpvi.statistics import curve_arrays, episode_quartiles
+    from torchgpvi.experiments.gym_curves import pooled
+    from torchgpvi.statistics import curve_arrays
 
     plt = _plt()
-    names = list(results["tasks"])
-    fig, axes = plt.subplots(1, len(names), figsize=(6 * len(names), 4), squeeze=False)
-    for ax, name in zip(axes[0], names):
-        task = results["tasks"][name]
-        steps, returns, seeds = curve_arrays(task)
-        q25, med, q75 = episode_quartiles(returns)
-        for row in returns:
-            ax.plot(steps, row, color="tab:blue", lw=0.5, alpha=0.4)
-        ax.plot(
-            steps,
-            med,
-            color="tab:blue",
-            marker="o",
-            ms=3,
-            label=f"torchgpvi, median of {len(seeds)} seeds",
-        )
-        ax.fill_between(steps, q25, q75, color="tab:blue", alpha=0.2, lw=0)
-        for i, r in enumerate(reference["tasks"].get(task["env_id"], [])):
+    envs: dict[str, list[str]] = {}
+    for name, task in results["tasks"].items():
+        envs.setdefault(task["env_id"], []).append(name)
+    fig, axes = plt.subplots(1, len(envs), figsize=(6 * len(envs), 4.2), squeeze=False)
+    for ax, (env_id, names) in zip(axes[0], envs.items()):
+        for k, name in enumerate(names):
+            task = results["tasks"][name]
+            steps, returns, seeds = curve_arrays(task)
+            _, mean, std, n = pooled(task)
+            color = "tab:blue" if k == 0 else "tab:gray"
+            for row in returns:
+                ax.plot(steps, row, color=color, lw=0.5, alpha=0.4)
+            wall = np.mean([task["seeds"][str(s)]["wall_s"] for s in seeds])
+            ax.plot(
+                steps,
+                mean,
+                color=color,
+                marker="o",
+                ms=3,
+                label=f"{name}: {len(seeds)} seeds x {n // len(seeds)} starts, "
+                f"{wall:.0f} s to {int(steps[-1])} steps",
+            )
+            ax.fill_between(steps, mean - std, mean + std, color=color, alpha=0.15, lw=0)
+        for i, r in enumerate(reference["tasks"].get(env_id, [])):
             ax.axhline(
                 r["mean_reward"],
                 color=f"C{i + 1}",
@@ -410,9 +419,20 @@ def gym_curves_figure(results: dict[str, Any], reference: dict[str, Any]) -> Any
                 lw=0.8,
                 label=f"{r['algo']} (RL Zoo, after {r['n_timesteps']} steps)",
             )
+        first = results["tasks"][names[0]]
+        steps, _, seeds = curve_arrays(first)
+        learn = np.mean([first["seeds"][str(s)]["learn_s"] for s in seeds], axis=0)
+        top = ax.secondary_xaxis(
+            "top",
+            functions=(
+                lambda x, st=steps, ls=learn: np.interp(x, st, ls),
+                lambda t, st=steps, ls=learn: np.interp(t, ls, st),
+            ),
+        )
+        top.set_xlabel("learning wall time (s, mean over seeds)")
         ax.set_xlabel("environment steps")
         ax.set_ylabel("greedy episode return (env reward)")
-        ax.set_title(task["env_id"])
-        ax.legend(fontsize=7, loc="lower right")
+        ax.set_title(env_id)
+        ax.legend(fontsize=6.5, loc="lower right")
     fig.tight_layout()
     return fig

@@ -45,7 +45,8 @@ class Learner(Protocol):
     """What :func:`rollout` feeds: ``observe(s, a, s1)`` for every transition, and
     ``observe(s, a, s1, constrained=True)`` for one whose step's ``info["constrained"]`` the env
     set (a bound of the state, not the free dynamics, decided it: the agent keeps it out of
-    GP^d)."""
+    GP^d); and ``reward=r``, the step's reward, to a learner whose ``learns_reward`` is true
+    (an agent with a learned reward, :mod:`torchgpvi.learned_reward`)."""
 
     def observe(self, state: Any, action: Any, next_state: Any, **kw: Any) -> Any: ...
 
@@ -188,10 +189,13 @@ def rollout(
         s1 = to_state(obs)
         if learner is None:
             out = None
-        elif info1.get("constrained", False):  # a bound decided the step (env's info)
-            out = learner.observe(s, a, s1, constrained=True)
         else:
-            out = learner.observe(s, a, s1)
+            kw: dict[str, Any] = {}
+            if info1.get("constrained", False):  # a bound decided the step (env's info)
+                kw["constrained"] = True
+            if getattr(learner, "learns_reward", False):  # GP^r learns the env's reward
+                kw["reward"] = float(r)
+            out = learner.observe(s, a, s1, **kw)
         ms = 1e3 * (timer() - t0)
         states.append(s1)
         actions.append(a)

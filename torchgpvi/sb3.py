@@ -24,11 +24,17 @@ values ``docs/experiments.md`` measured) and overridden by any setting given:
 * a bounded observation box ``[low, high]`` becomes ``state_low`` / ``state_high`` and GP^v is
   preloaded with ``value_points = 100 d`` states drawn in it (the pendulum: 200), at most
   ``capacity_value`` when that is given;
-* ``nu`` of both support sets is ``0.032 x`` the smallest width of the state box and the action
-  box (the pendulum: ``0.032 x 2 pi = 0.2``); with an unbounded box the config default stays;
+* every support set's distance criterion is per coordinate: its ``scales`` are the widths of the
+  state box and the action box and ``nu = 0.032`` (:data:`NU_FRACTION`), so an input is new
+  when it moved 3.2 % of the box in any combination of coordinates (the pendulum preset:
+  ``0.2 = 0.032 x 2 pi`` in the angle), whatever each coordinate's units
+  (``MountainCarContinuous-v0``'s position spans 1.8, its velocity 0.14: no wrapper needed);
+  with an unbounded box the config defaults stay;
 * GP^v's noise floor is ``(0.24 x (max r - min r))^2`` over the preloaded states (twice the
   pendulum preset's standard deviation, whose floor of 30 is ``(0.12 x (max r - min r))^2``:
-  :data:`VALUE_NOISE_FRACTION`);
+  :data:`VALUE_NOISE_FRACTION`); with no reward given, the agent learns the env's reward
+  (:mod:`torchgpvi.learned_reward`: GP^r's support set derived as GP^d's) and the same
+  fraction applies to the range of the rewards observed (``value_noise_fraction``);
 * the periodic coordinates are the env's ``periodic`` attribute (set by
   :class:`~torchgpvi.wrappers.CosSinToAngle` and the package's envs), else the reward's;
 * hyperparameter rounds as the data grows (``train_schedule="doubling"``,
@@ -71,7 +77,8 @@ __all__ = [
 ]
 
 NU_FRACTION = 0.032
-"""``nu`` as a fraction of the smallest box width (the pendulum preset: 0.2 / 2 pi)."""
+"""``nu`` in units of the box widths, the per-coordinate distance scales (the pendulum preset:
+0.2 / 2 pi)."""
 VALUE_POINTS_PER_DIM = 100
 """Preloaded GP^v states per state dimension (the pendulum preset: 200 for d = 2)."""
 VALUE_NOISE_FRACTION = 0.24
@@ -121,7 +128,7 @@ def _flat_box(space: object, name: str) -> spaces.Box:
 def settings_from_spaces(
     observation_space: spaces.Box,
     action_space: spaces.Box,
-    reward: Reward,
+    reward: Reward | None,
     periodic: Sequence[int] | None = None,
 ) -> dict[str, Any]:
     """The settings :meth:`~torchgpvi.OnlineValueIteration.from_env` derives from the spaces
@@ -130,14 +137,18 @@ def settings_from_spaces(
     Args:
         observation_space: flat ``Box`` of ``d`` coordinates (the agent's state).
         action_space: flat ``Box`` of ``da`` finite bounds.
-        reward: the reward of the state (``reward.dim == d``).
-        periodic: indices of angle coordinates (``None``: the reward's).
+        reward: the reward of the state (``reward.dim == d``), or ``None`` (the agent learns
+            the env's reward: GP^r's support set is derived as GP^d's, and GP^v's noise floor
+            follows the rewards observed, ``value_noise_fraction``).
+        periodic: indices of angle coordinates (``None``: the reward's; none without one).
 
     Returns:
         Keyword settings for :class:`~torchgpvi.config.AgentConfig.create` (``state_dim``,
         ``action_low``, ``action_high``, ``periodic``, and, for a bounded box, ``state_low``,
-        ``state_high``, ``value_points``, ``nu_dynamics``, ``nu_value``,
-        ``value_noise_floor``).
+        ``state_high``, ``value_points``, ``nu_dynamics``, ``nu_value``, the per-coordinate
+        ``dynamics_scales`` and ``value_scales`` (the box widths), and ``value_noise_floor``
+        or, with a learned reward, ``value_noise_fraction``, ``nu_reward`` and
+        ``reward_scales``).
 
     Raises:
         InputValidationError: naming the space or reward that does not fit.
@@ -147,13 +158,16 @@ def settings_from_spaces(
     if not act.is_bounded("both"):
         raise InputValidationError("action_space: needs finite bounds on every action")
     d = obs.shape[0]
-    if not isinstance(reward, Reward):
+    if reward is not None and not isinstance(reward, Reward):
         raise InputValidationError(
-            f"reward: expected a torchgpvi Reward, got {type(reward).__name__}"
+            f"reward: expected a torchgpvi Reward or None (learn the env's reward), got "
+            f"{type(reward).__name__}"
         )
-    if reward.dim != d:
+    if reward is not None and reward.dim != d:
         raise InputValidationError(f"reward: dimension {reward.dim} != observation size {d}")
-    periodic = tuple(reward.periodic if periodic is None else periodic)
+    if periodic is None:
+        periodic = () if reward is None else reward.periodic
+    periodic = tuple(periodic)
     a_low = np.asarray(act.low, dtype=np.float64)
     a_high = np.asarray(act.high, dtype=np.float64)
     out: dict[str, Any] = {
@@ -168,21 +182,29 @@ def settings_from_spaces(
         low[i], high[i] = -math.pi, math.pi
     if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))):
         return out
-    widths = np.concatenate([high - low, a_high - a_low])
-    nu = NU_FRACTION * float(widths.min())
+    widths = np.concatenate([high - low, a_high - a_low])  # d + da
     n = VALUE_POINTS_PER_DIM * d
-    states = np.random.default_rng(0).uniform(low, high, size=(n, d))
-    with torch.no_grad():
-        r = reward(torch.as_tensor(states, dtype=reward.weights.dtype)).double()
-    spread = float(r.max() - r.min()) if n > 1 else 1.0
     out.update(
         state_low=low.tolist(),
         state_high=high.tolist(),
         value_points=n,
-        nu_dynamics=nu,
-        nu_value=nu,
-        value_noise_floor=max((VALUE_NOISE_FRACTION * spread) ** 2, 1e-6),
+        nu_dynamics=NU_FRACTION,
+        nu_value=NU_FRACTION,
+        dynamics_scales=widths.tolist(),
+        value_scales=widths[:d].tolist(),
     )
+    if reward is None:  # learned: its range is not known before the env pays it
+        out.update(
+            nu_reward=NU_FRACTION,
+            reward_scales=widths.tolist(),
+            value_noise_fraction=VALUE_NOISE_FRACTION,
+        )
+        return out
+    states = np.random.default_rng(0).uniform(low, high, size=(n, d))
+    with torch.no_grad():
+        r = reward(torch.as_tensor(states, dtype=reward.weights.dtype)).double()
+    spread = float(r.max() - r.min()) if n > 1 else 1.0
+    out["value_noise_floor"] = max((VALUE_NOISE_FRACTION * spread) ** 2, 1e-6)
     return out
 
 
@@ -200,7 +222,7 @@ def _value_budget(settings: dict[str, Any]) -> int | None:
 
 
 def env_settings(
-    env: gym.Env, reward: Reward, settings: dict[str, Any]
+    env: gym.Env, reward: Reward | None, settings: dict[str, Any]
 ) -> tuple[dict[str, Any], tuple[str, ...] | None]:
     """What ``from_env`` builds the agent from: the derived settings with ``settings`` on top,
     and the env's state names (``None``: it has none)."""

@@ -33,7 +33,7 @@ class SB3Shape:
     def from_env(
         cls,
         env: Any,
-        reward: Reward,
+        reward: Reward | None = None,
         *,
         seed: int = 0,
         device: torch.device | str = "cpu",
@@ -48,7 +48,9 @@ class SB3Shape:
         Args:
             env: a Gymnasium env with flat ``Box`` spaces; its observation is the state (``d``).
             reward: the reward of the state (``d``), e.g. a
-                :class:`~torchgpvi.rewards.QuadraticReward` towards the goal.
+                :class:`~torchgpvi.rewards.QuadraticReward` towards the goal, the exact
+                path; default ``None``: learn the env's own reward from each step's ``r``
+                (:mod:`torchgpvi.learned_reward`).
             seed: seeds the agent's generator and the preloaded value states.
             device, dtype, logger: see :class:`OnlineValueIteration`.
             tensorboard_log: a folder: each :meth:`learn` logs to a new TensorBoard run in it

@@ -25,6 +25,7 @@ from torchgpvi.errors import InputValidationError
 from torchgpvi.gp import moments
 from torchgpvi.gp.factor import Factor
 from torchgpvi.gp.online import OnlineGP
+from torchgpvi.learned_reward import LearnedReward
 from torchgpvi.next_state import NextStateModel
 from torchgpvi.rewards import Reward
 from torchgpvi.utils import wrap_periodic
@@ -74,7 +75,8 @@ class PolicyEvaluation:
 
 
 class QFunction:
-    """``Q(s, a) = I_R(s') + gamma E[V(s')]`` with ``s' ~ N(mu^d, Sigma^d)`` (eq. 7).
+    """``Q(s, a) = I_R(s') + gamma E[V(s')]`` with ``s' ~ N(mu^d, Sigma^d)`` (eq. 7); with a
+    learned reward, ``Q(s, a) = r_hat(s, a) + gamma E[V(s')]`` (:meth:`immediate`).
 
     **One Q.** :meth:`q_from_moments` is the one formula of ``Q``: the sweep (:meth:`sweep`,
     GPDP's loop through the agent's sweep), ``act`` and ``predict`` (:meth:`at_state`),
@@ -105,7 +107,8 @@ class QFunction:
     Args:
         next_state: the dynamics model.
         value: the value GP (``OnlineGP`` with one output on states).
-        reward: a :class:`~torchgpvi.rewards.Reward` with a closed-form ``expected``.
+        reward: a :class:`~torchgpvi.rewards.Reward` with a closed-form ``expected``, or a
+            :class:`~torchgpvi.learned_reward.LearnedReward` (GP^r on ``(s, a)``).
         gamma: discount in ``[0, 1)``.
         truncation: the bound above (``0``: the full sum).
         cache_limit: the most elements of a kept ``W`` (``0``: never keep one).
@@ -130,7 +133,7 @@ class QFunction:
         self,
         next_state: NextStateModel,
         value: OnlineGP,
-        reward: Reward,
+        reward: Reward | LearnedReward,
         gamma: float,
         truncation: float = 0.0,
         cache_limit: int = 1 << 23,
@@ -194,13 +197,23 @@ class QFunction:
         self, states: torch.Tensor, actions: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """``... x d`` and ``... x da`` (broadcast) -> ``(Q, I_R)``, each ``...``."""
-        return self.q_from_moments(*self.next_state(states, actions))
+        mu, var = self.next_state(states, actions)
+        return self.q_from_moments(mu, var, reward=self.immediate(states, actions))
+
+    def immediate(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor | None:
+        """A learned reward's ``r_hat(s, a)`` (``... x d``, ``... x da`` -> ``...``;
+        :mod:`torchgpvi.learned_reward`), or ``None`` for a closed-form reward of the state,
+        whose term is ``I_R`` of the next-state moments."""
+        if getattr(self.reward, "learned", False):
+            return self.reward(states, actions)
+        return None
 
     def q_from_moments(
         self,
         mu: torch.Tensor,
         var: torch.Tensor,
         *,
+        reward: torch.Tensor | None = None,
         n_images: int | None = None,
         cutoff: float = 0.0,
     ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -209,10 +222,12 @@ class QFunction:
 
         Args:
             mu, var: ``... x d`` next-state moments.
+            reward: ``...`` the immediate term where it is not of the next state (a learned
+                reward's ``r_hat(s, a)``, :meth:`immediate`); default ``I_R(mu, var)``.
             n_images: GP^v's periodic images per side (default all: the full sum).
             cutoff: the per-term cutoff (default none).
         """
-        ir = self.reward.expected(mu, var)
+        ir = self.reward.expected(mu, var) if reward is None else reward
         if len(self.value) == 0:
             return ir, ir
         ev = self.expected_value(mu, var, n_images=n_images, cutoff=cutoff)
@@ -233,6 +248,7 @@ class QFunction:
         dyn = self.next_state.dynamics
         if state.dtype != torch.float64 or len(dyn) == 0:
             return self(state.unsqueeze(0), actions)[0]
+        r = self.reward.at_state(state, actions) if getattr(self.reward, "learned", 0) else None
         fd = dyn.factor()
         per = self.next_state.periodic
         mean, latent = fd.at_actions(state, fd.action_grid(actions), per)  # d x p each
@@ -240,7 +256,7 @@ class QFunction:
         mu = state.unsqueeze(0) + mean.transpose(0, 1)  # p x d
         if per:
             mu = wrap_periodic(mu, per, fd.period)
-        return self.q_from_moments(mu, var.transpose(0, 1))[0]
+        return self.q_from_moments(mu, var.transpose(0, 1), reward=r)[0]
 
     def prepare(self, actions: torch.Tensor) -> None:
         """Compute what :meth:`at_state` keeps for the current models now (e.g. in a control
@@ -326,7 +342,8 @@ class QFunction:
         else:
             mu, var = self.next_state.grid(states, actions)  # m x p x d
             n_images = self.value_images(states, actions, var)
-            q, ir = self.q_from_moments(mu, var, n_images=n_images, cutoff=self.cutoff)
+            r = self.immediate(states.unsqueeze(1), actions.unsqueeze(0))
+            q, ir = self.q_from_moments(mu, var, reward=r, n_images=n_images, cutoff=self.cutoff)
         values, idx = q.max(dim=1)
         return BackupResult(values, actions[idx], q, ir)
 
@@ -354,8 +371,8 @@ class QFunction:
         same = (
             key is not None
             and old is not None
-            and all(a is b for a, b in zip(key[:3], old[:3]))
-            and key[3:] == old[3:]
+            and all(a is b for a, b in zip(key[:4], old[:4]))
+            and key[4:] == old[4:]
         )
         m, p = states.shape[0], actions.shape[0]
         if same and self._op is not None:
@@ -376,10 +393,12 @@ class QFunction:
             return None
         fd, fv = self.next_state.dynamics.factor(), value.factor()  # new ones on any change
         # a factor with new targets keeps L (the support features and W carry over)
+        learned = getattr(self.reward, "learned", False)
         return (
             fd,
             fv.L,
             actions,
+            self.reward.cache_key() if learned else None,  # a learned reward's I_R moves
             value.input_version,
             self.next_state.include_noise,
             self.truncation,  # the images W sums
@@ -400,13 +419,14 @@ class QFunction:
         self._op_key, self._op = key, None
         mu, var = self.next_state.support_grid(self.value, actions)  # m x p x d
         n_images = self.value_images(states, actions, var)
+        r = self.immediate(states.unsqueeze(1), actions.unsqueeze(0))
         if not repeated or self._op_seen < 2 or m * p * len(self.value) > self.cache_limit:
-            return self.q_from_moments(mu, var, n_images=n_images, cutoff=self.cutoff)
+            return self.q_from_moments(mu, var, reward=r, n_images=n_images, cutoff=self.cutoff)
         # the second backup of repeated sweeps on unchanged models (building W costs about
         # 2.5 sweeps, so the few sweeps per transition of the defaults never pay for it):
         # keep W and I_R for the ones after it
         W = self._expected_kernel_rows(mu.reshape(m * p, -1), var.reshape(m * p, -1), n_images)
-        ir = self.reward.expected(mu, var)
+        ir = self.reward.expected(mu, var) if r is None else r
         self._op = (ir, W)
         return ir + self.gamma * self._kept_values(W).view(m, p), ir
 
@@ -486,7 +506,8 @@ class QFunction:
                 c = self.prior_weight * fv.prior_var[0]
                 m = W.shape[0]
                 A = self.gamma * (W + c / m) / (W.sum(1, keepdim=True) + c)
-            return A, self.reward.expected(mu, var)
+            r = self.immediate(S, actions)
+            return A, self.reward.expected(mu, var) if r is None else r
 
     def spectral_radius(self, actions: torch.Tensor) -> torch.Tensor:
         """Spectral radius of the greedy backup's linear part ``y -> A y``

@@ -15,6 +15,7 @@ inputs, one hyperparameter set each).
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -224,6 +225,23 @@ class SEKernelGP(nn.Module):
                 outputscale=self.kernel.outputscale.reshape(self.num_outputs).clone(),
                 noise=self.likelihood.noise.reshape(self.num_outputs).clone(),
             )
+
+    def set_noise_floor(self, floor: float) -> None:
+        """Move the lower bound of the noise variance to ``floor`` (> 0), lifting the noise to
+        it where it is below (e.g. GP^v's floor following a learned reward's range,
+        :func:`torchgpvi.learned_reward.follow_rewards`); a later hyperparameter round fits
+        within the new floor.
+
+        Raises:
+            InputValidationError: naming ``noise_floor``.
+        """
+        V.check_positive(floor, "noise_floor")
+        noise = self.likelihood.noise.detach().reshape(self.num_outputs).clone()
+        self.noise_floor = float(floor)
+        self.config = dataclasses.replace(self.config, noise_floor=self.noise_floor)
+        constraint = GreaterThan(self.noise_floor).to(self.likelihood.noise)
+        self.likelihood.noise_covar.register_constraint("raw_noise", constraint)
+        self.set_hyperparameters(noise=noise.clamp_min(self.noise_floor * 1.01))
 
     def set_hyperparameters(
         self,

@@ -380,6 +380,16 @@ class OnlineGP(nn.Module):
         self._version += 1
 
     # ---------------------------------------------------------- predictions
+    @property
+    def noise_floor(self) -> float:
+        """The lower bound of the noise variance in use."""
+        return self.gp.noise_floor
+
+    def set_noise_floor(self, floor: float) -> None:
+        """Move the noise variance's lower bound (:meth:`GaussianProcess.set_noise_floor
+        <torchgpvi.gp.model.SEKernelGP.set_noise_floor>`; the noise is lifted to it)."""
+        self.gp.set_noise_floor(floor)
+
     def predict(
         self, x: torch.Tensor, *, include_noise: bool = False
     ) -> tuple[torch.Tensor, torch.Tensor]:

@@ -96,9 +96,11 @@ class Learner(Protocol):
         next_state: Any,
         adopt: bool = True,
         constrained: bool = False,
+        reward: float | None = None,
     ) -> StepInfo:
         """Learn (or queue) one transition; validated by the agent before anything changes.
-        ``constrained``: keep it out of GP^d (the agent's ``observe``)."""
+        ``constrained``: keep it out of GP^d; ``reward``: the step's checked reward, given
+        only for an agent that learns it (the agent's ``observe``)."""
         ...
 
     def adopt(self) -> bool:

@@ -40,9 +40,11 @@ class InProcessLearner:
         next_state: Any,
         adopt: bool = True,
         constrained: bool = False,
+        reward: float | None = None,
     ) -> StepInfo:
         """Validate, then learn one transition (``d`` / ``da`` / ``d``; ``adopt`` is ignored:
-        the models are always current; ``constrained``: kept out of GP^d).
+        the models are always current; ``constrained``: kept out of GP^d; ``reward``: the
+        step's checked reward, for an agent that learns it).
 
         Raises:
             InputValidationError: naming the bad argument; nothing changed.
@@ -50,7 +52,13 @@ class InProcessLearner:
         agent = self._agent
         s, a, s1 = agent.check_transition(state, action, next_state)
         info = agent.learn_transition(
-            s, a, s1, sweeps=agent.config.sweeps, train=True, constrained=constrained
+            s,
+            a,
+            s1,
+            sweeps=agent.config.sweeps,
+            train=True,
+            constrained=constrained,
+            reward=reward,
         )
         st = self.stats
         st.transitions = agent.num_steps

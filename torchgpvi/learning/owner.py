@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from torchgpvi.errors import LearnerError
+from torchgpvi.errors import InputValidationError, LearnerError
 from torchgpvi.learning.base import Learner, LearnerStats
 from torchgpvi.learning.inprocess import InProcessLearner
 from torchgpvi.learning.process import ProcessLearner
@@ -26,6 +26,8 @@ class LearnerOwner:
     num_steps: int
     q_function: Any
     action_grid: Any
+    reward: Any
+    logger: Any
 
     @property
     def learner_stats(self) -> LearnerStats:
@@ -54,6 +56,24 @@ class LearnerOwner:
         in-process learner); never blocks."""
         return self.learner.caught_up()
 
+    @property
+    def learns_reward(self) -> bool:
+        """Whether the agent learns the env's reward (GP^r: it was given no closed-form
+        reward, :mod:`torchgpvi.learned_reward`)."""
+        return bool(getattr(self.reward, "learned", False))
+
+    def close(self) -> None:
+        """Stop a learner process and close the logger (idempotent; returns within about a
+        second)."""
+        self.learner.close()
+        self.logger.close()
+
+    def __enter__(self) -> Any:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
     def start_learning(self) -> None:
         """Learn in a background process from now on (the real-time pacing; a no-op if one
         runs): ``observe`` only sends, ``act`` answers from published models. After a
@@ -62,7 +82,14 @@ class LearnerOwner:
 
         Raises:
             LearnerError: if the process does not start (the learner in use stays).
+            InputValidationError: naming ``background`` for an agent that learns the env's
+                reward (the learner process does not learn GP^r; learn in-process).
         """
+        if self.learns_reward:
+            raise InputValidationError(
+                "background: the learner process does not learn the env's reward (GP^r); "
+                "learn in-process (background=False) or give a closed-form reward"
+            )
         old = self.learner
         if old.background and old.alive:
             return

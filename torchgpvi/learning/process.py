@@ -278,9 +278,11 @@ class ProcessLearner:
         next_state: Any,
         adopt: bool = True,
         constrained: bool = False,
+        reward: float | None = None,
     ) -> StepInfo:
         """Validate and send one transition (never blocks; ``constrained`` travels with it);
-        with ``adopt``, adopt what was published.
+        with ``adopt``, adopt what was published. ``reward`` is unused: an agent that learns
+        the reward never starts this learner.
 
         Raises:
             InputValidationError: naming the bad argument; nothing changed.
