@@ -3,7 +3,7 @@
 
     python benchmarks/render_gym_curves.py    # docs/gym.md's tables, docs/figures/gym_curves.png
 
-Reads ``docs/data/gym_*.json`` written by ``benchmarks/gym_curves.py`` (merged; one file per
+Reads ``docs/data/gym_curves_*.json`` written by ``benchmarks/gym_curves.py`` (merged; one file per
 task) and the cited model-free figures ``docs/data/gym_reference.json``; rewrites the block
 between ``<!-- gym-curves:start -->`` and ``<!-- gym-curves:end -->`` of ``--doc`` and, with
 matplotlib, the figure. No number in that block is typed by hand.
@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    p.add_argument("--results", default="docs/data/gym_*.json")
+    p.add_argument("--results", default="docs/data/gym_curves_*.json")
     p.add_argument("--reference", default="docs/data/gym_reference.json")
     p.add_argument("--doc", default="docs/gym.md")
     p.add_argument("--figure", default="docs/figures/gym_curves.png")
