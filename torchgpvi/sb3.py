@@ -81,12 +81,17 @@ NU_FRACTION = 0.032
 0.2 / 2 pi)."""
 VALUE_POINTS_PER_DIM = 100
 """Preloaded GP^v states per state dimension (the pendulum preset: 200 for d = 2)."""
-VALUE_NOISE_FRACTION = 0.24
-"""GP^v's noise standard deviation as a fraction of the reward's range over the state box. At
-0.12 (the pendulum preset's ratio) GP^v interpolated its bootstrapped targets (noise 1e-4 of the
-signal variance), the backup was not a contraction and ``learn`` on Pendulum-v1 diverged on one
-of 3 seeds; 0.24 ended all 3 near the optimum (``benchmarks/learn_speed.py``, ``docs/data/
-learn_speed_probes.json``)."""
+VALUE_NOISE_FRACTION = 0.5
+"""GP^v's noise standard deviation as a fraction of the reward's range over the state box (of
+the rewards observed, for a learned reward: ``value_noise_fraction``). At 0.12 (the pendulum
+preset's ratio) GP^v interpolated its bootstrapped targets (noise 1e-4 of the signal variance),
+the backup was not a contraction and ``learn`` on Pendulum-v1 diverged on one of 3 seeds; 0.24
+ended all 3 near the optimum (``benchmarks/learn_speed.py``, ``docs/data/
+learn_speed_probes.json``). With the per-coordinate scales and the learned reward, 0.24 left a
+hanging start of Pendulum-v1 (``reset(seed=4)``) held at full torque below the horizontal by
+2 of 3 seeds after 2,000 steps, GP^v's values there about 7 times the truth; 0.5 swung it up
+(``benchmarks/gym_curves.py``: ``docs/data/gym_noise_fraction_probe.json`` against
+``docs/data/gym_curves_pendulum.json``)."""
 FROM_ENV_SCHEDULE = "doubling"
 """``from_env``'s hyperparameter schedule (``train_schedule``): rounds at 10, 20, 40, 80, 160
 transitions, then every 200 (:class:`~torchgpvi.config.TrainingConfig`). On Pendulum-v1 it
