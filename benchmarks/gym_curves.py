@@ -17,9 +17,9 @@ env's own reward (:mod:`torchgpvi.experiments.gym_curves`). ``--jobs 2`` runs tw
 runs at a time (one torch thread each: on a 2-core machine the learning wall times are then
 those of a loaded machine, and the table says ms per step as measured). ``--set KEY=VALUE``
 makes a probe: the setting on top of every task's, recorded in the task's key (such files are
-not named ``gym_curves_*.json``, so the docs' tables never show them). The JSON is rewritten after every
-seed (a stopped run keeps what it finished); ``benchmarks/render_gym_curves.py`` renders the
-docs' tables and figure from it.
+not named ``gym_curves_*.json``, so the docs' tables never show them). The JSON is rewritten
+after every seed (a stopped run keeps what it finished); ``benchmarks/render_gym_curves.py``
+renders the docs' tables and figure from it.
 """
 
 from __future__ import annotations

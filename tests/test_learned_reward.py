@@ -237,3 +237,45 @@ def test_a_rollout_hands_the_reward_to_a_learning_agent() -> None:
     assert ag.num_steps == 15
     assert ag.reward.low == pytest.approx(min(traj.rewards))
     assert ag.reward.high == pytest.approx(max(traj.rewards))
+
+
+def test_optimism_reads_an_upper_confidence_bound_on_every_path() -> None:
+    scales = [2 * math.pi, 16.0, 4.0]
+    ag = agent(reward_optimism=2.0, reward_scales=scales, reward_lengthscale_fraction=0.1)
+    feed(ag, 40)
+    ag.train_hyperparameters()
+    hi = torch.tensor([0.1 * w for w in scales], dtype=torch.float64)  # angle: < period / 4
+    assert bool((ag.reward.model.hyperparameters().lengthscale[0] <= hi * (1 + 1e-6)).all())
+    s = torch.tensor([0.4, -1.0], dtype=torch.float64)
+    grid = ag.action_grid
+    with torch.no_grad():
+        x = torch.cat([s.expand(grid.shape[0], 2), grid], dim=-1)
+        mean, var = ag.reward.model.predict(x)
+        ucb = mean[:, 0] + 2.0 * var[:, 0].sqrt()
+        torch.testing.assert_close(ag.reward(s.unsqueeze(0), grid), ucb)
+        torch.testing.assert_close(ag.reward.at_state(s, grid), ucb, rtol=1e-9, atol=1e-9)
+        q = ag.q_function.at_state(s, grid)
+        mu, v = ag.next_state(s.unsqueeze(0), grid)
+        by_hand = ucb + ag.config.gamma * ag.q_function.expected_value(mu, v)
+    torch.testing.assert_close(q, by_hand, rtol=1e-9, atol=1e-9)
+    # far from every observed (s, a) the bound is the prior's: 2 standard deviations above 0
+    far = ag.reward(torch.tensor([[0.0, 30.0]], dtype=torch.float64), grid[:1])
+    sf = ag.reward.model.hyperparameters().outputscale[0].sqrt()
+    torch.testing.assert_close(far[0], 2.0 * sf, rtol=1e-3, atol=1e-6)
+    with pytest.raises(InputValidationError, match="reward_lengthscale_fraction"):
+        agent(reward_lengthscale_fraction=0.1)  # a fraction of no scales
+
+
+def test_the_sweeps_kept_queries_equal_the_plain_prediction_as_both_sets_change() -> None:
+    ag = agent(sweeps=1, value_points=30, capacity_value=34, capacity_reward=25, nu_value=0.05)
+    grid = ag.action_grid
+    for seed in range(4):  # GP^v and GP^r add, evict (budgets) and project (eq. 9) between reads
+        feed(ag, 12, seed=seed)
+        ag.observe([0.5, 0.5], [0.0], [0.52, 0.4], reward=-0.3 - 0.1 * seed)  # projected after 1
+        with torch.no_grad():
+            kept = ag.reward.on_support(ag.value, grid)
+            plain = ag.reward(ag.value.inputs.unsqueeze(1), grid.unsqueeze(0))
+        assert kept.shape == (len(ag.value), grid.shape[0])
+        torch.testing.assert_close(kept, plain, rtol=1e-9, atol=1e-9)
+    assert ag.reward.model.n_evicted > 0 and ag.value.n_evicted > 0
+    assert ag.reward.model.n_projected > 0

@@ -101,6 +101,8 @@ FLAT_KEYS: dict[str, tuple[str, str]] = {
     "reward_noise_floor": ("reward_model", "noise_floor"),
     "reward_scales": ("reward_model", "scales"),
     "reward_projection": ("reward_model", "projection"),
+    "reward_optimism": ("reward_model", "optimism"),
+    "reward_lengthscale_fraction": ("reward_model", "lengthscale_fraction"),
     "train_every": ("training", "every"),
     "hyper_steps": ("training", "steps"),
     "hyper_lr": ("training", "lr"),

@@ -244,16 +244,33 @@ class RewardConfig(SupportSetConfig):
     Attributes:
         projection: an observation that is not added is folded into the targets (eq. 9,
             ``"posterior"``: the reward follows a change of the env) or dropped (``"none"``).
+        optimism: ``beta`` of an upper confidence bound: the backup reads ``r_hat(s, a) +
+            beta sigma_r(s, a)`` with ``sigma_r`` GP^r's posterior standard deviation, so an
+            ``(s, a)`` far from GP^r's data looks rewarding (exploration where the env's reward
+            gives no gradient, e.g. MountainCarContinuous-v0). 0 (the default): the mean.
+        lengthscale_fraction: GP^r's lengthscales at most this fraction of ``scales`` (per
+            coordinate; ``None``: unbounded). Without a bound the marginal likelihood stretches
+            the lengthscale of a coordinate the rewards seen so far do not depend on, and
+            ``sigma_r`` stays small there however far the data are.
     """
 
     nu: float = 0.2
     budget: int | None = 150
     eviction: str = "informative"
     projection: Literal["posterior", "none"] = "posterior"
+    optimism: float = 0.0
+    lengthscale_fraction: float | None = None
 
     def __post_init__(self) -> None:
         self._check("reward")
         check_choice(self.projection, "reward_projection", ("posterior", "none"))
+        V.check_nonnegative(self.optimism, "reward_optimism")
+        if self.lengthscale_fraction is not None:
+            V.check_positive(self.lengthscale_fraction, "reward_lengthscale_fraction")
+            if self.scales is None:
+                raise InputValidationError(
+                    "reward_lengthscale_fraction: needs reward_scales (a fraction of what)"
+                )
 
 
 @dataclass(frozen=True)

@@ -21,6 +21,10 @@ Where an agent is given no closed-form reward (``OnlineValueIteration(None, ...)
   ``ValueConfig.noise_fraction`` (``from_env``'s default), GP^v's noise floor is
   ``(noise_fraction x (max r - min r))^2``: both follow the observed range
   (:func:`follow_rewards`), since a learned reward's range is not known in advance.
+* **Optimism** (``RewardConfig.optimism``, off by default): the backup reads an upper confidence
+  bound ``r_hat + beta sigma_r`` instead of the mean, with GP^r's lengthscales bounded by a
+  fraction of the box (``lengthscale_fraction``), so that unvisited ``(s, a)`` look rewarding
+  where the env's reward gives no gradient to follow (no upper value bound then).
 
 The in-process learner learns GP^r (``learn``, ``rollout``, any hand loop); the process learner
 (``background=True``) refuses a learned reward by name.
@@ -39,6 +43,7 @@ from torch import nn
 from torchgpvi.config import AgentConfig
 from torchgpvi.errors import InputValidationError
 from torchgpvi.gp.online import OnlineGP
+from torchgpvi.next_state import NextStateModel
 from torchgpvi.rewards import Reward
 
 __all__ = ["LearnedReward", "check_reward", "follow_rewards", "make_reward"]
@@ -100,6 +105,10 @@ class LearnedReward(nn.Module):
         super().__init__()
         self.dim, self.action_dim = int(state_dim), int(action_dim)
         self.periodic = tuple(periodic)
+        self.optimism = float(config.optimism)
+        bounds = None
+        if config.lengthscale_fraction is not None:
+            bounds = (1e-4, tuple(config.lengthscale_fraction * w for w in config.scales))
         self.model = OnlineGP(
             self.dim + self.action_dim,
             1,
@@ -110,10 +119,13 @@ class LearnedReward(nn.Module):
             projection=config.projection,
             periodic=self.periodic,
             noise_floor=config.noise_floor,
+            lengthscale_bounds=bounds,
             dtype=dtype,
             device=device,
         )
         self.low, self.high = math.inf, -math.inf
+        # GP^r at GP^v's support states x the grid, kept across sweeps (GP^d's machinery)
+        self._support_queries = NextStateModel(self.model, (), include_noise=False)
 
     @property
     def bounds(self) -> tuple[float, float]:
@@ -139,15 +151,19 @@ class LearnedReward(nn.Module):
         return added
 
     def forward(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """``r_hat(s, a)``, GP^r's posterior mean: ``... x d`` and ``... x da`` (broadcast)
-        -> ``...`` (0 before any observation: the zero prior mean)."""
+        """``r_hat(s, a)``, GP^r's posterior mean, plus ``optimism x`` its standard deviation
+        where ``optimism > 0``: ``... x d`` and ``... x da`` (broadcast) -> ``...`` (0 before
+        any observation: the zero prior mean)."""
         batch = torch.broadcast_shapes(states.shape[:-1], actions.shape[:-1])
         if len(self.model) == 0:
             return states.new_zeros(batch)
         x = torch.cat(
             [states.expand(*batch, self.dim), actions.expand(*batch, self.action_dim)], dim=-1
         )
-        return self.model.predict(x)[0][..., 0]
+        mean, var = self.model.predict(x)
+        if self.optimism > 0.0:
+            return mean[..., 0] + self.optimism * var[..., 0].clamp_min(0.0).sqrt()
+        return mean[..., 0]
 
     def at_state(self, state: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """``r_hat(state, a)`` for one ``d`` state over the ``p x da`` grid -> ``p``, through
@@ -156,7 +172,28 @@ class LearnedReward(nn.Module):
         if len(self.model) == 0 or state.dtype != torch.float64:
             return self(state.unsqueeze(0), actions)
         f = self.model.factor()
-        return f.at_actions(state, f.action_grid(actions), self.periodic)[0][0]
+        mean, latent = f.at_actions(state, f.action_grid(actions), self.periodic)
+        if self.optimism > 0.0:
+            return mean[0] + self.optimism * latent[0].clamp_min(0.0).sqrt()
+        return mean[0]
+
+    def on_support(self, support: OnlineGP, actions: torch.Tensor) -> torch.Tensor:
+        """:meth:`forward` at every pair of ``support``'s ``m`` states (GP^v's) and the
+        ``p x da`` grid -> ``m x p`` (no gradients), with the query side kept across calls in a
+        :class:`~torchgpvi.gp.FixedQueries` that follows both GPs' change events (a sweep after
+        an eq. 9 projection costs one matrix product)."""
+        m, p = len(support), actions.shape[0]
+        if len(self.model) == 0:
+            return actions.new_zeros(m, p)
+        mean, var = self._support_queries.support_plan(support, actions).predict()
+        out = mean[:, 0]
+        if self.optimism > 0.0:
+            out = out + self.optimism * var[:, 0].clamp_min(0.0).sqrt()
+        return out.reshape(m, p)
+
+    def forget(self) -> None:
+        """Drop the kept queries (after a move to another device or dtype)."""
+        self._support_queries.forget()
 
     def cache_key(self) -> object:
         """What a kept backup operator must match: GP^r's factor (a new one on any change of
@@ -213,6 +250,8 @@ def follow_rewards(agent: Any) -> None:
     if not getattr(reward, "learned", False) or reward.low > reward.high:
         return
     lo, hi = reward.bounds
+    if reward.optimism > 0.0:
+        hi = math.inf  # the optimistic bonus is not a reward observed: no upper bound
     gamma = agent.config.gamma
     agent.guard.low, agent.guard.high = lo / (1.0 - gamma), hi / (1.0 - gamma)
     frac = agent.config.value.noise_fraction

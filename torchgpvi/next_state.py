@@ -90,6 +90,13 @@ class NextStateModel:
         are kept while the same ``actions`` tensor is passed (the agent's fixed grid; compared
         by identity, never by content); any other builds new queries.
         """
+        return self._moments(support.inputs, self.support_plan(support, actions))
+
+    def support_plan(self, support: OnlineGP, actions: torch.Tensor) -> FixedQueries:
+        """The :class:`~torchgpvi.gp.FixedQueries` of this model's GP at the pairs of
+        ``support``'s states and ``actions`` (state-major, ``m p`` rows), kept and updated
+        across calls as :meth:`support_grid` describes (also for a GP on ``(s, a)`` that is not
+        a dynamics model: the learned reward's GP^r)."""
         states = support.inputs
         m, p = states.shape[0], actions.shape[0]
         plan, trail = self._plan, self._trail
@@ -112,7 +119,7 @@ class NextStateModel:
         self._follow(support)
         self._plan_actions = actions
         assert plan is not None
-        return self._moments(states, plan)
+        return plan
 
     def _moments(
         self, states: torch.Tensor, plan: FixedQueries

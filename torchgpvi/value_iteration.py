@@ -167,6 +167,8 @@ class QFunction:
         """Drop everything kept between backups (the next-state queries, the variance bound,
         a kept ``W``), e.g. after the models moved to another device or dtype."""
         self.next_state.forget()
+        if getattr(self.reward, "learned", False):
+            self.reward.forget()
         self._var_key, self._var_bound = None, ()
         self._op_key, self._op, self._op_seen = None, None, 0
 
@@ -419,7 +421,11 @@ class QFunction:
         self._op_key, self._op = key, None
         mu, var = self.next_state.support_grid(self.value, actions)  # m x p x d
         n_images = self.value_images(states, actions, var)
-        r = self.immediate(states.unsqueeze(1), actions.unsqueeze(0))
+        r = (
+            self.reward.on_support(self.value, actions)
+            if getattr(self.reward, "learned", 0)
+            else None
+        )
         if not repeated or self._op_seen < 2 or m * p * len(self.value) > self.cache_limit:
             return self.q_from_moments(mu, var, reward=r, n_images=n_images, cutoff=self.cutoff)
         # the second backup of repeated sweeps on unchanged models (building W costs about

@@ -45,14 +45,15 @@ class GPConfig:
         period: their period.
         n_images: images on each side of the wrapped difference (``M``).
         noise_floor: lower bound of the noise variance.
-        lengthscale_bounds: ``(low, high)`` for all lengthscales (``None``: ``(1e-4, 1e4)``).
+        lengthscale_bounds: ``(low, high)`` for all lengthscales (``None``: ``(1e-4, 1e4)``);
+            ``high`` may also be one bound per input coordinate.
     """
 
     periodic: tuple[int, ...] = ()
     period: float = 2 * math.pi
     n_images: int = 1
     noise_floor: float = 1e-6
-    lengthscale_bounds: tuple[float, float] | None = None
+    lengthscale_bounds: tuple[float, float | tuple[float, ...]] | None = None
 
 
 @dataclass(frozen=True)
@@ -128,14 +129,14 @@ class SEKernelGP(nn.Module):
         bounds = config.lengthscale_bounds
         lo, hi = (1e-4, 1e4) if bounds is None else bounds
         V.check_positive(lo, "lengthscale_bounds[0]")
-        if not hi > lo:
+        upper = torch.as_tensor(hi, dtype=torch.float64).expand(self.input_dim).clone()
+        if not bool((upper > lo).all()):
             raise InputValidationError("lengthscale_bounds: need high > low")
-        upper = torch.full((self.input_dim,), float(hi), dtype=torch.float64)
         for p in periodic:
             # Omitted images weigh < 2 exp(-((2M + 1) P / 2)^2 / (2 ell^2)) (wrapped
             # differences): at ell <= P / 4 and M = 1 that is 3e-8, so the kernel is periodic
             # and positive definite to that accuracy (jitter escalation covers the rest).
-            upper[p] = min(float(hi), self.period / 4)
+            upper[p] = min(float(upper[p]), self.period / 4)
         if bool((upper <= lo).any()):
             raise InputValidationError("lengthscale_bounds: low must be below period / 4")
         ls_constraint = Interval(torch.full_like(upper, float(lo)), upper)
