@@ -17,9 +17,11 @@ batched ``predict`` (the same greedy action as one ``predict`` per start).
 Schedules: ``old`` is ``from_env`` before issue 25: a round every 10 transitions
 (``train_schedule="every"``) and GP^v's noise floor derived with the fraction 0.12; ``new`` is
 ``from_env``'s defaults as they are (the data-growth schedule, ``train_schedule="doubling"``:
-rounds at 10, 20, 40, 80, 160 transitions, then every ``train_every_max``; the fraction 0.24);
-``lbfgs`` is that with ``hyper_optimizer="lbfgs"``. ``--set key=value`` adds a flat setting to
-every run (a JSON value, else a string); ``--seeds-of old=0,1,2`` gives one schedule its own
+rounds at 10, 20, 40, 80, 160 transitions, then every ``train_every_max``; the fraction
+:data:`torchgpvi.sb3.VALUE_NOISE_FRACTION`); ``learned`` is ``new`` with no reward given (the
+env's own reward learned by GP^r, :mod:`torchgpvi.learned_reward`); ``lbfgs`` is ``new`` with
+``hyper_optimizer="lbfgs"``. ``--set key=value`` adds a flat setting to every run (a JSON
+value, else a string); ``--seeds-of old=0,1,2`` gives one schedule its own
 seeds. At most ``--jobs`` runs at once (one process each), the slowest first.
 """
 
@@ -42,6 +44,7 @@ import numpy as np
 SCHEDULES: dict[str, dict[str, Any]] = {
     "old": {"train_schedule": "every", "train_every": 10},
     "new": {},  # from_env's defaults as they are
+    "learned": {},  # the same with no reward given: the env's reward learned (GP^r)
     "lbfgs": {"hyper_optimizer": "lbfgs"},
 }
 """Schedule name -> flat settings over the ``from_env`` defaults."""
@@ -114,7 +117,8 @@ def run_one(schedule: str, seed: int, steps: int, checkpoints: list[int], extra:
         settings["value_noise_floor"] = (
             derived["value_noise_floor"] * (OLD_NOISE_FRACTION / VALUE_NOISE_FRACTION) ** 2
         )
-    agent = OnlineValueIteration.from_env(env, _reward(), seed=seed, background=False, **settings)
+    reward = None if schedule == "learned" else _reward()
+    agent = OnlineValueIteration.from_env(env, reward, seed=seed, background=False, **settings)
     marks = sorted(c for c in set(checkpoints) if 0 < c <= steps)
     curve: dict[int, list[float]] = {}
     paused = paused_cpu = 0.0

@@ -96,7 +96,7 @@ FROM_ENV_SCHEDULE = "doubling"
 """``from_env``'s hyperparameter schedule (``train_schedule``): rounds at 10, 20, 40, 80, 160
 transitions, then every 200 (:class:`~torchgpvi.config.TrainingConfig`). On Pendulum-v1 it
 learns 2,000 steps in a fraction of the time of a round every 10 transitions, at the same
-return (``benchmarks/learn_speed.py``, ``docs/data/learn_speed.json``)."""
+return (``benchmarks/learn_speed.py``, ``docs/data/learn_speed_issue25.json``)."""
 
 
 @dataclass(frozen=True)

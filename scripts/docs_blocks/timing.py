@@ -162,7 +162,8 @@ def learn_speed_table(runs: Sequence[dict]) -> str:
 
 
 def _learn_speed(root: Path) -> str:
-    """``learn`` on Pendulum-v1, old schedule against new (``docs/data/learn_speed.json``)."""
+    """``learn`` on Pendulum-v1 at ``from_env``'s defaults, the closed-form reward against the
+    learned one (``docs/data/learn_speed.json``)."""
     data = load(root, "docs/data/learn_speed.json")
     m = data["machine"]
     return (
@@ -197,7 +198,7 @@ def _learn_speed_solo(root: Path) -> str:
     data = load(root, "docs/data/learn_speed_solo.json")
     m = data["machine"]
     return (
-        f"`python benchmarks/learn_speed.py --schedules new --seeds 0 --jobs 1 --json "
+        f"`python benchmarks/learn_speed.py --schedules new learned --seeds 0 --jobs 1 --json "
         f"docs/data/learn_speed_solo.json` at commit {m.get('commit')}, {m.get('date')}, alone "
         f"on the machine:\n\n{learn_speed_table(data['runs'])}\n"
     )

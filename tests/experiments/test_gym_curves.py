@@ -78,11 +78,11 @@ def test_tables_come_from_the_results(results, tmp_path):
     assert "| sac (RL Zoo) | MountainCarContinuous-v0 | 94.7 | 1.1 | 50k | 1443 |" in text
     (tmp_path / "gym_curves_x.json").write_text(json.dumps(results))
     doc = tmp_path / "doc.md"
-    doc.write_text(f"intro\n{render_gym_curves.START}\nold\n{render_gym_curves.END}\nend\n")
+    doc.write_text(f"intro\n{render_gym_curves.START}\nSTALE-BLOCK\n{render_gym_curves.END}\nend\n")
     argv = ["--results", str(tmp_path / "gym_curves_*.json"), "--doc", str(doc), "--figure", ""]
     assert render_gym_curves.main(argv) == 0
     out = doc.read_text()
-    assert out.startswith("intro\n") and out.endswith("end\n") and "old" not in out
+    assert out.startswith("intro\n") and out.endswith("end\n") and "STALE-BLOCK" not in out
     assert text in out
 
 
@@ -94,3 +94,27 @@ def test_the_figure_renders(results, tmp_path):
     fig = plots.gym_curves_figure(results, reference)
     assert len(fig.axes) >= 2  # one panel per env (and its wall-time axis)
     fig.savefig(tmp_path / "f.png")
+
+
+def test_the_learned_reward_is_compared_with_the_closed_form_pair_by_pair(results):
+    from torchgpvi.experiments.gym_curves import reward_comparison
+
+    tasks = results["tasks"]
+    rows = reward_comparison(tasks["Pendulum-v1"], tasks["Pendulum-v1 (closed-form reward)"])
+    a = np.array([tasks["Pendulum-v1"]["seeds"][s]["episode_returns"] for s in ("0", "1")])
+    b = np.array(
+        [tasks["Pendulum-v1 (closed-form reward)"]["seeds"][s]["episode_returns"] for s in "01"]
+    )
+    for j, r in enumerate(rows):
+        d = (a[:, j] - b[:, j]).reshape(-1)
+        assert r["difference"] == pytest.approx(d.mean())
+        assert d.min() - 1e-9 <= r["low"] <= r["difference"] <= r["high"] <= d.max() + 1e-9
+    # a run against itself: no difference, a zero-width interval
+    same = reward_comparison(tasks["Pendulum-v1"], tasks["Pendulum-v1"])
+    assert all(r["difference"] == r["low"] == r["high"] == 0.0 for r in same)
+    reference = json.loads((ROOT / "docs" / "data" / "gym_reference.json").read_text())
+    assert "the learned reward against the closed form" in markdown_tables(results, reference)
+    with pytest.raises(ValueError, match="seeds"):
+        reward_comparison(
+            tasks["Pendulum-v1"], {"seeds": {"0": tasks["Pendulum-v1"]["seeds"]["0"]}}
+        )

@@ -47,6 +47,8 @@ __all__ = [
     "curve_arrays",
     "evaluate_greedy",
     "markdown_tables",
+    "pooled",
+    "reward_comparison",
     "run_curve",
 ]
 
@@ -281,6 +283,71 @@ def zoo_table(results: dict[str, Any], reference: dict[str, Any]) -> list[str]:
     return out
 
 
+def reward_comparison(
+    learned: dict[str, Any], closed: dict[str, Any], n_boot: int = 10_000, seed: int = 0
+) -> list[dict[str, float]]:
+    """The learned reward against the closed form on the same env, seeds and starts: per
+    evaluated step, both pooled means and the mean of the paired differences (learned minus
+    closed, one pair per seed and start) with a 95 % bootstrap interval (``n_boot`` resamples
+    of the pairs, ``numpy.random.default_rng(seed)``).
+
+    Raises:
+        ValueError: if the two were not evaluated at the same steps, seeds and starts.
+    """
+    seeds = sorted(learned["seeds"], key=int)
+    if seeds != sorted(closed["seeds"], key=int):
+        raise ValueError("learned/closed: different seeds")
+    a = np.array([learned["seeds"][s]["episode_returns"] for s in seeds])  # S x E x K
+    b = np.array([closed["seeds"][s]["episode_returns"] for s in seeds])
+    steps = learned["seeds"][seeds[0]]["steps"]
+    if a.shape != b.shape or steps != closed["seeds"][seeds[0]]["steps"]:
+        raise ValueError("learned/closed: evaluated at different steps or starts")
+    rng = np.random.default_rng(seed)
+    out = []
+    for j, st in enumerate(steps):
+        d = (a[:, j] - b[:, j]).reshape(-1)
+        boot = d[rng.integers(0, d.size, size=(n_boot, d.size))].mean(1)
+        lo, hi = np.quantile(boot, [0.025, 0.975])
+        out.append(
+            {
+                "steps": int(st),
+                "learned": float(a[:, j].mean()),
+                "closed": float(b[:, j].mean()),
+                "difference": float(d.mean()),
+                "low": float(lo),
+                "high": float(hi),
+            }
+        )
+    return out
+
+
+def _comparison_table(results: dict[str, Any]) -> list[str]:
+    tasks = results["tasks"]
+    pairs = [
+        (name, f"{name} (closed-form reward)")
+        for name in tasks
+        if f"{name} (closed-form reward)" in tasks
+    ]
+    out: list[str] = []
+    for learned, closed in pairs:
+        rows = reward_comparison(tasks[learned], tasks[closed])
+        out.append(f"### {learned}: the learned reward against the closed form\n")
+        out.append(
+            "The same seeds and starts; the difference is learned minus closed form, averaged "
+            "over the (seed, start) pairs, with a 95 % bootstrap interval over the pairs (an "
+            "interval that holds 0: no difference this run can show).\n"
+        )
+        out.append("| env steps | learned | closed form | difference | 95 % interval |")
+        out.append("|---:|---:|---:|---:|---:|")
+        for r in rows:
+            out.append(
+                f"| {r['steps']} | {r['learned']:.1f} | {r['closed']:.1f} | "
+                f"{r['difference']:+.1f} | [{r['low']:+.1f}, {r['high']:+.1f}] |"
+            )
+        out.append("")
+    return out
+
+
 def markdown_tables(results: dict[str, Any], reference: dict[str, Any]) -> str:
     """The docs' tables: per task, the curve (pooled mean ± std, each seed, wall time), then
     one table in the RL Zoo's columns with the published rows.
@@ -299,4 +366,5 @@ def markdown_tables(results: dict[str, Any], reference: dict[str, Any]) -> str:
         f"[{reference['url']}]({reference['url']}) (published, not measured here).\n"
     )
     out += zoo_table(results, reference)
+    out += _comparison_table(results)
     return "\n".join(out)
