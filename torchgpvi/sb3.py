@@ -89,7 +89,7 @@ the backup was not a contraction and ``learn`` on Pendulum-v1 diverged on one of
 ended all 3 near the optimum (``benchmarks/learn_speed.py``, ``docs/data/
 learn_speed_probes.json``). With the per-coordinate scales and the learned reward, 0.24 left a
 hanging start of Pendulum-v1 (``reset(seed=4)``) held at full torque below the horizontal by
-2 of 3 seeds after 2,000 steps, GP^v's values there about 7 times the truth; 0.5 swung it up
+2 of 3 seeds after 2,000 steps (GP^v far too optimistic there); 0.5 swung it up
 (``benchmarks/gym_curves.py``: ``docs/data/gym_noise_fraction_probe.json`` against
 ``docs/data/gym_curves_pendulum.json``)."""
 FROM_ENV_SCHEDULE = "doubling"
