@@ -325,3 +325,18 @@ def test_the_barycentric_rows_of_the_contraction_probe_are_stochastic_and_keep_t
     assert (P >= 0).all() and torch.allclose(P.sum(1), torch.ones(4, dtype=torch.float64))
     assert torch.allclose((P[:3] * X.T).sum(1), mu[:3, 0], atol=1e-9)
     assert torch.equal(P[3], simplex_rows(B[3:])[0])
+
+
+def test_gym_target_odds_bootstrap_the_seeds():
+    import numpy as np
+
+    from benchmarks.gym_target_odds import odds
+
+    cps = [1000, 2000]
+    # two kinds of seed: one meets both targets, one misses the first by far
+    means = np.array([[-140.0, -135.0], [-540.0, -135.0]])
+    res = odds(means, cps, {1000: -150.0, 2000: -145.0}, seeds=3, draws=40_000)
+    # a 3-seed mean meets -150 only if all three drawn seeds are the good kind: 1/8
+    assert res[">= -150 after 1000"]["p_meet"] == pytest.approx(1 / 8, abs=0.01)
+    assert res[">= -145 after 2000"]["p_meet"] == 1.0
+    assert res[">= -145 after 2000"]["q50"] == pytest.approx(-135.0)

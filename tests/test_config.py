@@ -67,6 +67,8 @@ def test_every_flat_key_reaches_its_field():
         }[type(value)](value)
         if name == "scales":  # one per input coordinate: (s, a) for GP^d and GP^r, s for GP^v
             new = (2.0,) * (cfg.state_dim + (0 if section == "value" else cfg.action_dim))
+        if name == "lengthscale_fraction":  # a fraction of GP^r's scales: they come with it
+            cfg = cfg.replace(reward_scales=(1.0,) * (cfg.state_dim + cfg.action_dim))
         got = getattr(getattr(cfg.replace(**{key: new}), section), name)
         assert got == new, key
 

@@ -279,3 +279,25 @@ def test_the_sweeps_kept_queries_equal_the_plain_prediction_as_both_sets_change(
         torch.testing.assert_close(kept, plain, rtol=1e-9, atol=1e-9)
     assert ag.reward.model.n_evicted > 0 and ag.value.n_evicted > 0
     assert ag.reward.model.n_projected > 0
+
+
+@pytest.mark.slow
+def test_the_learned_reward_learns_the_pendulum_as_well_as_the_closed_form() -> None:
+    """Pendulum-v1, 2,000 steps, seed 0, from_env defaults: both swing up from all 10 random
+    starts, and the learned reward's greedy return is within 5 % of the closed form's on
+    average over the paired starts (measured: 1.8 %, ``docs/data/gym_curves_pendulum.json``;
+    about 2 x 3 minutes)."""
+    from torchgpvi.experiments.gym_curves import (
+        PENDULUM_V1,
+        PENDULUM_V1_CLOSED,
+        reward_comparison,
+        run_curve,
+    )
+
+    learned = {"seeds": {"0": run_curve(PENDULUM_V1, 0, steps=2000, eval_every=2000)}}
+    closed = {"seeds": {"0": run_curve(PENDULUM_V1_CLOSED, 0, steps=2000, eval_every=2000)}}
+    final = reward_comparison(learned, closed)[-1]
+    assert final["steps"] == 2000
+    assert abs(final["difference"]) <= 0.05 * abs(final["closed"])
+    for run in (learned, closed):  # every start swung up (a start left down costs > -1000)
+        assert min(run["seeds"]["0"]["episode_returns"][-1]) > -400.0

@@ -13,7 +13,7 @@ import torch
 
 from torchgpvi import OnlineValueIteration, QuadraticReward
 from torchgpvi.errors import InputValidationError
-from torchgpvi.sb3 import NU_FRACTION, settings_from_spaces
+from torchgpvi.sb3 import NU_FRACTION, VALUE_NOISE_FRACTION, settings_from_spaces
 from torchgpvi.wrappers import CosSinToAngle, ScaleObservation
 
 TINY = {
@@ -63,16 +63,17 @@ def test_settings_from_spaces_numbers():
     assert s["value_points"] == 200 and s["nu_dynamics"] == 0.032
     assert s["dynamics_scales"] == [4.0, 20.0, 10.0] and s["value_scales"] == [4.0, 20.0]
     # the reward's range over the box is at most 9 (s0 = 3) and at least 0: spread <= 9
-    assert 0 < s["value_noise_floor"] <= (0.24 * 9.0) ** 2
-    # the pendulum preset is the calibration point: nu 0.2; the noise floor is (2 x 0.12 x the
-    # reward's range)^2 where the preset's 30 is (0.12 x the range)^2
+    assert 0 < s["value_noise_floor"] <= (VALUE_NOISE_FRACTION * 9.0) ** 2
+    # the pendulum preset is the calibration point: nu 0.2; the noise floor is
+    # (VALUE_NOISE_FRACTION x the reward's range)^2 where the preset's 30 is (0.12 x the range)^2
     pend = settings_from_spaces(
         gym.spaces.Box(np.array([-math.pi, -6.0]), np.array([math.pi, 6.0]), dtype=np.float64),
         gym.spaces.Box(-5.0, 5.0, (1,), dtype=np.float64),
         QuadraticReward([1.0, 1.0], periodic=[0]),
     )
     assert pend["nu_dynamics"] * pend["dynamics_scales"][0] == pytest.approx(0.2, abs=0.005)
-    assert 4 * 20 < pend["value_noise_floor"] < 4 * 35
+    ratio = (VALUE_NOISE_FRACTION / 0.12) ** 2
+    assert ratio * 20 < pend["value_noise_floor"] < ratio * 35
     unbounded = gym.spaces.Box(-np.inf, np.inf, (2,), dtype=np.float64)
     s = settings_from_spaces(unbounded, act, r)
     assert "state_low" not in s and "nu_dynamics" not in s

@@ -213,7 +213,7 @@ class ValueConfig(SupportSetConfig):
         noise_fraction: with a learned reward (whose range is not known in advance), GP^v's
             noise floor follows the rewards observed: it is raised to ``(noise_fraction x
             (max r - min r))^2`` whenever that grows past ``noise_floor``
-            (``from_env``: 0.24, :data:`torchgpvi.sb3.VALUE_NOISE_FRACTION`); ``None``: the
+            (``from_env``: :data:`torchgpvi.sb3.VALUE_NOISE_FRACTION`); ``None``: the
             fixed ``noise_floor``.
     """
 
