@@ -32,8 +32,9 @@ values ``docs/experiments.md`` measured) and overridden by any setting given:
   with an unbounded box the config defaults stay;
 * GP^v's noise floor is ``(0.5 x (max r - min r))^2`` over the preloaded states (about four
   times the pendulum preset's standard deviation, whose floor of 30 is
-  ``(0.12 x (max r - min r))^2``: :data:`VALUE_NOISE_FRACTION`); with no reward given, the agent learns the env's reward
-  (:mod:`torchgpvi.learned_reward`: GP^r's support set derived as GP^d's) and the same
+  ``(0.12 x (max r - min r))^2``: :data:`VALUE_NOISE_FRACTION`); with no reward given, the
+  agent learns the env's reward (:mod:`torchgpvi.learned_reward`: GP^r's support set derived
+  as GP^d's) and the same
   fraction applies to the range of the rewards observed (``value_noise_fraction``);
 * the periodic coordinates are the env's ``periodic`` attribute (set by
   :class:`~torchgpvi.wrappers.CosSinToAngle` and the package's envs), else the reward's;
