@@ -301,3 +301,20 @@ def test_the_learned_reward_learns_the_pendulum_as_well_as_the_closed_form() -> 
     assert abs(final["difference"]) <= 0.05 * abs(final["closed"])
     for run in (learned, closed):  # every start swung up (a start left down costs > -1000)
         assert min(run["seeds"]["0"]["episode_returns"][-1]) > -400.0
+
+
+def test_the_rollout_learners_around_an_agent_pass_the_reward_on() -> None:
+    from torchgpvi.change_detection import ChangeMonitor
+    from torchgpvi.realtime import run_realtime
+    from torchgpvi.rollout import rollout
+
+    env = CosSinToAngle(gym.make("Pendulum-v1"))
+    ag = OnlineValueIteration.from_env(env, seed=0, value_points=20, capacity_value=40)
+    mon = ChangeMonitor(ag)
+    assert mon.learns_reward
+    traj = rollout(env, lambda s: ag.act(s), learner=mon, max_steps=8, seed=1)
+    assert ag.num_steps == 8 and ag.reward.low == pytest.approx(min(traj.rewards))
+    # the real-time loop with the in-process learner (the learner process refuses GP^r)
+    ep = run_realtime(env, ag, 200.0, max_steps=6, seed=2, start_learner=False)
+    assert ag.num_steps == 14 and len(ep.trajectory.rewards) == 6
+    assert ag.reward.low <= min(ep.trajectory.rewards)

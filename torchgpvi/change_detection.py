@@ -165,11 +165,23 @@ class ChangeMonitor:
         z = (target - mu[0]) / var[0].clamp_min(1e-300).sqrt()
         return z.cpu().numpy()
 
+    @property
+    def learns_reward(self) -> bool:
+        """The agent's: ``rollout`` then passes each step's reward on (a learned reward)."""
+        return bool(getattr(self.agent, "learns_reward", False))
+
     def observe(
-        self, state: Any, action: Any, next_state: Any, *, constrained: bool = False
+        self,
+        state: Any,
+        action: Any,
+        next_state: Any,
+        *,
+        constrained: bool = False,
+        reward: float | None = None,
     ) -> Any:
         """Score, update, log, then ``agent.observe`` (a ``constrained`` transition that GP^d
-        excludes is not scored either: the bound, not the dynamics GP^d models, decided it)."""
+        excludes is not scored either: the bound, not the dynamics GP^d models, decided it;
+        ``reward``: passed on, for an agent that learns it)."""
         self.num_steps += 1
         z = np.full(self.agent.config.state_dim, np.nan)
         alarm = False
@@ -187,4 +199,8 @@ class ChangeMonitor:
             if self.config.policy == "pause":
                 hyper = self.agent.hyper
                 hyper.pause_until(self.agent.num_steps + self.config.pause_transitions)
-        return self.agent.observe(state, action, next_state, constrained=constrained)
+        if reward is None:
+            return self.agent.observe(state, action, next_state, constrained=constrained)
+        return self.agent.observe(
+            state, action, next_state, constrained=constrained, reward=reward
+        )

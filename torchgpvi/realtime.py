@@ -339,6 +339,11 @@ class _TickLoop:
             self.behind.append(0)
         return a
 
+    @property
+    def learns_reward(self) -> bool:
+        """The agent's: ``rollout`` then passes each step's reward on (a learned reward)."""
+        return bool(getattr(self.agent, "learns_reward", False))
+
     def observe(self, s: np.ndarray, a: np.ndarray, s1: np.ndarray, **kw: Any) -> Any:
         """The learner: ``agent.observe`` (just sending it, in the background), the adoption
         without a lead, and the tick's lateness; moves ``tick`` to the next one."""
