@@ -201,6 +201,4 @@ class ChangeMonitor:
                 hyper.pause_until(self.agent.num_steps + self.config.pause_transitions)
         if reward is None:
             return self.agent.observe(state, action, next_state, constrained=constrained)
-        return self.agent.observe(
-            state, action, next_state, constrained=constrained, reward=reward
-        )
+        return self.agent.observe(state, action, next_state, constrained=constrained, reward=reward)
