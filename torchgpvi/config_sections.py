@@ -247,7 +247,10 @@ class RewardConfig(SupportSetConfig):
         optimism: ``beta`` of an upper confidence bound: the backup reads ``r_hat(s, a) +
             beta sigma_r(s, a)`` with ``sigma_r`` GP^r's posterior standard deviation, so an
             ``(s, a)`` far from GP^r's data looks rewarding (exploration where the env's reward
-            gives no gradient, e.g. MountainCarContinuous-v0). 0 (the default): the mean.
+            gives no gradient, e.g. MountainCarContinuous-v0). Every read uses it: the sweeps,
+            ``act`` and ``predict`` alike (a greedy evaluation is then optimistic too; a
+            separate mean-value function for exploitation does not exist). 0 (the default):
+            the mean.
         lengthscale_fraction: GP^r's lengthscales at most this fraction of ``scales`` (per
             coordinate; ``None``: unbounded). Without a bound the marginal likelihood stretches
             the lengthscale of a coordinate the rewards seen so far do not depend on, and

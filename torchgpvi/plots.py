@@ -374,6 +374,17 @@ def _moving_average(t: np.ndarray, u: np.ndarray, window_s: float) -> np.ndarray
 
 
 # ------------------------------------------------------------------ Gymnasium's own envs
+def _interp_line(x: Any, xp: Any, fp: Any) -> Any:
+    """``numpy.interp`` continued linearly past both ends (an axis's margins map one to one)."""
+    xp, fp = np.asarray(xp, dtype=float), np.asarray(fp, dtype=float)
+    x = np.asarray(x, dtype=float)
+    out = np.interp(x, xp, fp)
+    lo = (fp[1] - fp[0]) / (xp[1] - xp[0]) if xp[1] != xp[0] else 0.0
+    hi = (fp[-1] - fp[-2]) / (xp[-1] - xp[-2]) if xp[-1] != xp[-2] else 0.0
+    out = np.where(x < xp[0], fp[0] + lo * (x - xp[0]), out)
+    return np.where(x > xp[-1], fp[-1] + hi * (x - xp[-1]), out)
+
+
 def gym_curves_figure(results: dict[str, Any], reference: dict[str, Any]) -> Any:
     """One panel per env: the greedy return over environment steps (mean over seeds and
     evaluation episodes with a ± std band, each seed's mean thin; a closed-form-reward variant
@@ -425,8 +436,8 @@ def gym_curves_figure(results: dict[str, Any], reference: dict[str, Any]) -> Any
         top = ax.secondary_xaxis(
             "top",
             functions=(
-                lambda x, st=steps, ls=learn: np.interp(x, st, ls),
-                lambda t, st=steps, ls=learn: np.interp(t, ls, st),
+                lambda x, st=steps, ls=learn: _interp_line(x, st, ls),
+                lambda t, st=steps, ls=learn: _interp_line(t, ls, st),
             ),
         )
         top.set_xlabel("learning wall time (s, mean over seeds)")
