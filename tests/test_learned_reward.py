@@ -318,3 +318,13 @@ def test_the_rollout_learners_around_an_agent_pass_the_reward_on() -> None:
     ep = run_realtime(env, ag, 200.0, max_steps=6, seed=2, start_learner=False)
     assert ag.num_steps == 14 and len(ep.trajectory.rewards) == 6
     assert ag.reward.low <= min(ep.trajectory.rewards)
+
+
+def test_learn_transition_without_the_reward_is_refused_before_anything_changes() -> None:
+    ag = agent()
+    feed(ag, 5)
+    n_r, n_d, steps = len(ag.reward.model), len(ag.dynamics), ag.num_steps
+    s, a, s1 = ag.check_transition([2.0, 3.0], [1.0], [2.1, 2.9])
+    with pytest.raises(InputValidationError, match="^reward:"):
+        ag.learn_transition(s, a, s1, sweeps=1, train=False)
+    assert (len(ag.reward.model), len(ag.dynamics), ag.num_steps) == (n_r, n_d, steps)

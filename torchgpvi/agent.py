@@ -372,8 +372,6 @@ class OnlineValueIteration(LearnerOwner, SB3Shape, Checkpointing, nn.Module):
             raise InputValidationError(f"constrained: expected a bool, got {constrained!r}")
         r = check_reward(reward) if self.learns_reward else None
         with self.compute_threads():
-            if r is None:
-                return self.learner.observe(state, action, next_state, adopt, constrained)
             return self.learner.observe(state, action, next_state, adopt, constrained, r)
 
     def compute_threads(self) -> contextlib.AbstractContextManager[None]:
@@ -437,11 +435,12 @@ class OnlineValueIteration(LearnerOwner, SB3Shape, Checkpointing, nn.Module):
             sweeps: backups of every GP^v target after the additions.
             train: run the hyperparameter rounds due at this transition.
             constrained: keep the transition out of GP^d (see :meth:`observe`).
-            reward: the step's reward, checked (a learned reward: learned by GP^r, and a new
-                GP^v state's target is ``r + gamma V(s_{t+1})``).
+            reward: the step's reward (a learned reward: required, learned by GP^r, and a new
+                GP^v state's target is ``r + gamma V(s_{t+1})``; ignored otherwise).
         """
         t = {"start": time.perf_counter()}
         # everything that can fail on the data is computed before anything changes
+        reward = check_reward(reward) if self.learns_reward else None
         target_d = wrap_periodic(s1 - s, self.config.periodic)  # d
         added_v = self.value.is_new(s)
         if added_v:
@@ -457,7 +456,7 @@ class OnlineValueIteration(LearnerOwner, SB3Shape, Checkpointing, nn.Module):
             added_d = None  # the bound decided the step, not the free dynamics GP^d models
         else:
             added_d = self.dynamics.observe(torch.cat([s, a]), target_d)
-        if reward is not None and self.learns_reward:
+        if reward is not None:
             self.reward.observe(s, a, reward)  # GP^r: add or project (eq. 9)
             follow_rewards(self)
         t["dynamics"] = time.perf_counter()

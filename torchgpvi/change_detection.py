@@ -199,6 +199,4 @@ class ChangeMonitor:
             if self.config.policy == "pause":
                 hyper = self.agent.hyper
                 hyper.pause_until(self.agent.num_steps + self.config.pause_transitions)
-        if reward is None:
-            return self.agent.observe(state, action, next_state, constrained=constrained)
         return self.agent.observe(state, action, next_state, constrained=constrained, reward=reward)

@@ -152,6 +152,7 @@ class QFunction:
         self.next_state = next_state
         self.value = value
         self.reward = reward
+        self.learned = isinstance(reward, LearnedReward)  # r_hat(s, a), not I_R(s')
         self.gamma = gamma
         self.truncation = float(truncation)
         self.cutoff = float(cutoff)
@@ -167,7 +168,7 @@ class QFunction:
         """Drop everything kept between backups (the next-state queries, the variance bound,
         a kept ``W``), e.g. after the models moved to another device or dtype."""
         self.next_state.forget()
-        if getattr(self.reward, "learned", False):
+        if self.learned:
             self.reward.forget()
         self._var_key, self._var_bound = None, ()
         self._op_key, self._op, self._op_seen = None, None, 0
@@ -206,9 +207,7 @@ class QFunction:
         """A learned reward's ``r_hat(s, a)`` (``... x d``, ``... x da`` -> ``...``;
         :mod:`torchgpvi.learned_reward`), or ``None`` for a closed-form reward of the state,
         whose term is ``I_R`` of the next-state moments."""
-        if getattr(self.reward, "learned", False):
-            return self.reward(states, actions)
-        return None
+        return self.reward(states, actions) if self.learned else None
 
     def q_from_moments(
         self,
@@ -250,7 +249,7 @@ class QFunction:
         dyn = self.next_state.dynamics
         if state.dtype != torch.float64 or len(dyn) == 0:
             return self(state.unsqueeze(0), actions)[0]
-        r = self.reward.at_state(state, actions) if getattr(self.reward, "learned", 0) else None
+        r = self.reward.at_state(state, actions) if self.learned else None
         fd = dyn.factor()
         per = self.next_state.periodic
         mean, latent = fd.at_actions(state, fd.action_grid(actions), per)  # d x p each
@@ -395,12 +394,11 @@ class QFunction:
             return None
         fd, fv = self.next_state.dynamics.factor(), value.factor()  # new ones on any change
         # a factor with new targets keeps L (the support features and W carry over)
-        learned = getattr(self.reward, "learned", False)
         return (
             fd,
             fv.L,
             actions,
-            self.reward.cache_key() if learned else None,  # a learned reward's I_R moves
+            self.reward.cache_key() if self.learned else None,  # a learned reward's I_R moves
             value.input_version,
             self.next_state.include_noise,
             self.truncation,  # the images W sums
@@ -421,11 +419,7 @@ class QFunction:
         self._op_key, self._op = key, None
         mu, var = self.next_state.support_grid(self.value, actions)  # m x p x d
         n_images = self.value_images(states, actions, var)
-        r = (
-            self.reward.on_support(self.value, actions)
-            if getattr(self.reward, "learned", 0)
-            else None
-        )
+        r = self.reward.on_support(self.value, actions) if self.learned else None
         if not repeated or self._op_seen < 2 or m * p * len(self.value) > self.cache_limit:
             return self.q_from_moments(mu, var, reward=r, n_images=n_images, cutoff=self.cutoff)
         # the second backup of repeated sweeps on unchanged models (building W costs about
